@@ -62,8 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
             description=text,
         )
         if module is None:
-            verb_parser.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
-            verb_parser.set_defaults(_run=_not_built(verb))
+            verb_parser.set_defaults(_run=_not_built(verb), _accepts_any=True)
         else:
             module.configure(verb_parser)
             verb_parser.set_defaults(_run=module.run)
@@ -73,7 +72,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``tracegen`` console script; returns the exit status."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, unknown = parser.parse_known_args(argv)
+    if unknown and not getattr(args, "_accepts_any", False):
+        parser.error(f"unrecognized arguments: {' '.join(unknown)}")
     if args.verb is None:
         parser.print_help()
         return EXIT_USAGE

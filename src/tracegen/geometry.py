@@ -38,7 +38,9 @@ def _shape(x: Any) -> tuple[int, ...]:
 
 def _check_last(x: Any, size: int, name: str) -> None:
     if not hasattr(x, "shape") or len(x.shape) == 0 or x.shape[-1] != size:
-        raise InputError(f"{name}: expected shape (..., {size}), got {_shape(x) if hasattr(x, 'shape') else x!r}")
+        raise InputError(
+            f"{name}: expected shape (..., {size}), got {_shape(x) if hasattr(x, 'shape') else x!r}"
+        )
 
 
 def _check_matrix(x: Any, rows: int, cols: int, name: str) -> None:
@@ -169,7 +171,7 @@ def unproject(uv: Array, depth: Array, K: Array) -> Array:
 
 
 def check_transform(T: Array, name: str = "T") -> None:
-    """Raise :class:`InputError` unless ``T`` is (..., 4, 4) rigid: finite, last row (0, 0, 0, 1), det(R) = +1."""
+    """Raise :class:`InputError` unless ``T`` is (..., 4, 4), finite, with a proper rotation (det R = +1)."""
     _check_matrix(T, 4, 4, name)
     if not _all_finite(T):
         raise InputError(f"{name}: transform contains NaN or inf")
@@ -233,7 +235,7 @@ def world_to_reference_uvz(points_world: Array, T_world_refcam: Array, K_ref: Ar
 
 @dataclass(frozen=True)
 class Pose:
-    """A rigid transform that knows its frames: ``Pose(matrix, parent="world", child="cam")`` is ``T_world_cam``.
+    """A rigid transform that knows its frames: ``Pose(M, parent="world", child="cam")`` is ``T_world_cam``.
 
     ``pose_a_b @ pose_b_c`` gives ``T_a_c`` and refuses to compose mismatched frames, which is the
     commonest extrinsics bug in robot code. ``apply`` maps points from ``child`` to ``parent``.
@@ -270,7 +272,9 @@ class Pose:
         if not isinstance(other, Pose):
             return NotImplemented
         if self.child != other.parent:
-            raise InputError(f"cannot compose {self.name} @ {other.name}: frame {self.child!r} != {other.parent!r}")
+            raise InputError(
+                f"cannot compose {self.name} @ {other.name}: frame {self.child!r} != {other.parent!r}"
+            )
         return Pose(self.matrix @ other.matrix, self.parent, other.child)
 
     def apply(self, points: np.ndarray) -> np.ndarray:

@@ -51,9 +51,13 @@ class TraceSpec:
 
     def __post_init__(self) -> None:
         if self.grid_size < 1 or self.horizon < 1:
-            raise InputError(f"TraceSpec: grid_size and horizon must be >= 1, got {self.grid_size}, {self.horizon}")
+            raise InputError(
+                f"TraceSpec: grid_size and horizon must be >= 1, got {self.grid_size}, {self.horizon}"
+            )
         if len(self.increment_scale) != 3 or min(self.increment_scale) <= 0:
-            raise InputError(f"TraceSpec.increment_scale: expected 3 positive values, got {self.increment_scale}")
+            raise InputError(
+                f"TraceSpec.increment_scale: expected 3 positive values, got {self.increment_scale}"
+            )
         if self.retarget_interval <= 0 or not 0 < self.retarget_top_fraction <= 1:
             raise InputError("TraceSpec: retarget_interval must be > 0 and retarget_top_fraction in (0, 1]")
 
@@ -71,7 +75,7 @@ class TraceSpec:
 
 
 def query_grid(width: int, height: int, grid_size: int = 20) -> np.ndarray:
-    """The query grid in pixels, (G², 2) float64: u = linspace(0, W-1, G), v = linspace(0, H-1, G), v outer."""
+    """The query grid in pixels, (G², 2): u = linspace(0, W-1, G), v = linspace(0, H-1, G), v outer."""
     geometry.check_image_size(width, height)
     if grid_size < 1:
         raise InputError(f"grid_size: expected >= 1, got {grid_size}")
@@ -113,8 +117,8 @@ def increments(uvz: Any) -> Any:
 
 def from_increments(start: Any, steps: Any) -> Any:
     """Absolute traces (..., N, L+1, 3) from start points (..., N, 3) and increments (..., N, L, 3)."""
-    if tuple(start.shape) != tuple(steps.shape[:-2]) + (steps.shape[-1],):
-        raise InputError(f"start: expected shape {tuple(steps.shape[:-2]) + (3,)}, got {tuple(start.shape)}")
+    if tuple(start.shape) != (*tuple(steps.shape[:-2]), steps.shape[-1]):
+        raise InputError(f"start: expected shape {(*tuple(steps.shape[:-2]), 3)}, got {tuple(start.shape)}")
     if _is_torch(steps):
         import torch
 
@@ -217,7 +221,7 @@ def speed_retarget(
     else:
         arc = np.concatenate([[0.0], np.cumsum(robust_speeds(uvz, top_fraction, use_depth))])
     total = float(arc[-1])
-    num_valid = min(int(math.floor(total / interval + 1e-5)) + 1, num_steps)
+    num_valid = min(math.floor(total / interval + 1e-5) + 1, num_steps)
     targets = np.arange(num_valid) * interval
 
     # Source interval i and fraction alpha of every target on the robust arc.
@@ -254,7 +258,8 @@ class TraceMeta:
     K: (3, 3) intrinsics in pixels of that image, or None if unknown (2D-only sources).
     query_frame: index of the query frame in its source video.
     source / episode / embodiment: where the trace came from (dataset name, episode id, "fr3", "human", ...).
-    retarget: speed-retargeting parameters and results (interval, top_fraction, total_arc, source_time), or None.
+    retarget: speed-retargeting parameters and results (interval, top_fraction, total_arc, source_time)
+        or None.
     T_world_cam: (T, 4, 4) camera poses used for the source frames (camera -> world), or None.
     extra: anything else, JSON-serialisable.
     """
@@ -277,7 +282,9 @@ class TraceMeta:
         return _jsonable(data)
 
     @classmethod
-    def from_json(cls, data: dict[str, Any], K: np.ndarray | None, T_world_cam: np.ndarray | None) -> TraceMeta:
+    def from_json(
+        cls, data: dict[str, Any], K: np.ndarray | None, T_world_cam: np.ndarray | None
+    ) -> TraceMeta:
         data = dict(data)
         data["image_size"] = tuple(int(x) for x in data["image_size"])
         known = {f.name for f in dataclasses.fields(cls)}
@@ -449,7 +456,7 @@ class Trace:
     # ----- checks
 
     def validate(self) -> None:
-        """Raise :class:`InputError` naming the first problem: shapes, dtypes, non-finite values where valid."""
+        """Raise :class:`InputError` naming the first problem: shapes, non-finite values where valid."""
         if self.uvz.ndim != 3 or self.uvz.shape[-1] != 3:
             raise InputError(f"trace.uvz: expected shape (N, L+1, 3), got {self.uvz.shape}")
         n, s, _ = self.uvz.shape
@@ -517,7 +524,9 @@ class Trace:
                     raise InputError(f"{path}: not a tracegen trace file (missing {sorted(missing)})")
                 version = int(data["format_version"]) if "format_version" in files else 0
                 if version > TRACE_FORMAT_VERSION:
-                    raise InputError(f"{path}: trace format {version} is newer than this tracegen ({TRACE_FORMAT_VERSION})")
+                    raise InputError(
+                        f"{path}: trace format {version} is newer than this tracegen ({TRACE_FORMAT_VERSION})"
+                    )
                 meta = TraceMeta.from_json(
                     json.loads(str(data["meta_json"])),
                     K=data["K"] if "K" in files else None,
