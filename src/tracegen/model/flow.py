@@ -1,0 +1,86 @@
+"""Flow matching with the linear stochastic interpolant, its masked loss, and the ODE samplers.
+
+Convention: t = 0 is data, t = 1 is noise; x_t = (1 - t) x0 + t noise; the network predicts the
+velocity v = noise - x0 (so dx/dt = v), and sampling integrates from t = 1 down to t = 0 with
+dt = 1 / steps for **any** number of steps (the authors' code ties dt to 1/100).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+
+from tracegen.errors import InputError
+from tracegen.model.config import FlowConfig
+
+VelocityFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+"""v(x (B, ...), t (B,)) -> (B, ...)."""
+
+
+def sample_time(
+    batch_size: int, cfg: FlowConfig, device: torch.device, generator: torch.Generator | None = None
+):
+    """Continuous training times t (B,) in (0, 1): uniform, or logit-normal (``cfg.time_sampling``)."""
+    if cfg.time_sampling == "uniform":
+        return torch.rand(batch_size, device=device, generator=generator)
+    z = torch.randn(batch_size, device=device, generator=generator)
+    return torch.sigmoid(cfg.logit_normal_mean + cfg.logit_normal_std * z)
+
+
+def interpolate(x0: torch.Tensor, noise: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """x_t = (1 - t) x0 + t noise, with t (B,) broadcast over the remaining dims."""
+    tt = t.reshape(-1, *([1] * (x0.dim() - 1))).to(x0.dtype)
+    return (1.0 - tt) * x0 + tt * noise
+
+
+def velocity_target(x0: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+    return noise - x0
+
+
+def masked_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean squared error over the elements where ``mask`` is True only (0 if none is).
+
+    Masked elements neither add to the sum nor to the denominator, and non-finite values there are
+    ignored (``torch.where``, not a multiplication, so a NaN target in padding cannot leak in).
+    """
+    if pred.shape != target.shape or mask.shape != pred.shape:
+        raise InputError(
+            f"masked_mse: shapes differ: {tuple(pred.shape)}, {tuple(target.shape)}, {tuple(mask.shape)}"
+        )
+    err = torch.where(mask, (pred.float() - target.float()) ** 2, torch.zeros((), device=pred.device))
+    return err.sum() / mask.sum().clamp_min(1)
+
+
+def solve(
+    velocity: VelocityFn,
+    x1: torch.Tensor,
+    steps: int,
+    solver: str = "euler",
+    progress: Callable[[int], None] | None = None,
+) -> torch.Tensor:
+    """Integrate dx/dt = v from t = 1 (noise ``x1``) to t = 0 with ``steps`` uniform steps (dt = 1/steps).
+
+    ``euler``: one velocity evaluation per step. ``heun``: Heun's second-order method (explicit
+    trapezoid), two evaluations per step, including the last (v is defined at t = 0 for flow matching).
+    """
+    if steps < 1:
+        raise InputError(f"steps: expected >= 1, got {steps}")
+    if solver not in ("euler", "heun"):
+        raise InputError(f"solver: expected 'euler' or 'heun', got {solver!r}")
+    b = x1.shape[0]
+    x = x1
+    times = torch.linspace(1.0, 0.0, steps + 1, device=x1.device, dtype=torch.float64)
+    for i in range(steps):
+        t, t_next = float(times[i]), float(times[i + 1])
+        dt = t_next - t  # negative
+        v = velocity(x, torch.full((b,), t, device=x.device))
+        x_euler = x + dt * v
+        if solver == "euler":
+            x = x_euler
+        else:
+            v_next = velocity(x_euler, torch.full((b,), t_next, device=x.device))
+            x = x + dt * 0.5 * (v + v_next)
+        if progress is not None:
+            progress(i)
+    return x

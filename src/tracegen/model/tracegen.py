@@ -1,0 +1,546 @@
+"""TraceGen: encoders -> Prismatic fusion -> CogVideoX flow decoder over per-step trace increments.
+
+See ``docs/model.md`` for the contract (batch dict, ``encode_frozen``, ``loss``, ``sample``, checkpoints).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from tracegen import config as config_lib
+from tracegen.errors import ConfigError, InputError
+from tracegen.io import atomic_path
+from tracegen.model import flow
+from tracegen.model.batch import check_observation, check_traces
+from tracegen.model.config import TraceGenConfig
+from tracegen.model.decoder import TraceDecoder, pack, unpack
+from tracegen.model.encoders import ImageEncoder, TextEncoder, count_parameters
+from tracegen.model.fusion import PrismaticFusion
+from tracegen.model.preprocessing import grid_fractions, sample_grid_depth
+from tracegen.trace import Trace, TraceMeta, denormalize_increments, from_increments, normalize_increments
+
+CONFIG_NAME = "config.json"
+WEIGHTS_NAME = "model.safetensors"
+CHECKPOINT_FORMAT = 1
+PICKLE_SUFFIXES = (".bin", ".pt", ".pth", ".ckpt", ".pkl", ".pickle")
+INIT_STD = 0.02
+"""Standard deviation of the learned null condition and depth-mask token at initialisation."""
+
+
+def config_digest(config: TraceGenConfig) -> str:
+    """sha256 of the canonical JSON of a config (ties weights to the config they were trained with)."""
+    text = json.dumps(config_lib.to_dict(config), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+class TraceGen(nn.Module):
+    """The TraceGen model. Build with a :class:`TraceGenConfig` (see :data:`tracegen.model.PRESETS`).
+
+    ``backbones`` optionally hands in already-built pretrained modules by stream name (``"rgb_primary"``,
+    ``"rgb_secondary"``, ``"depth"``, ``"text"``) instead of loading them from their ``source``;
+    ``tokenizer`` likewise for the text encoder. Checkpoints never contain frozen backbones.
+    """
+
+    def __init__(
+        self,
+        config: TraceGenConfig,
+        backbones: Mapping[str, nn.Module] | None = None,
+        tokenizer: Any = None,
+    ) -> None:
+        super().__init__()
+        if not isinstance(config, TraceGenConfig):
+            raise ConfigError(f"TraceGen: expected a TraceGenConfig, got {type(config).__name__}")
+        self.config = config
+        given = dict(backbones or {})
+        streams: dict[str, ImageEncoder] = {}
+        for name, cfg in config.streams().items():
+            backbone = given.get(name)
+            # The paper's depth stream is a second copy of the RGB SigLIP; when both are frozen and load
+            # the same weights, one module serves both (the 1x1 stem in front stays trainable).
+            if backbone is None and name == "depth" and cfg.backend == "hf" and cfg.frozen:
+                for other in streams.values():
+                    if other.cfg.backend == "hf" and other.cfg.frozen and other.cfg.source == cfg.source:
+                        backbone = other.backbone
+                        break
+            streams[name] = ImageEncoder(cfg, backbone)
+        self.streams = nn.ModuleDict(streams)
+        self.text = TextEncoder(config.text, given.get("text"), tokenizer)
+        primary = self.streams["rgb_primary"]
+        width = config.fusion.width
+        self.fusion = PrismaticFusion(
+            [s.dim for s in self.streams.values()], primary.grid, self.text.dim, width
+        )
+        self.num_visual_tokens = self.fusion.num_visual_tokens
+        self.num_cond_tokens = self.num_visual_tokens + self.text.num_tokens
+        self.null_condition = nn.Parameter(torch.randn(self.num_cond_tokens, width) * INIT_STD)
+        self.depth_mask_token = (
+            nn.Parameter(torch.randn(1, 1, self.streams["depth"].dim) * INIT_STD)
+            if "depth" in self.streams
+            else None
+        )
+        self.decoder = TraceDecoder(config.decoder, config.trace, width, self.num_cond_tokens)
+
+    # ------------------------------------------------------------------ basics
+
+    @property
+    def device(self) -> torch.device:
+        return self.null_condition.device
+
+    def _autocast(self) -> contextlib.AbstractContextManager:
+        if not self.config.autocast_bf16:
+            return contextlib.nullcontext()
+        return torch.autocast(self.device.type, dtype=torch.bfloat16)
+
+    def trainable_parameters(self) -> list[nn.Parameter]:
+        """Every parameter that receives gradients (frozen backbones excluded)."""
+        return [p for p in self.parameters() if p.requires_grad]
+
+    def named_trainable_parameters(self) -> Iterator[tuple[str, nn.Parameter]]:
+        return ((n, p) for n, p in self.named_parameters() if p.requires_grad)
+
+    def frozen_prefixes(self) -> list[str]:
+        """State-dict prefixes of frozen pretrained backbones (referenced by id/path, never saved)."""
+        out = [f"streams.{name}.backbone." for name, s in self.streams.items() if s.frozen]
+        if self.text.frozen:
+            out.append("text.backbone.")
+        return out
+
+    def parameter_counts(self) -> dict[str, tuple[int, int]]:
+        """(total, trainable) parameters per part; shared backbones are counted once."""
+        parts: dict[str, tuple[int, int]] = {}
+        seen: set[int] = set()
+        for name, stream in self.streams.items():
+            if id(stream.backbone) in seen:
+                parts[f"{name}.backbone (shared)"] = (0, 0)
+            else:
+                seen.add(id(stream.backbone))
+                parts[f"{name}.backbone"] = count_parameters(stream.backbone)
+            head = [stream.norm] + ([stream.stem] if stream.stem is not None else [])
+            counts = [count_parameters(m) for m in head]
+            parts[f"{name}.head"] = (sum(c[0] for c in counts), sum(c[1] for c in counts))
+        parts["text.backbone"] = count_parameters(self.text.backbone)
+        parts["text.head"] = count_parameters(self.text.norm)
+        parts["fusion"] = count_parameters(self.fusion)
+        extra = self.null_condition.numel() + (
+            self.depth_mask_token.numel() if self.depth_mask_token is not None else 0
+        )
+        parts["null condition + depth-mask token"] = (extra, extra)
+        parts["decoder"] = count_parameters(self.decoder)
+        return parts
+
+    # ------------------------------------------------------------------ conditioning
+
+    def _stream_input(self, batch: Mapping[str, Any], name: str) -> torch.Tensor:
+        key = "depth" if name == "depth" else "image"
+        return batch[key].to(self.device, torch.float32)
+
+    @torch.no_grad()
+    def encode_frozen(self, batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+        """Outputs of the frozen, cacheable backbones only (float32, no grad, deterministic).
+
+        Keys: the cacheable stream names (``rgb_primary``, ``rgb_secondary``; ``depth`` only if no
+        trainable stem precedes it) with (B, n, d) tokens, and ``text`` (B, T, d) + ``text_mask`` (B, T)
+        bool when the text encoder is frozen. This is what a feature cache stores.
+        """
+        check_observation(batch)
+        out: dict[str, torch.Tensor] = {}
+        with self._autocast():
+            for name, stream in self.streams.items():
+                if stream.cacheable:
+                    out[name] = stream.backbone_tokens(self._stream_input(batch, name)).float()
+            if self.text.cacheable:
+                tokens, mask = self.text.backbone_tokens(list(batch["instruction"]), self.device)
+                out["text"], out["text_mask"] = tokens.float(), mask
+        return out
+
+    def _cached(
+        self, frozen: Mapping[str, torch.Tensor] | None, key: str, shape: tuple[int, ...]
+    ) -> torch.Tensor | None:
+        if frozen is None or key not in frozen:
+            return None
+        value = frozen[key]
+        if tuple(value.shape) != shape:
+            raise InputError(f"frozen[{key!r}]: expected shape {shape}, got {tuple(value.shape)}")
+        return value.to(self.device)
+
+    def condition(
+        self, batch: Mapping[str, Any], frozen: Mapping[str, torch.Tensor] | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Fused condition tokens (B, S, width) and their mask (B, S) bool (False = text padding)."""
+        b = check_observation(batch)
+        has_depth = batch["has_depth"].to(self.device)
+        visual = []
+        with self._autocast():
+            for name, stream in self.streams.items():
+                raw = self._cached(frozen, name, (b, stream.num_tokens, stream.dim))
+                if raw is None:
+                    x = self._stream_input(batch, name)
+                    with torch.no_grad() if stream.cacheable else contextlib.nullcontext():
+                        raw = stream.backbone_tokens(x)
+                tokens = stream.head(raw.float())
+                if name == "depth":
+                    tokens = torch.where(
+                        has_depth[:, None, None], tokens, self.depth_mask_token.to(tokens.dtype)
+                    )
+                visual.append(tokens)
+            text = self._cached(frozen, "text", (b, self.text.num_tokens, self.text.dim))
+            if text is not None:
+                mask = self._cached(frozen, "text_mask", (b, self.text.num_tokens))
+                if mask is None:
+                    raise InputError("frozen: has 'text' but no 'text_mask'")
+                mask = mask.bool()
+            else:
+                with torch.no_grad() if self.text.cacheable else contextlib.nullcontext():
+                    text, mask = self.text.backbone_tokens(list(batch["instruction"]), self.device)
+            cond = self.fusion(visual, self.text.head(text.float()))
+        full_mask = torch.cat([mask.new_ones(b, self.num_visual_tokens), mask], dim=1)
+        return cond.float(), full_mask
+
+    def drop_condition(
+        self, cond: torch.Tensor, mask: torch.Tensor, generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Condition dropout for classifier-free guidance: per sample, the whole condition becomes the
+        learned null condition with probability ``cond_drop_prob``; otherwise the text tokens alone become
+        their null tokens with probability ``text_drop_prob``. Returns (cond, mask, dropped (B,) bool)."""
+        f = self.config.flow
+        b = cond.shape[0]
+        draw = torch.rand(b, 2, device=cond.device, generator=generator)
+        drop_all = draw[:, 0] < f.cond_drop_prob
+        drop_text = (~drop_all) & (draw[:, 1] < f.text_drop_prob)
+        null = self.null_condition[None].to(cond.dtype).expand_as(cond)
+        is_text = torch.arange(cond.shape[1], device=cond.device) >= self.num_visual_tokens
+        replace = drop_all[:, None] | (drop_text[:, None] & is_text[None])  # (B, S)
+        cond = torch.where(replace[..., None], null, cond)
+        mask = mask | replace
+        return cond, mask, drop_all
+
+    # ------------------------------------------------------------------ training
+
+    def targets(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Normalised increments x0 (B, N, L, 3) (zero where masked) and the loss mask (B, N, L, 3) bool."""
+        spec = self.config.trace
+        uvz = batch["uvz"].to(self.device, torch.float32)
+        valid = batch["valid"].to(self.device)
+        step = valid[:, 1:] & valid[:, :-1]  # (B, L)
+        mask = step[:, None, :, None].expand(-1, spec.num_points, -1, 3).clone()
+        mask[..., 2] &= batch["has_depth"].to(self.device)[:, None, None]
+        if self.config.flow.mask_invisible:
+            vis = batch["visible"].to(self.device)
+            mask &= (vis[:, :, 1:] & vis[:, :, :-1])[..., None]
+        inc = uvz[:, :, 1:] - uvz[:, :, :-1]
+        if not bool(torch.isfinite(inc[mask]).all()):
+            raise InputError("batch['uvz']: NaN or inf inside valid steps")
+        x0 = normalize_increments(inc, spec.increment_scale, spec.increment_clip)
+        return torch.where(mask, x0, torch.zeros((), device=x0.device)), mask
+
+    def loss(
+        self,
+        batch: Mapping[str, Any],
+        frozen: Mapping[str, torch.Tensor] | None = None,
+        generator: torch.Generator | None = None,
+    ) -> dict[str, torch.Tensor]:
+        """Flow-matching loss on normalised increments; mean over valid elements only.
+
+        Condition dropout (CFG training) happens only in ``train()`` mode. Keys: ``loss`` (scalar,
+        differentiable) and detached diagnostics ``loss_uv``, ``loss_z``, ``t_mean``, ``valid_fraction``,
+        ``cond_dropped``.
+        """
+        check_observation(batch)
+        check_traces(batch, self.config.trace)
+        x0, mask = self.targets(batch)
+        cond, cmask = self.condition(batch, frozen)
+        b = x0.shape[0]
+        dropped = torch.zeros(b, dtype=torch.bool, device=self.device)
+        if self.training:
+            cond, cmask, dropped = self.drop_condition(cond, cmask, generator)
+        t = flow.sample_time(b, self.config.flow, self.device, generator)
+        noise = torch.randn(x0.shape, device=self.device, generator=generator)
+        g, s = self.config.trace.grid_size, self.config.decoder.steps_per_frame
+        xt = flow.interpolate(pack(x0, g, s), pack(noise, g, s), t)
+        with self._autocast():
+            v = self.decoder(xt, t, cond, cmask)
+        pred = unpack(v.float(), s)
+        target = flow.velocity_target(x0, noise)
+        loss = flow.masked_mse(pred, target, mask)
+        with torch.no_grad():
+            loss_uv = flow.masked_mse(pred[..., :2], target[..., :2], mask[..., :2])
+            loss_z = flow.masked_mse(pred[..., 2:], target[..., 2:], mask[..., 2:])
+        return {
+            "loss": loss,
+            "loss_uv": loss_uv,
+            "loss_z": loss_z,
+            "t_mean": t.mean().detach(),
+            "valid_fraction": mask.float().mean(),
+            "cond_dropped": dropped.float().mean(),
+        }
+
+    def forward(self, batch: Mapping[str, Any], frozen: Mapping[str, torch.Tensor] | None = None):
+        """Same as :meth:`loss` (so DDP wrappers see a forward)."""
+        return self.loss(batch, frozen)
+
+    # ------------------------------------------------------------------ sampling
+
+    def start_points(self, batch: Mapping[str, Any]) -> torch.Tensor:
+        """Step 0 of every trace (B, N, 3): the query grid (u/W, v/H) and the input depth there.
+
+        Grid pixels without depth (0) take the median valid depth of their image; samples without
+        depth get z = 0.
+        """
+        image, depth = batch["image"], batch["depth"].to(self.device, torch.float32)
+        b, _, h, w = image.shape
+        g = self.config.trace.grid_size
+        uv = grid_fractions(h, w, g, self.device)[None].expand(b, -1, -1)
+        z = sample_grid_depth(depth, g)  # (B, N)
+        has_depth = batch["has_depth"].to(self.device)
+        flat = depth.reshape(b, -1)
+        fill = torch.stack(
+            [row[row > 0].median() if bool((row > 0).any()) else row.new_zeros(()) for row in flat]
+        )
+        z = torch.where(z > 0, z, fill[:, None])
+        z = torch.where(has_depth[:, None], z, torch.zeros_like(z))
+        return torch.cat([uv, z[..., None]], dim=-1)
+
+    @torch.no_grad()
+    def sample(
+        self,
+        batch: Mapping[str, Any],
+        num_samples: int = 1,
+        steps: int | None = None,
+        solver: str | None = None,
+        guidance_scale: float | None = None,
+        seed: int | None = None,
+        frozen: Mapping[str, torch.Tensor] | None = None,
+    ) -> torch.Tensor:
+        """Absolute traces (B, num_samples, N, L+1, 3) from the query grid, the depth there and the
+        cumulative sum of the sampled, denormalised increments.
+
+        Encoders run once; with ``guidance_scale != 1`` the conditional and null branches run in one
+        batched decoder call per evaluation: v = v_null + s (v_cond - v_null). dt = 1 / steps.
+        Samples without depth return z = 0 everywhere.
+        """
+        f, spec = self.config.flow, self.config.trace
+        steps = f.steps if steps is None else int(steps)
+        solver = f.solver if solver is None else solver
+        scale = f.guidance_scale if guidance_scale is None else float(guidance_scale)
+        if num_samples < 1:
+            raise InputError(f"num_samples: expected >= 1, got {num_samples}")
+        b = check_observation(batch)
+        cond, cmask = self.condition(batch, frozen)
+        k = num_samples
+        cond, cmask = cond.repeat_interleave(k, 0), cmask.repeat_interleave(k, 0)
+        guided = scale != 1.0
+        if guided:
+            cond = torch.cat([cond, self.null_condition[None].expand_as(cond).float()])
+            cmask = torch.cat([cmask, torch.ones_like(cmask)])
+        g, s = spec.grid_size, self.config.decoder.steps_per_frame
+        shape = (b * k, self.decoder.num_frames, self.decoder.channels, g, g)
+        if seed is None:
+            x1 = torch.randn(shape, device=self.device)
+        else:
+            gen = torch.Generator(device=self.device).manual_seed(int(seed))
+            x1 = torch.randn(shape, device=self.device, generator=gen)
+
+        def velocity(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+            with self._autocast():
+                if not guided:
+                    return self.decoder(x, t, cond, cmask).float()
+                v = self.decoder(torch.cat([x, x]), torch.cat([t, t]), cond, cmask).float()
+            v_cond, v_null = v.chunk(2)
+            return v_null + scale * (v_cond - v_null)
+
+        x0 = flow.solve(velocity, x1, steps, solver)
+        inc = denormalize_increments(unpack(x0, s), spec.increment_scale)  # (B K, N, L, 3)
+        has_depth = batch["has_depth"].to(self.device).repeat_interleave(k)
+        inc[..., 2] = torch.where(has_depth[:, None, None], inc[..., 2], torch.zeros_like(inc[..., 2]))
+        start = self.start_points(batch).repeat_interleave(k, 0)
+        uvz = from_increments(start, inc)
+        return uvz.reshape(b, k, spec.num_points, spec.num_steps, 3)
+
+    def predict(
+        self,
+        rgb: np.ndarray,
+        depth: np.ndarray | None,
+        instruction: str,
+        K: np.ndarray | None = None,
+        num_samples: int = 1,
+        steps: int | None = None,
+        sampler: str | None = None,
+        guidance: float | None = None,
+        seed: int | None = None,
+    ) -> list[Trace]:
+        """One RGB(-D) observation + instruction -> ``num_samples`` :class:`Trace` objects.
+
+        rgb: (H, W, 3) uint8 (or float in [0, 1]). depth: (H, W) metres with 0 or NaN = missing, or None
+        (then the traces are 2D: ``has_depth=False``, z = 0). K: (3, 3) intrinsics in pixels, stored in
+        the traces' metadata. Predicted z is kept at least ``config.min_predicted_depth`` metres.
+        """
+        rgb = np.asarray(rgb)
+        if rgb.ndim != 3 or rgb.shape[-1] != 3:
+            raise InputError(f"rgb: expected shape (H, W, 3), got {rgb.shape}")
+        h, w = rgb.shape[:2]
+        image = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None]
+        image = image.float() / 255.0 if rgb.dtype == np.uint8 else image.float()
+        if depth is None:
+            depth_t = torch.zeros(1, 1, h, w)
+            has_depth = False
+        else:
+            d = np.asarray(depth, dtype=np.float32)
+            if d.shape != (h, w):
+                raise InputError(f"depth: expected shape {(h, w)} to match rgb, got {d.shape}")
+            if np.isinf(d).any() or (np.nan_to_num(d) < 0).any():
+                raise InputError("depth: inf or negative values (metres expected; 0 or NaN = missing)")
+            d = np.nan_to_num(d, nan=0.0)
+            if not (d > 0).any():
+                raise InputError("depth: no valid pixel; pass depth=None for a 2D prediction")
+            depth_t = torch.from_numpy(d)[None, None]
+            has_depth = True
+        if not isinstance(instruction, str):
+            raise InputError(f"instruction: expected a string, got {type(instruction).__name__}")
+        batch = {
+            "image": image,
+            "depth": depth_t,
+            "has_depth": torch.tensor([has_depth]),
+            "instruction": [instruction],
+        }
+        f = self.config.flow
+        steps = f.steps if steps is None else steps
+        sampler = f.solver if sampler is None else sampler
+        guidance = f.guidance_scale if guidance is None else guidance
+        uvz = self.sample(batch, num_samples, steps, sampler, guidance, seed)[0].cpu().numpy()
+        if has_depth:
+            uvz[..., 2] = np.maximum(uvz[..., 2], self.config.min_predicted_depth)
+        spec = self.config.trace
+        traces = []
+        for i in range(num_samples):
+            meta = TraceMeta(
+                image_size=(w, h),
+                K=None if K is None else np.asarray(K, dtype=np.float64),
+                source="tracegen.predict",
+                extra={
+                    "instruction": instruction,
+                    "sampler": sampler,
+                    "steps": int(steps),
+                    "guidance": float(guidance),
+                    "seed": seed,
+                    "sample_index": i,
+                },
+            )
+            traces.append(
+                Trace(
+                    uvz[i],
+                    np.ones(spec.num_steps, bool),
+                    np.ones((spec.num_points, spec.num_steps), bool),
+                    has_depth,
+                    meta,
+                )
+            )
+        return traces
+
+    # ------------------------------------------------------------------ checkpoints
+
+    def checkpoint_state(self) -> dict[str, torch.Tensor]:
+        """The state dict without frozen pretrained backbones (what ``model.safetensors`` holds)."""
+        prefixes = tuple(self.frozen_prefixes())
+        return {k: v for k, v in self.state_dict().items() if not k.startswith(prefixes)}
+
+    def save_pretrained(self, directory: str | Path) -> Path:
+        """Write ``config.json`` + ``model.safetensors`` (trainable weights only) into ``directory``."""
+        from safetensors.torch import save_file
+
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        state = {k: v.detach().cpu().contiguous().clone() for k, v in self.checkpoint_state().items()}
+        metadata = {
+            "format": "pt",
+            "tracegen_checkpoint_format": str(CHECKPOINT_FORMAT),
+            "tracegen_config_sha256": config_digest(self.config),
+        }
+        with atomic_path(directory / WEIGHTS_NAME) as tmp:
+            save_file(state, str(tmp), metadata=metadata)
+        data = {
+            "_class_name": type(self).__name__,
+            "_tracegen_checkpoint_format": CHECKPOINT_FORMAT,
+            **config_lib.to_dict(self.config),
+        }
+        with atomic_path(directory / CONFIG_NAME) as tmp:
+            tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+        return directory
+
+    @classmethod
+    def from_pretrained(
+        cls,
+        directory: str | Path,
+        overrides: Sequence[str] = (),
+        backbones: Mapping[str, nn.Module] | None = None,
+        tokenizer: Any = None,
+        device: str | torch.device = "cpu",
+    ) -> TraceGen:
+        """Load a checkpoint written by :meth:`save_pretrained`; frozen backbones come from their sources.
+
+        ``overrides`` (``["rgb_primary.source=/models/dinov3"]``) are applied after the config/weights
+        check, e.g. to point at moved encoder folders. Pickle files are refused; weights whose config
+        differs from ``config.json`` or whose tensors do not match the architecture raise ConfigError.
+        """
+        from safetensors import SafetensorError, safe_open
+
+        directory = Path(directory)
+        if not directory.is_dir():
+            raise InputError(f"{directory}: checkpoint folder not found")
+        weights = directory / WEIGHTS_NAME
+        if not weights.is_file():
+            pickles = sorted(p.name for p in directory.iterdir() if p.suffix in PICKLE_SUFFIXES)
+            if pickles:
+                raise InputError(
+                    f"{directory}: refusing to load pickle file(s) {pickles}; only {WEIGHTS_NAME} is read"
+                )
+            raise InputError(f"{directory}: no {WEIGHTS_NAME}")
+        config_path = directory / CONFIG_NAME
+        if not config_path.is_file():
+            raise InputError(f"{directory}: no {CONFIG_NAME}")
+        try:
+            data = json.loads(config_path.read_text())
+        except json.JSONDecodeError as err:
+            raise ConfigError(f"{config_path}: not valid JSON ({err})") from None
+        if not isinstance(data, dict) or data.get("_class_name") != cls.__name__:
+            raise ConfigError(f"{config_path}: not a {cls.__name__} checkpoint config")
+        if int(data.get("_tracegen_checkpoint_format", 0)) > CHECKPOINT_FORMAT:
+            raise ConfigError(f"{config_path}: checkpoint format is newer than this tracegen")
+        config = config_lib.from_dict(
+            TraceGenConfig, {k: v for k, v in data.items() if not k.startswith("_")}, where=str(config_path)
+        )
+        try:
+            with safe_open(str(weights), framework="pt", device="cpu") as handle:
+                meta = handle.metadata() or {}
+                state = {key: handle.get_tensor(key) for key in handle.keys()}
+        except (SafetensorError, OSError) as err:
+            raise InputError(f"{weights}: cannot read safetensors ({err})") from None
+        digest = meta.get("tracegen_config_sha256")
+        if digest is not None and digest != config_digest(config):
+            raise ConfigError(
+                f"{directory}: {CONFIG_NAME} does not match the config the weights were saved with"
+            )
+        if overrides:
+            config = config_lib.apply_overrides(config, overrides)
+        model = cls(config, backbones=backbones, tokenizer=tokenizer)
+        expected = model.checkpoint_state()
+        missing = sorted(set(expected) - set(state))
+        unexpected = sorted(set(state) - set(expected))
+        wrong = sorted(
+            k for k in set(expected) & set(state) if tuple(expected[k].shape) != tuple(state[k].shape)
+        )
+        if missing or unexpected or wrong:
+            raise ConfigError(
+                f"{directory}: weights do not match the model config: missing {missing[:3]}, unexpected "
+                f"{unexpected[:3]}, wrong shape {wrong[:3]} ({len(missing)}/{len(unexpected)}/{len(wrong)})"
+            )
+        model.load_state_dict(state, strict=False)
+        return model.to(device)
