@@ -73,7 +73,7 @@ class PhysicsConfig:
     timestep_s: float = 0.002
     fps: float = 10.0
     integrator: str = "implicitfast"
-    max_frames: int = 160
+    max_frames: int = 400
 
     @property
     def substeps(self) -> int:

@@ -72,7 +72,6 @@ def new_spec(config: SimConfig):
         "euler": mujoco.mjtIntegrator.mjINT_EULER,
     }[config.physics.integrator]
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
-    spec.option.noslip_iterations = 3
     r = config.render
     spec.stat.extent = 1.0
     spec.visual.map.znear = r.znear_m

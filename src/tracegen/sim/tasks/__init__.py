@@ -8,9 +8,19 @@ from tracegen.sim.tasks.base import SuccessResult, Task
 
 def task_registry() -> dict[str, type[Task]]:
     """Name -> task class."""
+    from tracegen.sim.tasks.ball import BallTask
     from tracegen.sim.tasks.block import BlockTask
+    from tracegen.sim.tasks.brush import BrushTask
+    from tracegen.sim.tasks.clothes import ClothesTask
+    from tracegen.sim.tasks.sorting import SortingTask
 
-    registry: dict[str, type[Task]] = {"block": BlockTask}
+    registry: dict[str, type[Task]] = {
+        "block": BlockTask,
+        "ball": BallTask,
+        "brush": BrushTask,
+        "clothes": ClothesTask,
+        "sorting": SortingTask,
+    }
     return registry
 
 

@@ -16,6 +16,10 @@ COLORS: dict[str, tuple[float, float, float]] = {
     "pink": (0.95, 0.45, 0.7),
     "white": (0.95, 0.95, 0.95),
     "cyan": (0.2, 0.8, 0.85),
+    "tennis": (0.8, 0.95, 0.2),
+    "cardboard": (0.62, 0.45, 0.28),
+    "charcoal": (0.2, 0.22, 0.26),
+    "navy": (0.12, 0.16, 0.35),
 }
 REGION_THICKNESS = 0.001
 WORKSPACE_X = (0.36, 0.64)
@@ -39,6 +43,27 @@ def add_region(spec, name: str, center_xy, half_xy, color: str) -> None:
         contype=0,
         conaffinity=0,
     )
+
+
+def add_static_box(body, name: str, pos, half, color: str, collide: bool = True) -> None:
+    """A box geom on a (static or moving) body."""
+    import mujoco
+
+    flag = 1 if collide else 0
+    body.add_geom(
+        name=name,
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=list(half),
+        pos=list(pos),
+        rgba=rgba(color),
+        contype=flag,
+        conaffinity=flag,
+    )
+
+
+def yaw_quat(yaw: float) -> list[float]:
+    """wxyz quaternion of a rotation by ``yaw`` about world z."""
+    return [float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))]
 
 
 def add_free_body(
