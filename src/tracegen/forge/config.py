@@ -1,0 +1,275 @@
+"""Typed configuration of TraceForge: one frozen dataclass per stage, grouped in :class:`ForgeConfig`.
+
+Presets: ``default`` (384-pixel working size, the paper's 20x20 grid and 32-step horizon), ``tiny``
+(small and fast, for tests and smoke runs) and ``paper`` (518-pixel working size as the authors' VGGT
+resolution). Override any field with ``key=value`` (``tracking.window_frames=32``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Literal
+
+from tracegen import config as config_lib
+from tracegen.trace import TraceSpec
+
+DepthBackendName = Literal["auto", "sensor", "rgbd-odometry", "monocular", "none"]
+TrackerName = Literal["lk", "cotracker3"]
+
+
+@dataclass(frozen=True)
+class SamplingConfig:
+    """How source frames are sampled and resized.
+
+    target_fps: frames are subsampled to about this rate (stride = round(fps / target_fps), >= 1);
+        None keeps every frame.
+    max_side: the longer image side is resized to at most this many pixels (K is scaled with it).
+    max_frames: hard cap on frames read per episode (None: no cap); long videos are streamed anyway.
+    """
+
+    target_fps: float | None = 10.0
+    max_side: int = 384
+    max_frames: int | None = None
+
+
+@dataclass(frozen=True)
+class ChunkingConfig:
+    """Event chunking (paper §3.1): by labelled events when the source has them, else by motion.
+
+    use_events: split by the source's start/end event labels when present.
+    by_motion: without labels, drop spans with negligible motion and split at long pauses.
+    analysis_side: longer side (pixels) of the small frames used to measure motion.
+    grid_size: points per side of the motion-probe grid.
+    still_threshold: per-frame motion (fraction of the image diagonal, after removing a global
+        homography, i.e. camera motion) below which a frame counts as still.
+    motion_percentile: percentile of point displacements taken as the frame's motion.
+    pause_frames: a run of at least this many still (sampled) frames splits chunks.
+    min_chunk_frames: chunks shorter than this (sampled frames) are dropped as negligible.
+    margin_frames: still frames kept on each side of a moving span.
+    """
+
+    use_events: bool = True
+    by_motion: bool = True
+    analysis_side: int = 160
+    grid_size: int = 16
+    still_threshold: float = 0.002
+    motion_percentile: float = 90.0
+    pause_frames: int = 10
+    min_chunk_frames: int = 4
+    margin_frames: int = 2
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    """Point tracking (paper §3.2).
+
+    backend: ``lk`` (OpenCV pyramidal Lucas-Kanade, offline default) or ``cotracker3`` (optional).
+    window_frames: sampled frames tracked forward from each query frame (the raw trace length).
+    min_window_frames: windows shorter than this (at the end of a chunk) are skipped.
+    query_stride: a query frame every this many sampled frames of a chunk.
+    lk_window: LK search window side (pixels); lk_levels: pyramid levels above the base.
+    fb_threshold: forward-backward error (pixels) above which a point becomes invisible.
+    lk_max_iterations / lk_epsilon: LK termination criteria.
+    cotracker_checkpoint: local CoTracker3 checkpoint (.pth) for the optional backend.
+    cotracker_repo: local clone of facebookresearch/co-tracker for torch.hub (source="local").
+    """
+
+    backend: TrackerName = "lk"
+    window_frames: int = 48
+    min_window_frames: int = 8
+    query_stride: int = 5
+    lk_window: int = 21
+    lk_levels: int = 3
+    fb_threshold: float = 1.0
+    lk_max_iterations: int = 30
+    lk_epsilon: float = 0.01
+    cotracker_checkpoint: str = ""
+    cotracker_repo: str = ""
+
+
+@dataclass(frozen=True)
+class OdometryConfig:
+    """rgbd-odometry: per-frame camera pose from tracked points and depth (Kabsch RANSAC, then PnP).
+
+    num_features: extra Shi-Tomasi corners tracked with the grid for pose estimation.
+    ransac_iterations: Kabsch hypotheses (3-point samples) per frame.
+    inlier_abs_m / inlier_rel: a 3D correspondence is an inlier if its residual is below
+        max(inlier_abs_m, inlier_rel * depth).
+    pnp_reprojection_px: PnP RANSAC inlier threshold (pixels); pnp_refine: run the PnP refinement.
+    min_inliers: fewer inliers than this and the frame's pose counts as failed.
+    max_failed_fraction: windows with more failed frames than this are rejected.
+    seed: RANSAC random seed (deterministic results).
+    """
+
+    num_features: int = 300
+    ransac_iterations: int = 256
+    inlier_abs_m: float = 0.01
+    inlier_rel: float = 0.02
+    pnp_reprojection_px: float = 2.0
+    pnp_refine: bool = True
+    min_inliers: int = 12
+    max_failed_fraction: float = 0.25
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class MonocularConfig:
+    """Learned monocular depth through ``transformers`` (``AutoModelForDepthEstimation``).
+
+    model: a Hugging Face id or local folder (Depth Anything V2 metric models, e.g.
+        ``depth-anything/Depth-Anything-V2-Metric-Indoor-Small-hf``).
+    input_side: network input side (multiple of 14 for DINOv2 backbones).
+    metric: the model predicts metres (metric head); relative models are refused.
+    device / batch_size: inference device and frames per forward pass.
+    """
+
+    model: str = "depth-anything/Depth-Anything-V2-Metric-Indoor-Small-hf"
+    input_side: int = 518
+    metric: bool = True
+    device: str = "cpu"
+    batch_size: int = 4
+
+
+@dataclass(frozen=True)
+class DepthPoseConfig:
+    """Depth and camera-pose backend (paper §3.2).
+
+    backend: ``auto`` (sensor depth + given poses -> sensor; sensor depth without poses ->
+        rgbd-odometry; no depth -> none), ``sensor``, ``rgbd-odometry``, ``monocular`` (learned depth,
+        then odometry), ``none`` (2D-only traces, has_depth False).
+    assume_static_camera: with ``sensor`` and no poses in the source, treat the camera as fixed.
+    fov_deg: vertical field of view assumed when a source has no intrinsics.
+    depth_range_m: plausible depth range; a source whose median depth falls outside it is refused
+        (that is the usual sign of a wrong depth unit).
+    min_valid_depth_fraction: query frames with less valid depth than this are rejected.
+    compensate_2d: for 2D-only traces, remove camera motion with a RANSAC homography.
+    """
+
+    backend: DepthBackendName = "auto"
+    assume_static_camera: bool = True
+    fov_deg: float = 60.0
+    depth_range_m: tuple[float, float] = (0.05, 20.0)
+    min_valid_depth_fraction: float = 0.3
+    compensate_2d: bool = True
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    monocular: MonocularConfig = field(default_factory=MonocularConfig)
+
+
+@dataclass(frozen=True)
+class LiftConfig:
+    """Lift, align, retarget (paper §3.2-3.4).
+
+    compensate_camera: express every step in the query camera (world -> reference uvz); False
+        keeps each frame's own camera (no compensation; for comparisons only).
+    min_valid_steps: windows whose retargeted trace has fewer valid steps are rejected (static);
+        the authors' loader drops <= 3.
+    min_visible_fraction: windows where fewer points stay visible over half the window are rejected.
+    """
+
+    compensate_camera: bool = True
+    min_valid_steps: int = 4
+    min_visible_fraction: float = 0.2
+
+
+@dataclass(frozen=True)
+class InstructionConfig:
+    """Instructions (paper §3.1, appendix A).
+
+    backend: ``offline`` (from source labels and metadata) or ``vlm`` (OpenAI-compatible endpoint).
+    base_url: e.g. ``https://api.openai.com/v1``, ``http://localhost:8000/v1`` (vLLM),
+        ``http://localhost:11434/v1`` (Ollama), ``http://localhost:1234/v1`` (LM Studio).
+    model: the served model name.  api_key_env: environment variable holding the key (may be unset).
+    response_format: ``json_schema`` (structured outputs), ``json_object`` or ``none``.
+    num_frames: frames sampled from the start, middle and end of a chunk.
+    image_side: frames are downscaled to this longer side before upload.
+    max_retries / backoff_s / backoff_max_s: retries with exponential backoff.
+    timeout_s: HTTP timeout.  temperature / max_tokens: sampling settings.
+    cache_dir: response cache folder ("" = ``<output>/.vlm_cache``).
+    word_limits: per style (imperative, step-by-step, casual).
+    fallback_offline: when the VLM fails after retries, use offline instructions (and report it).
+    default_instruction: last resort when a source has no label at all.
+    """
+
+    backend: Literal["offline", "vlm"] = "offline"
+    base_url: str = "http://localhost:8000/v1"
+    model: str = "gpt-4o-mini"
+    api_key_env: str = "OPENAI_API_KEY"
+    response_format: Literal["json_schema", "json_object", "none"] = "json_schema"
+    num_frames: int = 3
+    image_side: int = 384
+    max_retries: int = 3
+    backoff_s: float = 1.0
+    backoff_max_s: float = 30.0
+    timeout_s: float = 60.0
+    temperature: float = 0.2
+    max_tokens: int = 400
+    cache_dir: str = ""
+    word_limits: tuple[int, int, int] = (10, 20, 15)
+    fallback_offline: bool = True
+    default_instruction: str = "Can you move the robot gripper or human hand to solve the task?"
+
+
+@dataclass(frozen=True)
+class WriterConfig:
+    """Parquet shards (docs/data-format.md §3).
+
+    rows_per_shard: a shard is flushed once it holds at least this many rows (whole episodes only).
+    compression: Parquet codec.  depth_mm_max: depth above 65.535 m saturates in the 16-bit PNG.
+    """
+
+    rows_per_shard: int = 512
+    compression: str = "zstd"
+
+
+@dataclass(frozen=True)
+class ForgeConfig:
+    """Everything TraceForge needs besides the inputs and the output folder."""
+
+    trace: TraceSpec = field(default_factory=TraceSpec)
+    sampling: SamplingConfig = field(default_factory=SamplingConfig)
+    chunking: ChunkingConfig = field(default_factory=ChunkingConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    depth_pose: DepthPoseConfig = field(default_factory=DepthPoseConfig)
+    lift: LiftConfig = field(default_factory=LiftConfig)
+    instructions: InstructionConfig = field(default_factory=InstructionConfig)
+    writer: WriterConfig = field(default_factory=WriterConfig)
+
+
+def default_config() -> ForgeConfig:
+    return ForgeConfig()
+
+
+def tiny_config() -> ForgeConfig:
+    """Small and fast: 8x8 grid, 8 steps, 96-pixel frames (tests, smoke runs)."""
+    base = ForgeConfig()
+    return replace(
+        base,
+        trace=TraceSpec(grid_size=8, horizon=8),
+        sampling=replace(base.sampling, max_side=96, target_fps=None),
+        tracking=replace(base.tracking, window_frames=12, min_window_frames=4, query_stride=4, lk_window=15),
+        chunking=replace(base.chunking, analysis_side=96, pause_frames=6, min_chunk_frames=3),
+        depth_pose=replace(base.depth_pose, odometry=replace(base.depth_pose.odometry, num_features=120)),
+        lift=replace(base.lift, min_valid_steps=2),
+        writer=replace(base.writer, rows_per_shard=16),
+    )
+
+
+def paper_config() -> ForgeConfig:
+    """The authors' resolution (518-wide frames) and a longer tracking window."""
+    base = ForgeConfig()
+    return replace(
+        base,
+        sampling=replace(base.sampling, max_side=518),
+        tracking=replace(base.tracking, window_frames=64),
+    )
+
+
+PRESETS = {"default": default_config, "tiny": tiny_config, "paper": paper_config}
+
+
+def resolve_config(
+    name_or_path: str | Path = "default", overrides: tuple[str, ...] | list[str] = ()
+) -> ForgeConfig:
+    """A preset name or YAML file, then ``key=value`` overrides."""
+    return config_lib.resolve(ForgeConfig, PRESETS, name_or_path, list(overrides))

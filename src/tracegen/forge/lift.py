@@ -1,0 +1,99 @@
+"""Lift tracked pixels to 3D, align them to the query camera and build :class:`~tracegen.trace.Trace`.
+
+With depth: each tracked pixel is lifted with its own frame's depth and camera (K, ``T_world_cam``)
+to world coordinates, then every step is expressed in the query camera with
+:func:`tracegen.geometry.world_to_reference_uvz` (camera-motion compensation: a static point keeps a
+constant (u, v, z) however the camera moved). Steps where a point is lost, has no depth or falls
+behind the query camera keep the point's last good 3D position and are marked invisible.
+Without depth the trace is 2D-only (``has_depth`` False), optionally with the camera motion removed
+by per-frame homographies.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from tracegen import geometry
+from tracegen.forge.tracking.base import TrackResult
+from tracegen.trace import Trace, TraceMeta, sample_depth_at
+
+MIN_REFERENCE_DEPTH_M = 1e-3
+"""Points closer to (or behind) the query camera than this are treated as not visible."""
+
+
+def forward_fill(values: np.ndarray, good: np.ndarray) -> np.ndarray:
+    """Replace entries (N, T, ...) where ``good`` (N, T) is False by the last good one along T.
+
+    Entries before a point's first good step take its first good value (or stay as they are if
+    the point is never good).
+    """
+    n, t = good.shape
+    steps = np.where(good, np.arange(t)[None, :], -1)
+    last = np.maximum.accumulate(steps, axis=1)
+    first = np.where(good.any(axis=1), good.argmax(axis=1), 0)
+    last = np.where(last < 0, first[:, None], last)
+    return values[np.arange(n)[:, None], last]
+
+
+def fill_depth_nearest(depth: np.ndarray) -> np.ndarray:
+    """Depth (H, W) with holes (0 or NaN) filled by the nearest valid pixel (unchanged if none is valid)."""
+    from scipy import ndimage
+
+    bad = ~(np.isfinite(depth) & (depth > 0))
+    if not bad.any() or bad.all():
+        return depth
+    _, (rows, cols) = ndimage.distance_transform_edt(bad, return_indices=True)
+    return depth[rows, cols]
+
+
+def lift_with_depth(
+    track: TrackResult,
+    depths: np.ndarray,
+    K: np.ndarray,
+    T_world_cam: np.ndarray,
+    meta: TraceMeta,
+    compensate: bool = True,
+) -> Trace:
+    """A 3D trace (N, T, 3) from tracks (N, T, 2), depths (T, H, W) m, K (T, 3, 3), poses (T, 4, 4).
+
+    ``compensate`` False keeps every step in its own frame's camera (no camera-motion compensation).
+    """
+    uv = track.uv
+    n, t_len, _ = uv.shape
+    d = np.stack([sample_depth_at(depths[t], uv[:, t]) for t in range(t_len)], axis=1).astype(np.float64)
+    has_d = np.isfinite(d) & (d > 0)
+    good = track.visible & has_d
+    # Step 0 always needs a depth: holes in the query depth take the nearest valid value (invisible).
+    d[:, 0] = np.where(has_d[:, 0], d[:, 0], sample_depth_at(fill_depth_nearest(depths[0]), uv[:, 0]))
+    if not compensate:
+        z = forward_fill(np.where(good, d, 1.0)[..., None], good | (np.arange(t_len) == 0)[None])[..., 0]
+        z[:, 0] = d[:, 0]
+        uv_filled = forward_fill(uv, good | (np.arange(t_len) == 0)[None])
+        return Trace.from_pixels(uv_filled, z, meta, visible=good)
+    safe_d = np.where(good, d, 1.0)
+    safe_d[:, 0] = d[:, 0]
+    cam = geometry.unproject(uv, safe_d, np.broadcast_to(K[None], (n, t_len, 3, 3)))
+    world = geometry.transform_points(T_world_cam[None], cam)
+    ref = geometry.transform_points(geometry.invert_transform(T_world_cam[0]), world)
+    good &= ref[..., 2] > MIN_REFERENCE_DEPTH_M
+    anchor = good | (np.arange(t_len) == 0)[None]
+    world = forward_fill(world, anchor)
+    uvz = geometry.world_to_reference_uvz(world, T_world_cam[0], K[0])
+    return Trace.from_pixels(uvz[..., :2], uvz[..., 2], meta, visible=good)
+
+
+def lift_2d(track: TrackResult, meta: TraceMeta, homographies: np.ndarray | None = None) -> Trace:
+    """A 2D-only trace (``has_depth`` False) from tracks (N, T, 2).
+
+    homographies: (T, 3, 3) maps from each frame's pixels to the query frame's (camera-motion
+    removal for 2D traces), or None.
+    """
+    uv = track.uv.copy()
+    if homographies is not None:
+        ones = np.ones((*uv.shape[:2], 1))
+        mapped = np.einsum("tij,ntj->nti", homographies, np.concatenate([uv, ones], axis=-1))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = mapped[..., :2] / mapped[..., 2:3]
+    good = track.visible & np.isfinite(uv).all(axis=-1)
+    uv = forward_fill(uv, good | (np.arange(uv.shape[1]) == 0)[None])
+    return Trace.from_pixels(uv, None, meta, visible=good)

@@ -1,0 +1,609 @@
+"""TraceForge end to end: episodes -> chunks -> windows -> tracks -> 3D lift -> retargeted traces ->
+Parquet shards, on one process, local worker processes (``workers``) or Ray (``engine="ray"``).
+
+Per episode (:class:`EpisodeForger`): frames are streamed once for motion chunking (when the
+source has no event labels) and once for tracking; a bounded buffer of ``tracking.window_frames``
+frames feeds one window per query frame, so memory does not grow with video length. Every window
+either becomes one observation-trace-language row or a counted rejection reason. Any
+:class:`~tracegen.errors.TracegenError` while reading an episode fails that episode only: no rows
+of it are written, and the run goes on (the summary reports it).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter, deque
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tracegen import geometry
+from tracegen.errors import BackendUnavailableError, ConfigError, InputError, TracegenError
+from tracegen.forge.chunking import Chunk, analysis_gray, chunks_from_events, chunks_from_motion, frame_motion
+from tracegen.forge.config import ForgeConfig
+from tracegen.forge.depth_pose import resolve_backend
+from tracegen.forge.depth_pose.odometry import estimate_poses
+from tracegen.forge.episode import Episode, EpisodeRef, Frame
+from tracegen.forge.instructions import InstructionGenerator
+from tracegen.forge.lift import lift_2d, lift_with_depth
+from tracegen.forge.sources import open_episode
+from tracegen.forge.tracking import make_tracker
+from tracegen.forge.tracking.base import TrackResult
+from tracegen.forge.writer import DatasetWriter, make_row
+from tracegen.trace import Trace, TraceMeta, query_grid, sample_depth_at
+
+WHOLE_EPISODE = 1 << 62
+MIN_HOMOGRAPHY_POINTS = 8
+STAGES = ("decode", "chunking", "tracking", "depth_pose", "lift_retarget", "instructions", "encode")
+
+
+@dataclass
+class EpisodeResult:
+    """What one episode produced: rows, rejected windows by reason, timings, or an error."""
+
+    episode_id: str
+    kind: str = ""
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    rejected: dict[str, int] = field(default_factory=dict)
+    error: str | None = None
+    frames: int = 0
+    windows: int = 0
+    seconds: dict[str, float] = field(default_factory=dict)
+    instruction_sources: dict[str, int] = field(default_factory=dict)
+    instruction_errors: list[str] = field(default_factory=list)
+    backend: str = ""
+
+
+class _Timer:
+    def __init__(self) -> None:
+        self.seconds: Counter[str] = Counter()
+
+    def timed(self, stage: str, iterator: Iterator[Any]) -> Iterator[Any]:
+        while True:
+            start = time.perf_counter()
+            try:
+                item = next(iterator)
+            except StopIteration:
+                self.seconds[stage] += time.perf_counter() - start
+                return
+            self.seconds[stage] += time.perf_counter() - start
+            yield item
+
+    def add(self, stage: str, start: float) -> None:
+        self.seconds[stage] += time.perf_counter() - start
+
+
+class EpisodeForger:
+    """Runs every per-episode stage with one :class:`ForgeConfig`."""
+
+    def __init__(self, config: ForgeConfig, cache_dir: str | Path | None = None) -> None:
+        self.config = config
+        self.tracker = make_tracker(config.tracking)
+        self.instructions = InstructionGenerator(config.instructions, cache_dir)
+        self._monocular = None
+
+    # ----- frames
+
+    def _working_size(self, episode: Episode) -> tuple[float, tuple[int, int]]:
+        w, h = episode.image_size
+        scale = min(1.0, self.config.sampling.max_side / max(w, h))
+        return scale, (max(8, round(w * scale)), max(8, round(h * scale)))
+
+    def _stride(self, episode: Episode) -> int:
+        target = self.config.sampling.target_fps
+        if not target or target <= 0:
+            return 1
+        return max(1, round(episode.fps / target))
+
+    def _frames(self, episode: Episode, timer: _Timer) -> Iterator[Frame]:
+        """Sampled, resized frames with K scaled to the working size."""
+        import cv2
+
+        _, (w, h) = self._working_size(episode)
+        size = episode.image_size
+        stride = self._stride(episode)
+        fallback_K = geometry.intrinsics_from_fov(w, h, np.deg2rad(self.config.depth_pose.fov_deg))
+        for frame in timer.timed("decode", episode.iter_frames(self.config.sampling.max_frames)):
+            if frame.index % stride:
+                continue
+            if (frame.rgb.shape[1], frame.rgb.shape[0]) != size:
+                raise InputError(
+                    f"{episode.episode_id}: frame {frame.index} is "
+                    f"{frame.rgb.shape[1]}x{frame.rgb.shape[0]}, "
+                    f"expected {size[0]}x{size[1]}"
+                )
+            start = time.perf_counter()
+            rgb = frame.rgb if (w, h) == size else cv2.resize(frame.rgb, (w, h), interpolation=cv2.INTER_AREA)
+            depth = frame.depth
+            if depth is not None and (w, h) != size:
+                depth = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
+            K = fallback_K if frame.K is None else geometry.scale_intrinsics(frame.K, size, (w, h))
+            timer.add("decode", start)
+            yield Frame(frame.index, rgb, depth, K, frame.T_world_cam)
+
+    # ----- chunking
+
+    def _chunks(self, episode: Episode, timer: _Timer) -> tuple[list[Chunk], int]:
+        cfg = self.config.chunking
+        if cfg.use_events and episode.events:
+            return chunks_from_events(episode.events, episode.num_frames), 0
+        if not cfg.by_motion:
+            return [Chunk(0, WHOLE_EPISODE, "")], 0
+        indices: list[int] = []
+        motion: list[float] = []
+        prev = None
+        for frame in self._frames(episode, timer):
+            start = time.perf_counter()
+            gray = analysis_gray(frame.rgb, cfg.analysis_side)
+            motion.append(0.0 if prev is None else frame_motion(prev, gray, cfg))
+            indices.append(frame.index)
+            prev = gray
+            timer.add("chunking", start)
+        if len(motion) > 1:
+            motion[0] = motion[1]
+        return chunks_from_motion(indices, np.asarray(motion), cfg)
+
+    # ----- one window
+
+    def _extra_features(self, rgb0: np.ndarray) -> np.ndarray:
+        import cv2
+
+        cfg = self.config.depth_pose.odometry
+        gray = cv2.cvtColor(rgb0, cv2.COLOR_RGB2GRAY)
+        pts = cv2.goodFeaturesToTrack(gray, maxCorners=cfg.num_features, qualityLevel=0.01, minDistance=5)
+        return np.zeros((0, 2)) if pts is None else pts.reshape(-1, 2).astype(np.float64)
+
+    def _homographies(self, track: TrackResult) -> np.ndarray:
+        import cv2
+
+        t_len = track.uv.shape[1]
+        out = np.repeat(np.eye(3)[None], t_len, axis=0)
+        for t in range(1, t_len):
+            sel = track.visible[:, 0] & track.visible[:, t]
+            if sel.sum() < MIN_HOMOGRAPHY_POINTS:
+                out[t] = out[t - 1]
+                continue
+            H, _ = cv2.findHomography(track.uv[sel, t], track.uv[sel, 0], cv2.RANSAC, 2.0)
+            out[t] = out[t - 1] if H is None else H
+        return out
+
+    def _depth_model(self):
+        if self._monocular is None:
+            from tracegen.forge.depth_pose.monocular import MonocularDepth
+
+            self._monocular = MonocularDepth(self.config.depth_pose.monocular)
+        return self._monocular
+
+    def process_window(
+        self, episode: Episode, frames: Sequence[Frame], backend: str, timer: _Timer, chunk_label: str = ""
+    ) -> tuple[Trace | None, str | None, np.ndarray | None]:
+        """(retargeted trace, None, query depth) or (None, rejection reason, None) for one window."""
+        cfg = self.config
+        spec = cfg.trace
+        rgb = np.stack([f.rgb for f in frames])
+        h, w = rgb.shape[1:3]
+        grid = query_grid(w, h, spec.grid_size)
+        n = len(grid)
+        needs_features = backend in ("rgbd-odometry", "monocular") or (
+            backend == "none" and cfg.depth_pose.compensate_2d
+        )
+        queries = np.concatenate([grid, self._extra_features(rgb[0])]) if needs_features else grid
+        start = time.perf_counter()
+        track = self.tracker.track(rgb, queries)
+        timer.add("tracking", start)
+        grid_track = track.subset(slice(0, n))
+        K0 = frames[0].K
+        meta = TraceMeta(
+            image_size=(w, h),
+            K=None,
+            query_frame=frames[0].index,
+            source=episode.source,
+            episode=episode.episode_id,
+            embodiment=episode.embodiment,
+            extra={
+                "frames": [f.index for f in frames],
+                "fps": episode.fps,
+                "chunk": chunk_label,
+                "tracker": self.tracker.name,
+                "depth_backend": backend,
+                "kind": episode.kind,
+            },
+        )
+        start = time.perf_counter()
+        query_depth = None
+        if backend == "none":
+            homographies = self._homographies(track) if cfg.depth_pose.compensate_2d else None
+            meta.extra["pose_source"] = "homography" if homographies is not None else "none"
+            timer.add("depth_pose", start)
+            start = time.perf_counter()
+            trace = lift_2d(grid_track, meta, homographies)
+        else:
+            if backend == "monocular":
+                depths = self._depth_model().predict(rgb)
+            else:
+                depths = np.stack([f.depth for f in frames]).astype(np.float32)
+            K = np.stack([f.K for f in frames])
+            meta.K = K0
+            meta.extra["K_assumed"] = not episode.has_intrinsics
+            d0 = sample_depth_at(depths[0], grid)
+            if (np.isfinite(d0) & (d0 > 0)).mean() < cfg.depth_pose.min_valid_depth_fraction:
+                timer.add("depth_pose", start)
+                return None, "no_query_depth", None
+            if backend == "sensor":
+                if all(f.T_world_cam is not None for f in frames):
+                    poses = np.stack([f.T_world_cam for f in frames])
+                    meta.extra["pose_source"] = "sensor"
+                else:
+                    poses = np.repeat(np.eye(4)[None], len(frames), axis=0)
+                    meta.extra["pose_source"] = "assumed_static"
+            else:
+                odo = estimate_poses(track.uv, track.visible, depths, K, cfg.depth_pose.odometry)
+                if odo.failed.mean() > cfg.depth_pose.odometry.max_failed_fraction:
+                    timer.add("depth_pose", start)
+                    return None, "pose_failed", None
+                poses = odo.T_world_cam
+                meta.extra["pose_source"] = backend
+                meta.extra["pose_inliers_median"] = (
+                    int(np.median(odo.inliers[1:])) if len(odo.inliers) > 1 else 0
+                )
+            meta.T_world_cam = poses
+            timer.add("depth_pose", start)
+            start = time.perf_counter()
+            trace = lift_with_depth(grid_track, depths, K, poses, meta, compensate=cfg.lift.compensate_camera)
+            query_depth = depths[0]
+        half = max(1, trace.num_steps // 2)
+        if (trace.visible[:, :half].all(axis=1)).mean() < cfg.lift.min_visible_fraction:
+            timer.add("lift_retarget", start)
+            return None, "too_few_visible_points", None
+        trace = trace.retargeted(spec)
+        timer.add("lift_retarget", start)
+        if trace.num_valid < cfg.lift.min_valid_steps:
+            return None, "too_few_valid_steps", None
+        return trace, None, query_depth
+
+    # ----- one episode
+
+    def forge(self, ref: EpisodeRef) -> EpisodeResult:
+        """Every stage for one episode; TracegenErrors become ``result.error`` (no rows)."""
+        result = EpisodeResult(ref.episode_id, ref.kind)
+        timer = _Timer()
+        try:
+            if ref.kind == "released":
+                self._forge_released(ref, result, timer)
+            else:
+                self._forge_frames(ref, result, timer)
+        except TracegenError as err:
+            result.rows = []
+            result.error = str(err)
+        result.seconds = dict(timer.seconds)
+        return result
+
+    def _forge_released(self, ref: EpisodeRef, result: EpisodeResult, timer: _Timer) -> None:
+        from tracegen.forge.sources.released import read_instructions, read_released_samples
+
+        folder = Path(ref.path)
+        start = time.perf_counter()
+        samples = read_released_samples(folder, self.config.trace, ref.source, ref.episode_id)
+        timer.add("decode", start)
+        existing = read_instructions(folder)
+        cfg = self.config.instructions
+        from tracegen.forge.instructions import offline_instructions
+
+        instructions = offline_instructions(
+            existing, [ref.name], "", cfg.word_limits, cfg.default_instruction
+        )
+        result.instruction_sources = {"source" if existing else "offline": 1}
+        rejected: Counter[str] = Counter()
+        start = time.perf_counter()
+        for sample in samples:
+            result.windows += 1
+            if sample.trace.num_points != self.config.trace.num_points:
+                rejected["grid_mismatch"] += 1
+                continue
+            if sample.trace.num_valid < self.config.lift.min_valid_steps:
+                rejected["too_few_valid_steps"] += 1
+                continue
+            result.rows.append(
+                make_row(
+                    sample.trace,
+                    sample.rgb,
+                    sample.depth,
+                    instructions,
+                    ref.episode_id,
+                    ref.source,
+                    str(ref.option("embodiment") or ""),
+                )
+            )
+        timer.add("encode", start)
+        result.frames = len(samples)
+        result.rejected = dict(rejected)
+
+    def _forge_frames(self, ref: EpisodeRef, result: EpisodeResult, timer: _Timer) -> None:
+        cfg = self.config
+        episode = open_episode(ref)
+        backend = resolve_backend(cfg.depth_pose, episode)
+        result.backend = backend
+        chunks, still = self._chunks(episode, timer)
+        rejected: Counter[str] = Counter()
+        if still:
+            rejected["still_frames_dropped"] += still
+        if not chunks:
+            rejected["no_motion"] += 1
+            result.rejected = dict(rejected)
+            return
+        win = cfg.tracking.window_frames
+        stride = cfg.tracking.query_stride
+        keep_thumbs = cfg.instructions.backend == "vlm"
+        chunk_rows: list[tuple[Trace, np.ndarray, np.ndarray | None]] = []
+        thumbs: list[np.ndarray] = []
+        buffer: deque[tuple[int, Frame]] = deque()
+        sources: Counter[str] = Counter()
+
+        def run_window(chunk: Chunk) -> None:
+            frames = [f for _, f in buffer]
+            result.windows += 1
+            trace, reason, depth0 = self.process_window(episode, frames, backend, timer, chunk.label)
+            if reason is not None:
+                rejected[reason] += 1
+            else:
+                chunk_rows.append((trace, frames[0].rgb, depth0))
+
+        def finish_chunk(chunk: Chunk) -> None:
+            while buffer:
+                if buffer[0][0] % stride == 0 and len(buffer) >= cfg.tracking.min_window_frames:
+                    run_window(chunk)
+                buffer.popleft()
+            if chunk_rows:
+                start = time.perf_counter()
+                labels = [
+                    chunk.label if not chunk.label.startswith("motion_") else "",
+                    str(episode.metadata.get("task", "")),
+                    ref.name,
+                ]
+                made = self.instructions.generate(thumbs, episode.instructions, labels, episode.embodiment)
+                sources[made.source] += 1
+                if made.error:
+                    result.instruction_errors.append(made.error)
+                timer.add("instructions", start)
+                start = time.perf_counter()
+                for trace, rgb0, depth0 in chunk_rows:
+                    result.rows.append(
+                        make_row(
+                            trace,
+                            rgb0,
+                            depth0,
+                            made.instructions,
+                            episode.episode_id,
+                            episode.source,
+                            episode.embodiment,
+                        )
+                    )
+                timer.add("encode", start)
+            chunk_rows.clear()
+            thumbs.clear()
+
+        chunk_iter = iter(chunks)
+        current: Chunk | None = next(chunk_iter)
+        position = 0
+        for frame in self._frames(episode, timer):
+            result.frames += 1
+            while current is not None and frame.index >= current.end:
+                finish_chunk(current)
+                current = next(chunk_iter, None)
+                position = 0
+            if current is None:
+                break
+            if frame.index < current.start:
+                continue
+            buffer.append((position, frame))
+            if keep_thumbs and position % stride == 0:
+                thumbs.append(frame.rgb)
+            position += 1
+            if len(buffer) == win:
+                if buffer[0][0] % stride == 0:
+                    run_window(current)
+                buffer.popleft()
+        if current is not None:
+            if keep_thumbs and buffer:
+                thumbs.append(buffer[-1][1].rgb)
+            finish_chunk(current)
+        if result.frames == 0:
+            raise InputError(f"{ref.path}: episode has no frames")
+        result.rejected = dict(rejected)
+        result.instruction_sources = dict(sources)
+
+
+def forge_episode(config: ForgeConfig, ref: EpisodeRef, cache_dir: str | None = None) -> EpisodeResult:
+    """One episode end to end (a top-level function so worker processes and Ray can call it)."""
+    return EpisodeForger(config, cache_dir).forge(ref)
+
+
+def _forge_task(task: tuple[ForgeConfig, EpisodeRef, str | None]) -> EpisodeResult:
+    import cv2
+
+    cv2.setNumThreads(1)
+    return forge_episode(*task)
+
+
+# --------------------------------------------------------------------------- runs
+
+
+@dataclass
+class ForgeSummary:
+    """The one summary a run prints at the end."""
+
+    output: str
+    episodes_total: int = 0
+    episodes_resumed: int = 0
+    episodes_written: int = 0
+    episodes_without_samples: int = 0
+    failed: list[tuple[str, str]] = field(default_factory=list)
+    samples: int = 0
+    samples_with_depth: int = 0
+    windows: int = 0
+    frames: int = 0
+    rejected: Counter[str] = field(default_factory=Counter)
+    instruction_sources: Counter[str] = field(default_factory=Counter)
+    instruction_errors: list[str] = field(default_factory=list)
+    stage_seconds: Counter[str] = field(default_factory=Counter)
+    seconds: float = 0.0
+    engine: str = "local"
+    workers: int = 1
+
+    def add(self, result: EpisodeResult) -> None:
+        self.frames += result.frames
+        self.windows += result.windows
+        self.stage_seconds.update(result.seconds)
+        if result.error is not None:
+            self.failed.append((result.episode_id, result.error))
+            return
+        self.rejected.update(result.rejected)
+        self.instruction_sources.update(result.instruction_sources)
+        self.instruction_errors.extend(result.instruction_errors)
+        if result.rows:
+            self.episodes_written += 1
+            self.samples += len(result.rows)
+            self.samples_with_depth += sum(bool(r["has_depth"]) for r in result.rows)
+        else:
+            self.episodes_without_samples += 1
+
+    def lines(self) -> list[str]:
+        share = self.samples_with_depth / self.samples if self.samples else 0.0
+        rejected = ", ".join(f"{k} {v}" for k, v in sorted(self.rejected.items())) or "none"
+        out = [
+            f"forged {self.output}: {self.episodes_written} episode(s) written, {self.samples} triplet(s) "
+            f"({share:.0%} with depth), {self.episodes_without_samples} episode(s) without samples, "
+            f"{self.episodes_resumed} already done, {len(self.failed)} failed; "
+            f"{self.frames} frames, {self.windows} windows in {self.seconds:.1f} s "
+            f"({self.engine}, {self.workers} worker(s))",
+            f"rejected: {rejected}",
+        ]
+        if self.instruction_sources:
+            out.append(
+                "instructions: " + ", ".join(f"{k} {v}" for k, v in sorted(self.instruction_sources.items()))
+            )
+        for episode, error in self.failed:
+            out.append(f"failed {episode}: {error}")
+        for error in self.instruction_errors[:5]:
+            out.append(f"instruction fallback: {error}")
+        return out
+
+
+def _iter_results(
+    config: ForgeConfig,
+    todo: Sequence[EpisodeRef],
+    cache_dir: str | None,
+    workers: int,
+    engine: str,
+    ray_address: str | None,
+) -> Iterator[EpisodeResult]:
+    tasks = [(config, ref, cache_dir) for ref in todo]
+    if engine == "ray":
+        yield from _iter_ray(tasks, workers, ray_address)
+        return
+    if engine != "local":
+        raise ConfigError(f"engine {engine!r}: expected local or ray")
+    if workers <= 1 or len(tasks) <= 1:
+        forger = EpisodeForger(config, cache_dir)
+        for _, ref, _ in tasks:
+            yield forger.forge(ref)
+        return
+    import multiprocessing
+
+    context = multiprocessing.get_context("spawn")
+    with context.Pool(processes=workers) as pool:
+        yield from pool.imap_unordered(_forge_task, tasks, chunksize=1)
+
+
+def _iter_ray(
+    tasks: list[tuple[ForgeConfig, EpisodeRef, str | None]], workers: int, address: str | None
+) -> Iterator[EpisodeResult]:
+    try:
+        import ray
+    except ImportError:
+        raise BackendUnavailableError(
+            "engine 'ray' needs Ray, which is not installed: pip install 'ray[data]' (extra tracegen[dist]); "
+            "or run on local processes with --workers N"
+        ) from None
+    if not ray.is_initialized():
+        if address:
+            ray.init(address=address)
+        else:
+            ray.init(num_cpus=max(1, workers), include_dashboard=False)
+    remote = ray.remote(num_cpus=1)(_forge_task)
+    in_flight_max = max(1, 2 * workers)
+    queue = list(tasks)
+    pending = []
+    while queue or pending:
+        while queue and len(pending) < in_flight_max:
+            pending.append(remote.remote(queue.pop(0)))
+        done, pending = ray.wait(pending, num_returns=1)
+        yield ray.get(done[0])
+
+
+def run_forge(
+    refs: Sequence[EpisodeRef],
+    output: str | Path,
+    config: ForgeConfig | None = None,
+    workers: int = 1,
+    engine: str = "local",
+    ray_address: str | None = None,
+    resume: bool = True,
+    progress: bool = False,
+) -> ForgeSummary:
+    """Forge ``refs`` into the dataset at ``output`` (created or resumed); returns the summary."""
+    config = config or ForgeConfig()
+    output = Path(output)
+    ids = Counter(r.episode_id for r in refs)
+    dupes = sorted(k for k, v in ids.items() if v > 1)
+    if dupes:
+        raise InputError(f"duplicate episode id(s) {dupes[:3]}: give each source a distinct --source-name")
+    sources = sorted(
+        {(r.source, r.path if r.kind == "lerobot" else str(Path(r.path).parent), r.kind) for r in refs}
+    )
+    writer = DatasetWriter(
+        output,
+        config.trace,
+        forge_config=config,
+        sources=[{"name": n, "path": p, "kind": k} for n, p, k in sources],
+        rows_per_shard=config.writer.rows_per_shard,
+        compression=config.writer.compression,
+        resume=resume,
+    )
+    done = writer.done_episodes
+    todo = [r for r in refs if r.episode_id not in done]
+    summary = ForgeSummary(
+        str(output),
+        episodes_total=len(refs),
+        episodes_resumed=len(refs) - len(todo),
+        engine=engine,
+        workers=workers,
+    )
+    cache_dir = config.instructions.cache_dir or str(output / ".vlm_cache")
+    start = time.perf_counter()
+    results = _iter_results(config, todo, cache_dir, workers, engine, ray_address)
+    if progress:
+        from tqdm import tqdm
+
+        results = tqdm(results, total=len(todo), desc="forge", unit="episode")
+    try:
+        for result in results:
+            summary.add(result)
+            if result.error is not None:
+                writer.add_failure(result.episode_id, result.error)
+            else:
+                writer.add(result.episode_id, result.rows, result.rejected)
+    finally:
+        writer.close()
+        summary.seconds = time.perf_counter() - start
+    return summary
+
+
+def with_overrides(config: ForgeConfig, **sections: dict[str, Any]) -> ForgeConfig:
+    """``config`` with some fields of named sections replaced (``tracking={"backend": "lk"}``)."""
+    return replace(
+        config, **{name: replace(getattr(config, name), **values) for name, values in sections.items()}
+    )
