@@ -1,0 +1,1 @@
+"""Trace metrics and benchmark programs."""

@@ -1,0 +1,88 @@
+"""Augmentations that keep a trace consistent with its image (horizontal flip, colour jitter).
+
+All functions work on one sample: ``image`` (3, H, W) float [0, 1], ``depth`` (1, H, W) metres,
+``uvz`` (N, L+1, 3) with u/W, v/H image fractions, ``visible`` (N, L+1), ``K`` (3, 3) pixels of the original
+image of width ``width``. Randomness comes from an explicit ``torch.Generator`` so that a sample's
+augmentation depends only on (seed, epoch, index) and a resumed run sees the same images.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import torch
+
+from tracegen.errors import InputError
+
+_LEFT_RIGHT = re.compile(r"\b(left|right)(most|ward|wards)?\b", re.IGNORECASE)
+
+
+def swap_left_right(text: str) -> str:
+    """'Push the left cup to the right' -> 'Push the right cup to the left' (case kept)."""
+
+    def repl(match: re.Match[str]) -> str:
+        word, suffix = match.group(1), match.group(2) or ""
+        new = "right" if word.lower() == "left" else "left"
+        if word.isupper():
+            new = new.upper()
+        elif word[0].isupper():
+            new = new.capitalize()
+        return new + suffix
+
+    return _LEFT_RIGHT.sub(repl, text)
+
+
+def mirror_trace(uvz: torch.Tensor, visible: torch.Tensor, width: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mirror a trace for a horizontally flipped image.
+
+    Pixel u maps to W-1-u, i.e. the fraction u/W maps to (W-1)/W - u/W. The grid columns are reversed so
+    that point n = G*row + col again starts at the canonical query grid position of (row, col).
+    """
+    n = uvz.shape[0]
+    g = math.isqrt(n)
+    if g * g != n:
+        raise InputError(f"uvz: {n} points do not form a square query grid")
+    out = uvz.clone()
+    out[..., 0] = (width - 1.0) / width - uvz[..., 0]
+    order = torch.arange(n).reshape(g, g).flip(1).reshape(-1)
+    return out[order], visible[order]
+
+
+def mirror_intrinsics(K: torch.Tensor, width: int) -> torch.Tensor:
+    """K of the flipped image: the principal point cx -> W-1-cx (fx stays positive: the image is mirrored)."""
+    out = K.clone()
+    out[0, 2] = (width - 1.0) - K[0, 2]
+    return out
+
+
+def color_jitter(
+    image: torch.Tensor, brightness: float, contrast: float, saturation: float, generator: torch.Generator
+) -> torch.Tensor:
+    """Random brightness, contrast and saturation (factors in [1-s, 1+s]), random order, clamped."""
+
+    def factor(strength: float) -> float:
+        return 1.0 + strength * (2.0 * float(torch.rand((), generator=generator)) - 1.0)
+
+    ops = []
+    if brightness > 0:
+        ops.append(("b", factor(brightness)))
+    if contrast > 0:
+        ops.append(("c", factor(contrast)))
+    if saturation > 0:
+        ops.append(("s", factor(saturation)))
+    order = torch.randperm(len(ops), generator=generator).tolist()
+    out = image
+    weights = torch.tensor([0.299, 0.587, 0.114], dtype=image.dtype).view(3, 1, 1)
+    for i in order:
+        kind, f = ops[i]
+        if kind == "b":
+            out = out * f
+        elif kind == "c":
+            mean = (out * weights).sum(0).mean()
+            out = (out - mean) * f + mean
+        else:
+            gray = (out * weights).sum(0, keepdim=True)
+            out = (out - gray) * f + gray
+        out = out.clamp(0.0, 1.0)
+    return out

@@ -1,0 +1,582 @@
+"""Readers of training data on disk: forged Parquet datasets and the authors' released layout.
+
+A *source* indexes its samples once (cheap columns only, with the paper's filtering counted by reason) and
+then loads one sample at a time as a :class:`RawSample` (numpy, original resolution).
+
+- :class:`ForgedSource`: ``docs/data-format.md`` §3 — ``dataset.json`` + ``shards/*.parquet``.
+- :class:`AuthorsSource`: the official TraceForge output (``official-code.md`` §6.3): episode folders with
+  ``images/<stem>.png``, ``samples/<stem>.npz`` (``traj`` (N, T, 2|3) pixels, -inf padded, ``valid_steps``),
+  optional ``depth/<stem>_raw.npz`` (metres) and ``three_instructions.json``.
+"""
+
+from __future__ import annotations
+
+import collections
+import io
+import json
+import math
+from collections import Counter, OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tracegen.errors import InputError
+from tracegen.trace import TraceSpec
+from tracegen.train.config import FilterConfig
+
+FORGED_FORMAT = "tracegen.forged"
+FORGED_SCHEMA_VERSION = 1
+FORGED_COLUMNS = (
+    "sample_id",
+    "episode_id",
+    "source",
+    "embodiment",
+    "query_frame",
+    "image_png",
+    "depth_png",
+    "width",
+    "height",
+    "K",
+    "num_points",
+    "num_steps",
+    "uvz",
+    "valid",
+    "visible",
+    "has_depth",
+    "instructions",
+    "meta_json",
+)
+_INDEX_COLUMNS = ["sample_id", "episode_id", "source", "num_points", "num_steps", "uvz", "valid"]
+DEPTH_PNG_UNIT_M = 0.001  # forged depth PNGs hold millimetres (data-format.md §3)
+AUTHORS_DEPTH_PNG_UNIT_M = 1e-4  # the authors' depth PNGs hold 0.1 mm (official-code.md §6.3)
+
+
+@dataclass
+class RawSample:
+    """One triplet as read from disk, before resizing and augmentation.
+
+    image: (H, W, 3) uint8. depth: (H, W) float32 metres (0 = missing) or None.
+    K: (3, 3) float64 pixels of this image, or None. uvz: (N, S, 3) float32 truncated to the spec's L+1 steps.
+    valid: (S,) bool. visible: (N, S) bool.
+    """
+
+    sample_id: str
+    episode_id: str
+    source: str
+    image: np.ndarray
+    depth: np.ndarray | None
+    K: np.ndarray | None
+    uvz: np.ndarray
+    valid: np.ndarray
+    visible: np.ndarray
+    has_depth: bool
+    instructions: list[str]
+
+
+@dataclass(frozen=True)
+class SampleRef:
+    """Where one usable sample lives: ``locator`` is source-specific ((shard, row) or a file path)."""
+
+    source_index: int
+    locator: Any
+    sample_id: str
+    episode_id: str
+    source: str
+
+
+@dataclass
+class FilterReport:
+    """How many rows each source had, how many were kept, and why the others were rejected."""
+
+    rows: int = 0
+    kept: int = 0
+    rejected: Counter = field(default_factory=Counter)
+    kept_by_source: Counter = field(default_factory=Counter)
+    corrupt: list[str] = field(default_factory=list)
+
+    def reject(self, reason: str, count: int = 1) -> None:
+        self.rejected[reason] += count
+
+    def merge(self, other: FilterReport) -> None:
+        self.rows += other.rows
+        self.kept += other.kept
+        self.rejected.update(other.rejected)
+        self.kept_by_source.update(other.kept_by_source)
+        self.corrupt.extend(other.corrupt)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "rows": self.rows,
+            "kept": self.kept,
+            "rejected": dict(sorted(self.rejected.items())),
+            "kept_by_source": dict(sorted(self.kept_by_source.items())),
+            "corrupt": list(self.corrupt),
+        }
+
+    def summary(self) -> str:
+        """One line: ``340 rows, 310 kept; rejected: no_moving_point=20, too_few_valid_steps=10``."""
+        text = f"{self.rows} rows, {self.kept} kept"
+        if self.rejected:
+            text += "; rejected: " + ", ".join(f"{k}={v}" for k, v in sorted(self.rejected.items()))
+        if self.corrupt:
+            text += f"; corrupt: {', '.join(self.corrupt)}"
+        return text
+
+
+def prefix_valid_count(valid: np.ndarray, num_steps: int) -> int:
+    """Number of leading True entries of ``valid`` within the first ``num_steps``."""
+    v = np.asarray(valid[:num_steps], bool)
+    return int(np.cumprod(v).sum())
+
+
+def filter_reason(uvz: np.ndarray, num_valid: int, filt: FilterConfig) -> str | None:
+    """Why a sample is rejected (``too_few_valid_steps``, ``no_moving_point``) or None if it is kept.
+
+    uvz: (N, S, 3) image fractions (already truncated); motion is summed |du| + |dv| over valid steps.
+    """
+    if num_valid < filt.min_valid_steps:
+        return "too_few_valid_steps"
+    window = uvz[:, :num_valid, :2].astype(np.float64)
+    motion = np.abs(np.diff(window, axis=1)).sum(axis=(1, 2))
+    motion = np.where(np.isfinite(motion), motion, 0.0)
+    if motion.size == 0 or motion.max() < filt.min_point_motion:
+        return "no_moving_point"
+    return None
+
+
+def decode_png(data: bytes, what: str) -> np.ndarray:
+    """PNG bytes -> numpy array (uint8 RGB (H, W, 3) or uint16 (H, W)); InputError naming ``what``."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(io.BytesIO(data)) as img:
+            if img.mode in ("I;16", "I;16B", "I;16L", "I"):
+                return (
+                    np.asarray(img, dtype=np.uint16) if img.mode != "I" else np.asarray(img).astype(np.uint16)
+                )
+            return np.asarray(img.convert("RGB"), dtype=np.uint8)
+    except (UnidentifiedImageError, OSError, ValueError) as err:
+        raise InputError(f"{what}: cannot decode PNG ({err})") from None
+
+
+# --------------------------------------------------------------------------- forged Parquet datasets
+
+
+def read_forged_card(root: Path) -> dict[str, Any]:
+    """The ``dataset.json`` card, checked for format and schema version."""
+    path = root / "dataset.json"
+    try:
+        card = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise InputError(f"{path}: cannot read dataset card ({err})") from None
+    if not isinstance(card, dict) or card.get("format") != FORGED_FORMAT:
+        raise InputError(f"{path}: not a forged dataset card (format must be {FORGED_FORMAT!r})")
+    version = card.get("schema_version")
+    if not isinstance(version, int) or version > FORGED_SCHEMA_VERSION:
+        raise InputError(f"{path}: schema_version {version!r} is not supported (this tracegen reads <= 1)")
+    return card
+
+
+class ForgedSource:
+    """A forged dataset directory (``dataset.json`` + Parquet shards)."""
+
+    kind = "forged"
+
+    def __init__(
+        self, root: str | Path, spec: TraceSpec, filt: FilterConfig, on_corrupt: str = "error"
+    ) -> None:
+        self.root = Path(root)
+        self.spec = spec
+        self.filt = filt
+        self.on_corrupt = on_corrupt
+        self.card = read_forged_card(self.root)
+        self.name = self.root.name
+        card_spec = self.card.get("trace_spec") or {}
+        if "grid_size" in card_spec and int(card_spec["grid_size"]) != spec.grid_size:
+            raise InputError(
+                f"{self.root}: dataset grid_size {card_spec['grid_size']} does not match "
+                f"the model's {spec.grid_size}"
+            )
+        if "horizon" in card_spec and int(card_spec["horizon"]) < spec.horizon:
+            raise InputError(
+                f"{self.root}: dataset horizon {card_spec['horizon']} is shorter than "
+                f"the model's {spec.horizon}"
+            )
+        shards = self.card.get("shards")
+        if shards:
+            self.shards = [self.root / str(s["file"]) for s in shards]
+        else:
+            self.shards = sorted((self.root / "shards").glob("*.parquet"))
+        if not self.shards:
+            raise InputError(f"{self.root}: dataset has no shards")
+        self._tables: OrderedDict[int, Any] = OrderedDict()
+        self.max_cached_shards = 8
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["_tables"] = OrderedDict()  # decoded shards stay per process
+        return state
+
+    def _corrupt(self, path: Path, err: Exception, report: FilterReport) -> None:
+        message = f"{path}: corrupt or unreadable shard ({type(err).__name__}: {str(err).splitlines()[0]})"
+        if self.on_corrupt == "error":
+            raise InputError(message)
+        report.corrupt.append(str(path))
+
+    def index(self, source_index: int, report: FilterReport) -> list[SampleRef]:
+        """Read the cheap columns of every shard, filter, and return refs of the usable rows."""
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        refs: list[SampleRef] = []
+        s = self.spec.num_steps
+        for shard_index, path in enumerate(self.shards):
+            if not path.is_file():
+                self._corrupt(path, FileNotFoundError("listed in dataset.json but missing"), report)
+                continue
+            try:
+                pf = pq.ParquetFile(path)
+                missing = sorted(set(FORGED_COLUMNS) - set(pf.schema_arrow.names))
+                if missing:
+                    raise InputError(f"missing column(s) {missing}")
+                row = 0
+                for batch in pf.iter_batches(batch_size=256, columns=_INDEX_COLUMNS):
+                    cols = {name: batch.column(name) for name in _INDEX_COLUMNS}
+                    uvz_values = cols["uvz"].flatten().to_numpy(zero_copy_only=False)
+                    valid_values = cols["valid"].flatten().to_numpy(zero_copy_only=False)
+                    uvz_offsets = cols["uvz"].offsets.to_numpy() - cols["uvz"].offsets[0].as_py()
+                    valid_offsets = cols["valid"].offsets.to_numpy() - cols["valid"].offsets[0].as_py()
+                    n_points = cols["num_points"].to_numpy()
+                    n_steps = cols["num_steps"].to_numpy()
+                    ids = cols["sample_id"].to_pylist()
+                    episodes = cols["episode_id"].to_pylist()
+                    names = cols["source"].to_pylist()
+                    for i in range(batch.num_rows):
+                        report.rows += 1
+                        n, t = int(n_points[i]), int(n_steps[i])
+                        if n != self.spec.num_points or t < s:
+                            report.reject("wrong_trace_shape")
+                            continue
+                        if uvz_offsets[i + 1] - uvz_offsets[i] != n * t * 3:
+                            raise InputError(
+                                f"row {row + i} ({ids[i]}): uvz has the wrong length for N={n}, L+1={t}"
+                            )
+                        uvz = uvz_values[uvz_offsets[i] : uvz_offsets[i + 1]].reshape(n, t, 3)[:, :s]
+                        num_valid = prefix_valid_count(
+                            valid_values[valid_offsets[i] : valid_offsets[i + 1]], s
+                        )
+                        reason = filter_reason(uvz, num_valid, self.filt)
+                        if reason is not None:
+                            report.reject(reason)
+                            continue
+                        report.kept += 1
+                        report.kept_by_source[names[i]] += 1
+                        refs.append(
+                            SampleRef(source_index, (shard_index, row + i), ids[i], episodes[i], names[i])
+                        )
+                    row += batch.num_rows
+            except (pa.ArrowException, OSError, InputError) as err:
+                self._corrupt(path, err, report)
+        return refs
+
+    def _table(self, shard_index: int) -> Any:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        table = self._tables.get(shard_index)
+        if table is None:
+            path = self.shards[shard_index]
+            try:
+                table = pq.read_table(path, memory_map=True)
+            except (pa.ArrowException, OSError) as err:
+                raise InputError(f"{path}: corrupt or unreadable shard ({err})") from None
+            self._tables[shard_index] = table
+            while len(self._tables) > self.max_cached_shards:
+                self._tables.popitem(last=False)
+        else:
+            self._tables.move_to_end(shard_index)
+        return table
+
+    def load(self, ref: SampleRef) -> RawSample:
+        shard_index, row = ref.locator
+        path = self.shards[shard_index]
+        where = f"{path} row {row} ({ref.sample_id})"
+        tab = self._table(shard_index).slice(row, 1)
+
+        def scalar(name: str) -> Any:
+            return tab.column(name)[0].as_py()
+
+        def values(name: str) -> np.ndarray:
+            return tab.column(name).combine_chunks().flatten().to_numpy(zero_copy_only=False)
+
+        n, t = scalar("num_points"), scalar("num_steps")
+        s = self.spec.num_steps
+        image = decode_png(scalar("image_png"), f"{where} image_png")
+        width, height = scalar("width"), scalar("height")
+        if image.ndim != 3 or image.shape[:2] != (height, width):
+            raise InputError(f"{where}: image is {image.shape[:2]}, the row says {(height, width)}")
+        depth_bytes = scalar("depth_png")
+        depth = None
+        if depth_bytes is not None:
+            raw = decode_png(depth_bytes, f"{where} depth_png")
+            if raw.shape != (height, width):
+                raise InputError(f"{where}: depth is {raw.shape}, image is {(height, width)}")
+            depth = raw.astype(np.float32) * DEPTH_PNG_UNIT_M
+        k_list = scalar("K")
+        K = np.asarray(k_list, dtype=np.float64).reshape(3, 3) if k_list is not None else None
+        uvz = values("uvz").astype(np.float32).reshape(n, t, 3)[:, :s]
+        valid_raw = values("valid").astype(bool)
+        num_valid = prefix_valid_count(valid_raw, s)
+        valid = np.arange(s) < num_valid
+        visible = values("visible").astype(bool).reshape(n, t)[:, :s]
+        instructions = [str(x) for x in (scalar("instructions") or []) if str(x).strip()]
+        return RawSample(
+            sample_id=ref.sample_id,
+            episode_id=ref.episode_id,
+            source=ref.source,
+            image=image,
+            depth=depth,
+            K=K,
+            uvz=pad_after_valid(uvz, num_valid),
+            valid=valid,
+            visible=visible,
+            has_depth=bool(scalar("has_depth")),
+            instructions=instructions,
+        )
+
+
+def pad_after_valid(uvz: np.ndarray, num_valid: int) -> np.ndarray:
+    """Repeat the last valid step over the padding (so padded increments are exactly zero)."""
+    out = np.array(uvz, dtype=np.float32, copy=True)
+    if 0 < num_valid < out.shape[1]:
+        out[:, num_valid:] = out[:, num_valid - 1 : num_valid]
+    return out
+
+
+# --------------------------------------------------------------------------- the authors' released layout
+
+
+def _authors_instructions(episode: Path) -> list[str]:
+    path = episode / "three_instructions.json"
+    if not path.is_file():
+        return []
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise InputError(f"{path}: cannot read instructions ({err})") from None
+    if isinstance(data, dict):
+        items = [data[k] for k in sorted(data) if k.startswith("instruction")]
+    elif isinstance(data, list):
+        items = data
+    else:
+        items = []
+    return [str(x).strip() for x in items if isinstance(x, str) and x.strip()]
+
+
+class AuthorsSource:
+    """A root of the authors' TraceForge output: one folder per episode (or the root is one episode)."""
+
+    kind = "authors"
+
+    def __init__(
+        self, root: str | Path, spec: TraceSpec, filt: FilterConfig, on_corrupt: str = "error"
+    ) -> None:
+        self.root = Path(root)
+        self.spec = spec
+        self.filt = filt
+        self.on_corrupt = on_corrupt
+        self.name = self.root.name
+        if (self.root / "samples").is_dir():
+            self.episodes = [self.root]
+        else:
+            self.episodes = sorted(p for p in self.root.iterdir() if (p / "samples").is_dir())
+        if not self.episodes:
+            raise InputError(f"{self.root}: no episode folders with samples/ (authors' layout)")
+        self._instructions: dict[str, list[str]] = {}
+
+    def _read_npz(self, path: Path) -> tuple[np.ndarray, np.ndarray, int]:
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                if "traj" not in data.files or "valid_steps" not in data.files:
+                    raise InputError(f"{path}: sample file lacks 'traj' or 'valid_steps'")
+                traj = np.asarray(data["traj"], dtype=np.float64)
+                valid_steps = np.asarray(data["valid_steps"], dtype=bool).reshape(-1)
+                frame = (
+                    int(np.asarray(data["frame_index"]).reshape(-1)[0]) if "frame_index" in data.files else -1
+                )
+        except (OSError, ValueError) as err:
+            raise InputError(f"{path}: cannot read sample file ({err})") from None
+        if traj.ndim != 3 or traj.shape[-1] not in (2, 3):
+            raise InputError(f"{path}: traj has shape {traj.shape}, expected (N, T, 2|3)")
+        return traj, valid_steps, frame
+
+    def _convert(self, traj: np.ndarray, valid_steps: np.ndarray, width: int, height: int) -> tuple:
+        s = self.spec.num_steps
+        traj = traj[:, :s]
+        if traj.shape[1] < s:
+            pad = np.full((traj.shape[0], s - traj.shape[1], traj.shape[2]), -np.inf)
+            traj = np.concatenate([traj, pad], axis=1)
+        finite = np.isfinite(traj).all(axis=(0, 2))
+        flags = np.zeros(s, bool)
+        flags[: min(s, valid_steps.size)] = valid_steps[:s]
+        num_valid = prefix_valid_count(flags & finite, s)
+        has_depth = traj.shape[-1] == 3
+        uvz = np.zeros((traj.shape[0], s, 3), np.float64)
+        uvz[..., 0] = traj[..., 0] / width
+        uvz[..., 1] = traj[..., 1] / height
+        if has_depth:
+            uvz[..., 2] = traj[..., 2]
+        uvz = np.where(np.isfinite(uvz), uvz, 0.0)
+        if num_valid and has_depth and (uvz[:, :num_valid, 2] <= 0).any():
+            has_depth = False
+        return pad_after_valid(uvz.astype(np.float32), num_valid), num_valid, has_depth
+
+    def index(self, source_index: int, report: FilterReport) -> list[SampleRef]:
+        from PIL import Image
+
+        refs: list[SampleRef] = []
+        for episode in self.episodes:
+            for npz in sorted((episode / "samples").glob("*.npz")):
+                report.rows += 1
+                png = episode / "images" / f"{npz.stem}.png"
+                if not png.is_file():
+                    report.reject("missing_image")
+                    continue
+                try:
+                    traj, valid_steps, _ = self._read_npz(npz)
+                    with Image.open(png) as img:
+                        width, height = img.size
+                except (InputError, OSError) as err:
+                    if self.on_corrupt == "error":
+                        raise InputError(f"{npz}: corrupt sample ({err})") from None
+                    report.corrupt.append(str(npz))
+                    continue
+                if traj.shape[0] != self.spec.num_points:
+                    report.reject("wrong_trace_shape")
+                    continue
+                uvz, num_valid, _ = self._convert(traj, valid_steps, width, height)
+                reason = filter_reason(uvz, num_valid, self.filt)
+                if reason is not None:
+                    report.reject(reason)
+                    continue
+                report.kept += 1
+                report.kept_by_source[self.name] += 1
+                refs.append(
+                    SampleRef(source_index, npz, f"{episode.name}/{npz.stem}", episode.name, self.name)
+                )
+        return refs
+
+    def _intrinsics(self, episode: Path, frame: int) -> np.ndarray | None:
+        root_npz = episode / f"{episode.name}.npz"
+        if frame < 0 or not root_npz.is_file():
+            return None
+        with np.load(root_npz, allow_pickle=False) as data:
+            if "intrinsics" not in data.files:
+                return None
+            intr = np.asarray(data["intrinsics"], dtype=np.float64)
+        if intr.ndim == 2 and intr.shape == (3, 3):
+            return intr
+        if intr.ndim == 3 and intr.shape[1:] == (3, 3) and frame < intr.shape[0]:
+            return intr[frame]
+        return None
+
+    def load(self, ref: SampleRef) -> RawSample:
+        from PIL import Image
+
+        npz: Path = ref.locator
+        episode = npz.parent.parent
+        png = episode / "images" / f"{npz.stem}.png"
+        image = decode_png(png.read_bytes(), str(png))
+        height, width = image.shape[:2]
+        traj, valid_steps, frame = self._read_npz(npz)
+        uvz, num_valid, has_depth = self._convert(traj, valid_steps, width, height)
+        depth = None
+        raw_npz = episode / "depth" / f"{npz.stem}_raw.npz"
+        depth_png = episode / "depth" / f"{npz.stem}.png"
+        if raw_npz.is_file():
+            with np.load(raw_npz, allow_pickle=False) as data:
+                depth = np.asarray(data["depth"], dtype=np.float32)
+        elif depth_png.is_file():
+            with Image.open(depth_png) as img:
+                depth = np.asarray(img, dtype=np.uint16).astype(np.float32) * AUTHORS_DEPTH_PNG_UNIT_M
+        if depth is not None:
+            depth = np.where(np.isfinite(depth), depth, 0.0).astype(np.float32)
+            if depth.shape != (height, width):
+                raise InputError(f"{npz}: depth is {depth.shape}, image is {(height, width)}")
+        key = str(episode)
+        if key not in self._instructions:
+            self._instructions[key] = _authors_instructions(episode)
+        s = self.spec.num_steps
+        return RawSample(
+            sample_id=ref.sample_id,
+            episode_id=ref.episode_id,
+            source=ref.source,
+            image=image,
+            depth=depth,
+            K=self._intrinsics(episode, frame),
+            uvz=uvz,
+            valid=np.arange(s) < num_valid,
+            visible=np.ones((uvz.shape[0], s), bool),  # the authors store no per-point visibility
+            has_depth=has_depth,
+            instructions=list(self._instructions[key]),
+        )
+
+
+def open_source(path: str | Path, spec: TraceSpec, filt: FilterConfig, on_corrupt: str = "error"):
+    """A :class:`ForgedSource` if ``path`` holds ``dataset.json``, else an :class:`AuthorsSource`."""
+    path = Path(path)
+    if not path.is_dir():
+        raise InputError(f"{path}: dataset directory not found")
+    if (path / "dataset.json").is_file():
+        return ForgedSource(path, spec, filt, on_corrupt)
+    return AuthorsSource(path, spec, filt, on_corrupt)
+
+
+def episode_hash_fraction(key: str, salt: str) -> float:
+    """A stable number in [0, 1) per episode key (adding episodes never moves the others)."""
+    import hashlib
+
+    digest = hashlib.blake2b(f"{salt}\0{key}".encode(), digest_size=8).digest()
+    return int.from_bytes(digest, "big") / 2.0**64
+
+
+def split_episodes(keys: list[str], fraction: float, salt: str) -> set[str]:
+    """Validation episode keys: hash fraction < ``fraction``; at least one when there are >= 2 episodes."""
+    unique = sorted(set(keys))
+    if fraction <= 0 or len(unique) < 2:
+        return set()
+    scores = {k: episode_hash_fraction(k, salt) for k in unique}
+    val = {k for k, v in scores.items() if v < fraction}
+    if not val:
+        val = {min(unique, key=scores.__getitem__)}
+    if len(val) == len(unique):
+        val.discard(max(unique, key=scores.__getitem__))
+    return val
+
+
+def mixture_probabilities(
+    refs: list[SampleRef], path_weights: tuple[float, ...], source_weights: dict[str, float]
+) -> np.ndarray | None:
+    """Per-sample draw probabilities for per-path and per-source mixing weights (None: uniform).
+
+    A path's total probability is proportional to its weight; inside a path, each ``source`` group gets a
+    share proportional to its source weight (default 1), spread evenly over the group's samples.
+    """
+    if not path_weights and not source_weights:
+        return None
+    groups: dict[tuple[int, str], int] = collections.Counter((r.source_index, r.source) for r in refs)
+    n_paths = max((r.source_index for r in refs), default=-1) + 1
+    pw = list(path_weights) if path_weights else [1.0] * n_paths
+    per_path_total: dict[int, float] = collections.defaultdict(float)
+    for (p, name), _ in groups.items():
+        per_path_total[p] += source_weights.get(name, 1.0)
+    probs = np.zeros(len(refs), np.float64)
+    for i, r in enumerate(refs):
+        total = per_path_total[r.source_index]
+        share = source_weights.get(r.source, 1.0) / total if total > 0 else 0.0
+        probs[i] = pw[r.source_index] * share / groups[(r.source_index, r.source)]
+    if not math.isfinite(probs.sum()) or probs.sum() <= 0:
+        raise InputError("data weights: every usable sample has weight 0")
+    return probs / probs.sum()

@@ -1,0 +1,608 @@
+"""The training loop: AdamW + warm-up/cosine, clipping, EMA, bf16 autocast, accumulation, DDP, exact resume.
+
+``train(config, run_dir)`` is what ``tracegen train`` and ``tracegen warmup`` call. Under ``torchrun`` each
+process trains one replica; gradients are all-reduced because the loss goes through the DDP wrapper's
+``forward`` (the authors' code called ``.module`` and so never synchronised). Rank 0 alone writes
+checkpoints and logs.
+
+Determinism: the model's random draws (flow time, noise, condition dropout) are seeded per
+(seed, step, micro-batch, rank), and each sample's instruction/augmentation per sampler draw, so resuming
+from a checkpoint reproduces the uninterrupted run exactly.
+
+Run directory::
+
+    RUN/train_config.json  data_report.json  log.jsonl  train.csv  val.csv
+    RUN/checkpoints/step-000500/   config.json, model.safetensors, training_state.safetensors,
+                                   trainer_state.json
+    RUN/best/                      the checkpoint with the lowest validation ``val.best_metric``
+    RUN/final/                     the last step
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import fnmatch
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from tracegen.bench.metrics import METRIC_KEYS, TraceErrorAccumulator, zero_motion
+from tracegen.config import to_dict
+from tracegen.errors import ConfigError, InputError
+from tracegen.io import atomic_write_text
+from tracegen.train import checkpoint as ckpt
+from tracegen.train.config import TrainConfig
+from tracegen.train.datasets import DataBundle, MixtureSampler, collate, draw_seed, open_datasets
+from tracegen.train.distributed import DistContext, all_reduce_sum, barrier, init_from_env
+from tracegen.train.feature_cache import FeatureCache
+from tracegen.train.run_log import RunLogger
+from tracegen.train.schedule import EMA, make_scheduler
+
+BATCH_TENSOR_KEYS = ("image", "depth", "has_depth", "uvz", "valid", "visible", "K", "has_K", "image_wh")
+
+
+class LossModule(nn.Module):
+    """What DDP wraps: ``forward(batch, frozen)`` returns ``model.loss(batch, frozen=frozen)``."""
+
+    def __init__(self, model: nn.Module) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, batch: dict[str, Any], frozen: dict[str, torch.Tensor] | None = None) -> dict[str, Any]:
+        return self.model.loss(batch, frozen=frozen)
+
+
+@dataclass
+class TrainResult:
+    """What a finished (or stopped) run produced."""
+
+    run_dir: Path
+    step: int
+    final_dir: Path | None
+    best_dir: Path | None
+    best_metric: float | None
+    last_val: dict[str, float] = field(default_factory=dict)
+    history: list[dict[str, float]] = field(default_factory=list)
+    train_loss: float | None = None
+    samples_per_s: float | None = None
+
+
+def longest_block_list(model: nn.Module) -> tuple[str, int]:
+    """Qualified name and length of the model's longest ``nn.ModuleList`` (its transformer blocks)."""
+    best = ("", 0)
+    for name, module in model.named_modules():
+        if isinstance(module, nn.ModuleList) and len(module) >= best[1] and name:
+            best = (name, len(module))
+    return best
+
+
+def select_trainable(
+    model: nn.Module, train_only: tuple[str, ...], last_blocks: int, freeze: tuple[str, ...]
+) -> dict[str, nn.Parameter]:
+    """The parameters this run trains; every other parameter gets ``requires_grad = False``.
+
+    Start from ``model.trainable_parameters()``; with ``train_only`` / ``last_blocks`` keep only names that
+    match a glob or lie in the last ``last_blocks`` entries of the longest block list; then drop names
+    matching a ``freeze`` glob.
+    """
+    base = {id(p) for p in model.trainable_parameters()}
+    named = [(n, p) for n, p in model.named_parameters() if id(p) in base]
+    chosen = dict(named)
+    if train_only or last_blocks:
+        prefixes: list[str] = []
+        if last_blocks:
+            blocks, count = longest_block_list(model)
+            if count == 0:
+                raise ConfigError("train_last_blocks: the model has no block list")
+            prefixes = [f"{blocks}.{i}." for i in range(max(count - last_blocks, 0), count)]
+        chosen = {
+            n: p
+            for n, p in named
+            if any(fnmatch.fnmatchcase(n, pat) for pat in train_only)
+            or any(n.startswith(x) for x in prefixes)
+        }
+    if freeze:
+        chosen = {n: p for n, p in chosen.items() if not any(fnmatch.fnmatchcase(n, pat) for pat in freeze)}
+    if not chosen:
+        raise ConfigError(
+            f"no parameter left to train (train_only={list(train_only)}, last_blocks={last_blocks}, "
+            f"freeze={list(freeze)}); parameter names look like {[n for n, _ in named[:3]]}"
+        )
+    for _, p in named:
+        p.requires_grad_(False)
+    for p in chosen.values():
+        p.requires_grad_(True)
+    return chosen
+
+
+def param_groups(trained: dict[str, nn.Parameter], weight_decay: float) -> list[dict[str, Any]]:
+    """Decay on matrices, none on biases / norms / tokens (tensors with < 2 dims or named *norm*/*token*)."""
+    decay, no_decay = [], []
+    for name, p in trained.items():
+        lowered = name.lower()
+        if p.dim() < 2 or "norm" in lowered or "token" in lowered or "null_condition" in lowered:
+            no_decay.append(p)
+        else:
+            decay.append(p)
+    groups = [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+    return [g for g in groups if g["params"]]
+
+
+def to_device(batch: dict[str, Any], device: torch.device) -> dict[str, Any]:
+    return {
+        k: (v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()
+    }
+
+
+def autocast(device: torch.device, precision: str) -> contextlib.AbstractContextManager:
+    if precision == "bf16":
+        return torch.autocast(device.type, dtype=torch.bfloat16)
+    return contextlib.nullcontext()
+
+
+def default_model_factory(config: TrainConfig, init_from: str | None) -> nn.Module:
+    """A ``TraceGen`` loaded from ``init_from`` (a checkpoint), else randomly initialised from
+    ``config.model``: a preset name, a config file, or a checkpoint directory (its architecture only)."""
+    from tracegen.model import TraceGen, load_config
+
+    if init_from and init_from != "scratch":
+        return TraceGen.from_pretrained(init_from)
+    if (Path(config.model) / "config.json").is_file():
+        return TraceGen(TraceGen.from_pretrained(config.model).config)
+    return TraceGen(load_config(config.model, list(config.model_overrides)))
+
+
+def resolve_image_size(config: TrainConfig, model: nn.Module) -> TrainConfig:
+    """``data.image_size`` 0 means: the largest input size the model's image encoders use."""
+    if config.data.image_size > 0:
+        return config
+    size = 256
+    mcfg = getattr(model, "config", None)
+    if mcfg is not None and hasattr(mcfg, "streams"):
+        size = max(s.image_size for s in mcfg.streams().values())
+    return dataclasses.replace(config, data=dataclasses.replace(config.data, image_size=int(size)))
+
+
+class Trainer:
+    """One training run; see the module docstring. Use :func:`train` unless you need the pieces."""
+
+    def __init__(
+        self,
+        config: TrainConfig,
+        run_dir: str | Path,
+        model: nn.Module | None = None,
+        resume: str | Path | bool = False,
+        ctx: DistContext | None = None,
+        model_factory: Callable[[TrainConfig, str | None], nn.Module] | None = None,
+        model_loader: Callable[[Path], nn.Module] | None = None,
+        bundle: DataBundle | None = None,
+    ) -> None:
+        self.ctx = ctx or init_from_env(config.device)
+        self.run_dir = Path(run_dir)
+        self.factory = model_factory or default_model_factory
+        self.loader_fn = model_loader or (lambda path: self.factory(config, str(path)))
+        self.resume_from: Path | None = None
+        if resume:
+            found = ckpt.latest_checkpoint(self.run_dir if resume is True else Path(resume))
+            if found is None:
+                raise InputError(
+                    f"--resume: no checkpoint found in {self.run_dir if resume is True else resume}"
+                )
+            self.resume_from = found
+        torch.manual_seed(config.seed)
+        if self.resume_from is not None:
+            model = self.loader_fn(self.resume_from)
+        elif model is None:
+            model = self.factory(config, config.init_from)
+        self.model = model
+        self.config = resolve_image_size(config, model)
+        self.log = RunLogger(
+            self.run_dir,
+            enabled=self.ctx.is_main,
+            tensorboard=config.tensorboard,
+            wandb=config.wandb,
+            wandb_project=config.wandb_project,
+            config=to_dict(self.config),
+        )
+        self.trained = select_trainable(model, config.train_only, config.train_last_blocks, config.freeze)
+        model.to(self.ctx.device)
+        spec = model.config.trace
+        self.bundle = bundle or open_datasets(self.config.data, spec)
+        self.log.info(f"data: {self.bundle.summary()}")
+        self.cache: FeatureCache | None = None
+        if self.config.feature_cache:
+            example = collate([self.bundle.train[0]])
+            self.cache = FeatureCache.for_model(self.config.feature_cache, model, example)
+            deps = ",".join(self.cache.depends_on) or "nothing"
+            self.log.info(f"feature cache: {self.cache.dir} (frozen features depend on: {deps})")
+            if "image" in self.cache.depends_on and self.config.data.augment.color_jitter:
+                self.bundle.train.disable_color_jitter = True
+                self.log.info(
+                    "feature cache: colour jitter disabled (the frozen image encoders would see it)"
+                )
+        self.optimizer = torch.optim.AdamW(
+            param_groups(self.trained, config.optim.weight_decay),
+            lr=config.optim.lr,
+            betas=config.optim.betas,
+            eps=config.optim.eps,
+        )
+        self.scheduler = make_scheduler(self.optimizer, config.steps, config.schedule)
+        self.ema = EMA(self.trained.items(), config.ema_decay) if config.ema_decay > 0 else None
+        self.state = ckpt.TrainerState(world_size=self.ctx.world_size)
+        if self.resume_from is not None:
+            self._restore(self.resume_from)
+        self.wrapped: nn.Module = LossModule(model)
+        if self.ctx.distributed:
+            from torch.nn.parallel import DistributedDataParallel
+
+            self.wrapped = DistributedDataParallel(
+                self.wrapped,
+                device_ids=[self.ctx.device.index] if self.ctx.device.type == "cuda" else None,
+                find_unused_parameters=config.find_unused_parameters,
+            )
+        n_train = sum(p.numel() for p in self.trained.values())
+        n_all = sum(p.numel() for p in model.parameters())
+        self.log.info(
+            f"model: {n_all / 1e6:.2f} M parameters, "
+            f"training {n_train / 1e6:.2f} M ({len(self.trained)} tensors)"
+        )
+        self.history: list[dict[str, float]] = []
+
+    # ------------------------------------------------------------------ state
+
+    def _restore(self, directory: Path) -> None:
+        loaded = ckpt.load_checkpoint(directory)
+        if loaded.trainer.world_size != self.ctx.world_size:
+            raise InputError(
+                f"--resume: {directory} was written with {loaded.trainer.world_size} process(es), "
+                f"this run has {self.ctx.world_size}; the data order would not match"
+            )
+        with torch.no_grad():
+            for name, p in self.trained.items():
+                key = f"param.{name}"
+                if key not in loaded.tensors:
+                    raise InputError(f"--resume: {directory} lacks trained parameter {name!r}")
+                p.copy_(loaded.tensors[key].to(p.device, p.dtype))
+        optim = {k: v.to(self.ctx.device) for k, v in loaded.tensors.items() if k.startswith("optim.")}
+        ckpt.load_optimizer(self.optimizer, optim, loaded.extra["optimizer_groups"])
+        self.scheduler.load_state_dict(
+            {**loaded.extra["scheduler"], "lr_lambdas": [None] * len(self.optimizer.param_groups)}
+        )
+        if self.ema is not None:
+            self.ema.load_state_tensors(loaded.tensors, loaded.trainer.ema_updates)
+        self.state = loaded.trainer
+        self.log.info(f"resumed from {directory} at step {self.state.step}")
+
+    def save(self, directory: Path, extra: dict[str, Any] | None = None) -> Path:
+        if self.ema is not None:
+            self.state.ema_updates = self.ema.updates
+        return ckpt.save_checkpoint(
+            directory,
+            self.model,
+            self.trained,
+            self.optimizer,
+            self.scheduler,
+            self.ema,
+            self.state,
+            to_dict(self.config),
+            extra,
+        )
+
+    # ------------------------------------------------------------------ data
+
+    def _loader(self, dataset, sampler, batch_size: int, drop_last: bool):
+        from torch.utils.data import DataLoader
+
+        return DataLoader(
+            dataset,
+            batch_size=batch_size,
+            sampler=sampler,
+            collate_fn=collate,
+            num_workers=self.config.data.num_workers,
+            drop_last=drop_last,
+            generator=torch.Generator().manual_seed(self.config.seed),
+            pin_memory=self.ctx.device.type == "cuda",
+        )
+
+    def _frozen(self, batch: dict[str, Any]) -> dict[str, torch.Tensor] | None:
+        if self.cache is None:
+            return None
+        return self.cache.get_or_compute(self.model, batch)
+
+    # ------------------------------------------------------------------ validation
+
+    @torch.no_grad()
+    def validate(self) -> dict[str, float]:
+        """Validation loss and ADE/FDE (EMA weights) over this rank's share, combined over ranks."""
+        vcfg = self.config.val
+        dataset = self.bundle.val
+        if dataset is None:
+            return {}
+        sampler = MixtureSampler(
+            len(dataset),
+            None,
+            seed=self.config.seed,
+            rank=self.ctx.rank,
+            world_size=self.ctx.world_size,
+            shuffle=False,
+            pad=False,
+        )
+        loader = self._loader(dataset, sampler, vcfg.batch_size, drop_last=False)
+        if self.ema is not None:
+            self.ema.swap()
+        was_training = self.model.training
+        self.model.eval()
+        acc = TraceErrorAccumulator(moving_threshold_px=vcfg.moving_threshold_px)
+        base = TraceErrorAccumulator(moving_threshold_px=vcfg.moving_threshold_px)
+        loss_sum = torch.zeros(2, dtype=torch.float64)
+        try:
+            for i, batch in enumerate(loader):
+                if vcfg.max_batches and i >= vcfg.max_batches:
+                    break
+                batch = to_device(batch, self.ctx.device)
+                seed = draw_seed("val", self.config.seed, i, self.ctx.rank)
+                torch.manual_seed(seed)
+                with autocast(self.ctx.device, self.config.precision):
+                    frozen = self._frozen(batch)
+                    out = self.model.loss(batch, frozen=frozen)
+                    pred = self.model.sample(
+                        batch,
+                        num_samples=vcfg.num_samples,
+                        steps=vcfg.steps,
+                        solver=vcfg.solver,
+                        guidance_scale=vcfg.guidance_scale,
+                        seed=seed,
+                        frozen=frozen,
+                    )
+                n = len(batch["sample_id"])
+                loss_sum += torch.tensor([float(out["loss"]) * n, n], dtype=torch.float64)
+                args = {
+                    k: batch[k] for k in ("uvz", "valid", "visible", "has_depth", "K", "has_K", "image_wh")
+                }
+                acc.update(
+                    pred.float(),
+                    args["uvz"],
+                    args["valid"],
+                    args["visible"],
+                    args["has_depth"],
+                    args["K"],
+                    args["has_K"],
+                    args["image_wh"],
+                )
+                base.update(
+                    zero_motion(args["uvz"]),
+                    args["uvz"],
+                    args["valid"],
+                    args["visible"],
+                    args["has_depth"],
+                    args["K"],
+                    args["has_K"],
+                    args["image_wh"],
+                )
+        finally:
+            if self.ema is not None:
+                self.ema.swap()
+            self.model.train(was_training)
+        table = torch.cat([acc.as_tensor(), base.as_tensor()], dim=1)
+        all_reduce_sum(table, self.ctx)
+        all_reduce_sum(loss_sum, self.ctx)
+        width = table.shape[1] // 2
+        acc.load_tensor(table[:, :width])
+        base.load_tensor(table[:, width:])
+        metrics = {"loss": float(loss_sum[0] / max(loss_sum[1], 1))}
+        values = acc.compute()
+        for key in METRIC_KEYS:
+            metrics[key] = values.get(key, math.nan)
+            metrics[f"{key}_min"] = values.get(f"{key}_min", math.nan)
+        zero = base.compute()
+        metrics["zero_motion_ade_px"] = zero.get("ade_px", math.nan)
+        metrics["zero_motion_fde_px"] = zero.get("fde_px", math.nan)
+        return metrics
+
+    def _maybe_best(self, metrics: dict[str, float]) -> None:
+        name = self.config.val.best_metric
+        value = metrics.get(name)
+        if value is None or math.isnan(value):
+            return
+        if self.state.best_metric is None or value < self.state.best_metric:
+            self.state.best_metric = float(value)
+            self.state.best_step = self.state.step
+            if self.ctx.is_main:
+                self.save(self.run_dir / "best", extra={"val_metrics": metrics})
+                self.log.info(f"best {name} {value:.4g} at step {self.state.step} -> {self.run_dir / 'best'}")
+
+    # ------------------------------------------------------------------ loop
+
+    def run(self, stop_at_step: int | None = None) -> TrainResult:
+        """Train to ``config.steps`` (or stop at ``stop_at_step`` as if interrupted, with a checkpoint)."""
+        cfg = self.config
+        end = cfg.steps if stop_at_step is None else min(stop_at_step, cfg.steps)
+        if self.ctx.is_main:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(self.run_dir / "train_config.json", json.dumps(to_dict(cfg), indent=2) + "\n")
+            report = {
+                "train": self.bundle.report.to_json(),
+                "train_samples": len(self.bundle.train),
+                "val_samples": len(self.bundle.val) if self.bundle.val is not None else 0,
+                "train_episodes": len(self.bundle.train.episodes),
+                "val_episodes": len(self.bundle.val.episodes) if self.bundle.val is not None else 0,
+            }
+            if self.bundle.val_report is not None:
+                report["val"] = self.bundle.val_report.to_json()
+            atomic_write_text(self.run_dir / "data_report.json", json.dumps(report, indent=2) + "\n")
+        per_step = cfg.batch_size * cfg.grad_accum * self.ctx.world_size
+        sampler = MixtureSampler(
+            len(self.bundle.train),
+            self.bundle.probabilities,
+            num_samples=max(len(self.bundle.train), per_step),
+            seed=cfg.seed,
+            rank=self.ctx.rank,
+            world_size=self.ctx.world_size,
+        )
+        loader = self._loader(self.bundle.train, sampler, cfg.batch_size, drop_last=True)
+        self.model.train()
+        self.optimizer.zero_grad(set_to_none=True)
+        progress = None
+        if cfg.progress and self.ctx.is_main:
+            from tqdm import tqdm
+
+            progress = tqdm(total=end, initial=self.state.step, desc="train", unit="step", dynamic_ncols=True)
+        window_loss, window_n, window_start, window_samples = 0.0, 0, time.perf_counter(), 0
+        total_start, total_samples = time.perf_counter(), 0
+        last_loss: float | None = None
+        last_val: dict[str, float] = {}
+        grad_norm = torch.zeros(())
+        interrupted = False
+        try:
+            while self.state.step < end:
+                sampler.set_epoch(self.state.epoch, skip=self.state.position)
+                self.optimizer.zero_grad(set_to_none=True)  # a partial accumulation never crosses epochs
+                micro = 0
+                for batch in loader:
+                    if self.state.step >= end:
+                        break
+                    batch = to_device(batch, self.ctx.device)
+                    torch.manual_seed(draw_seed("step", cfg.seed, self.state.step, micro, self.ctx.rank))
+                    sync = micro == cfg.grad_accum - 1
+                    no_sync = (
+                        self.wrapped.no_sync
+                        if (self.ctx.distributed and not sync)
+                        else contextlib.nullcontext
+                    )
+                    with no_sync():
+                        with autocast(self.ctx.device, cfg.precision):
+                            frozen = self._frozen(batch)
+                            out = self.wrapped(batch, frozen)
+                        loss = out["loss"]
+                        if not torch.isfinite(loss):
+                            raise InputError(
+                                f"step {self.state.step}: the loss is {float(loss)} (diverged); "
+                                "lower optim.lr"
+                            )
+                        (loss.float() / cfg.grad_accum).backward()
+                    window_loss += float(loss.detach())
+                    window_n += 1
+                    micro += 1
+                    if not sync:
+                        continue
+                    micro = 0
+                    params = list(self.trained.values())
+                    if cfg.optim.grad_clip > 0:
+                        grad_norm = torch.nn.utils.clip_grad_norm_(params, cfg.optim.grad_clip)
+                    self.optimizer.step()
+                    self.scheduler.step()
+                    self.optimizer.zero_grad(set_to_none=True)
+                    if self.ema is not None:
+                        self.ema.update()
+                    self.state.step += 1
+                    self.state.position += cfg.batch_size * cfg.grad_accum
+                    self.state.samples_seen += per_step
+                    window_samples += per_step
+                    total_samples += per_step
+                    if progress is not None:
+                        progress.update(1)
+                    if self.state.step % cfg.log_every == 0 or self.state.step == end:
+                        stats = torch.tensor([window_loss, window_n], dtype=torch.float64)
+                        all_reduce_sum(stats, self.ctx)
+                        elapsed = time.perf_counter() - window_start
+                        last_loss = float(stats[0] / max(stats[1], 1))
+                        row = {
+                            "loss": last_loss,
+                            "lr": self.scheduler.get_last_lr()[0],
+                            "grad_norm": float(grad_norm),
+                            "samples_per_s": window_samples / max(elapsed, 1e-9),
+                            "epoch": self.state.epoch,
+                        }
+                        if self.cache is not None:
+                            row["cache_hit_rate"] = self.cache.stats.hit_rate
+                        self.log.log("train", self.state.step, row, echo=progress is None)
+                        if progress is not None:
+                            progress.set_postfix(loss=f"{last_loss:.4f}", lr=f"{row['lr']:.2e}")
+                        window_loss, window_n, window_samples, window_start = 0.0, 0, 0, time.perf_counter()
+                    if cfg.val.every and self.state.step % cfg.val.every == 0 and self.state.step < end:
+                        last_val = self._validate_and_log()
+                        window_start = time.perf_counter()
+                    if cfg.save_every and self.state.step % cfg.save_every == 0 and self.state.step < end:
+                        self._checkpoint()
+                        window_start = time.perf_counter()
+                else:
+                    self.state.epoch += 1
+                    self.state.position = 0
+                    continue
+                break
+        except KeyboardInterrupt:
+            interrupted = True
+        finally:
+            if progress is not None:
+                progress.close()
+        # leave a resumable checkpoint at the last completed step (also after Ctrl-C)
+        self.optimizer.zero_grad(set_to_none=True)
+        if not interrupted and self.state.step >= cfg.steps:
+            last_val = self._validate_and_log() or last_val
+        final_dir = self._checkpoint()
+        if not interrupted and self.state.step >= cfg.steps and self.ctx.is_main:
+            self.save(self.run_dir / "final", extra={"val_metrics": last_val})
+        barrier(self.ctx)
+        best = self.run_dir / "best"
+        self.log.close()
+        if interrupted:
+            raise KeyboardInterrupt
+        total = time.perf_counter() - total_start
+        return TrainResult(
+            run_dir=self.run_dir,
+            step=self.state.step,
+            final_dir=(self.run_dir / "final") if self.state.step >= cfg.steps else final_dir,
+            best_dir=best if best.is_dir() else None,
+            best_metric=self.state.best_metric,
+            last_val=last_val,
+            history=self.history,
+            train_loss=last_loss,
+            samples_per_s=total_samples / total if total > 0 and total_samples else None,
+        )
+
+    def _validate_and_log(self) -> dict[str, float]:
+        metrics = self.validate()
+        if metrics:
+            self.history.append({"step": self.state.step, **metrics})
+            self.log.log("val", self.state.step, metrics)
+            self._maybe_best(metrics)
+        return metrics
+
+    def _checkpoint(self) -> Path:
+        directory = self.run_dir / "checkpoints" / f"step-{self.state.step:06d}"
+        if self.ctx.is_main:
+            self.save(directory)
+            ckpt.prune_checkpoints(self.run_dir, self.config.keep_last)
+        barrier(self.ctx)
+        return directory
+
+
+def train(
+    config: TrainConfig,
+    run_dir: str | Path,
+    model: nn.Module | None = None,
+    resume: str | Path | bool = False,
+    ctx: DistContext | None = None,
+    stop_at_step: int | None = None,
+    model_factory: Callable[[TrainConfig, str | None], nn.Module] | None = None,
+    model_loader: Callable[[Path], nn.Module] | None = None,
+) -> TrainResult:
+    """Train (or resume) one run into ``run_dir``; see :class:`Trainer`."""
+    trainer = Trainer(
+        config,
+        run_dir,
+        model=model,
+        resume=resume,
+        ctx=ctx,
+        model_factory=model_factory,
+        model_loader=model_loader,
+    )
+    return trainer.run(stop_at_step=stop_at_step)
