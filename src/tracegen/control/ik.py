@@ -1,0 +1,236 @@
+"""Inverse kinematics with mink on the simulator's own FR3 ``MjModel``.
+
+:class:`MinkIK` solves, waypoint after waypoint, a QP over joint velocities (mink's differential IK):
+a frame task on the TCP site (position + optionally orientation), a posture task towards the previous
+waypoint's solution (smoothness: consecutive solutions stay close and on one branch), joint limits as
+hard inequality constraints, and every degree of freedom that is not an arm joint (fingers, objects'
+free joints) frozen by equality constraints. A waypoint whose final error exceeds the tolerance is
+**reported** (``IKPath.reachable``), never silently clipped.
+
+Targets are ``T_base_tcp`` (robot base frame); the base's world pose is read from the model.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from tracegen import geometry
+from tracegen.control.config import IKConfig
+from tracegen.control.rotations import rotation_angle
+from tracegen.errors import BackendUnavailableError, InputError
+
+
+def _mink():
+    try:
+        import mink
+    except ImportError:  # pragma: no cover - depends on the install
+        raise BackendUnavailableError(
+            "inverse kinematics needs mink and mujoco: pip install 'tracegen[sim]'"
+        ) from None
+    return mink
+
+
+@dataclass(frozen=True)
+class IKSolution:
+    """One waypoint: joint angles (n,), reached errors, iterations used, and whether it is in tolerance."""
+
+    q: np.ndarray
+    position_error_m: float
+    rotation_error_rad: float
+    iterations: int
+    reachable: bool
+
+
+@dataclass(frozen=True)
+class IKPath:
+    """A solved path: q (T, n), per-waypoint errors (T,), ``reachable`` (T,) bool, solve times (T,) s."""
+
+    q: np.ndarray
+    position_error_m: np.ndarray
+    rotation_error_rad: np.ndarray
+    reachable: np.ndarray
+    iterations: np.ndarray
+    solve_time_s: np.ndarray
+
+    @property
+    def unreachable(self) -> np.ndarray:
+        """Indices of waypoints outside tolerance."""
+        return np.flatnonzero(~self.reachable)
+
+    @property
+    def all_reachable(self) -> bool:
+        return bool(self.reachable.all())
+
+
+class MinkIK:
+    """Differential IK of one arm inside any compiled ``MjModel`` (see the module docstring).
+
+    model: the compiled model (the simulator's, or :meth:`fr3`'s robot-only model).
+    arm_joints: hinge joint names, base to tip.  tcp_site: the tool-centre-point site.
+    base_body: the body whose frame is the robot base.
+    """
+
+    def __init__(
+        self,
+        model: Any,
+        arm_joints: tuple[str, ...],
+        tcp_site: str,
+        base_body: str,
+        config: IKConfig | None = None,
+    ) -> None:
+        import mujoco
+
+        mink = _mink()
+        self.config = cfg = config or IKConfig()
+        self.model = model
+        self.arm_joints = tuple(arm_joints)
+        self.tcp_site = tcp_site
+        ids = []
+        for name in self.arm_joints:
+            j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+            if j < 0:
+                raise InputError(f"IK model: no joint named {name!r}")
+            ids.append(j)
+        if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, tcp_site) < 0:
+            raise InputError(f"IK model: no site named {tcp_site!r}")
+        base = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, base_body)
+        if base < 0:
+            raise InputError(f"IK model: no body named {base_body!r}")
+        self.qpos_adr = model.jnt_qposadr[ids]
+        self.dof_adr = model.jnt_dofadr[ids]
+        self.q_min = model.jnt_range[ids, 0].copy()
+        self.q_max = model.jnt_range[ids, 1].copy()
+        self.configuration = mink.Configuration(model)
+        data = mujoco.MjData(model)
+        mujoco.mj_kinematics(model, data)
+        self.T_world_base = np.eye(4)
+        self.T_world_base[:3, :3] = data.xmat[base].reshape(3, 3)
+        self.T_world_base[:3, 3] = data.xpos[base]
+        self.q_full = data.qpos.copy()
+        self.frame_task = mink.FrameTask(
+            tcp_site,
+            "site",
+            position_cost=cfg.position_cost,
+            orientation_cost=cfg.orientation_cost,
+            lm_damping=cfg.lm_damping,
+        )
+        self.posture_task = mink.PostureTask(model, cost=cfg.posture_cost)
+        self.limits = [mink.ConfigurationLimit(model)]
+        frozen = sorted(set(range(model.nv)) - set(self.dof_adr.tolist()))
+        self.constraints = [mink.DofFreezingTask(model, dof_indices=frozen)] if frozen else []
+
+    @classmethod
+    def from_robot(cls, model: Any, robot_spec: Any, config: IKConfig | None = None) -> MinkIK:
+        """IK for a ``tracegen.sim.robots.RobotSpec`` (names of joints, TCP site, base) inside ``model``."""
+        return cls(model, tuple(robot_spec.arm_joints), robot_spec.tcp_site, robot_spec.base_body, config)
+
+    @classmethod
+    def fr3(cls, config: IKConfig | None = None) -> MinkIK:
+        """IK on a robot-only model built by the simulator's own FR3 builder (base at the origin)."""
+        from tracegen.sim.config import SimConfig
+        from tracegen.sim.robots.fr3 import FR3Builder
+        from tracegen.sim.scene import ROBOT_PREFIX, new_spec
+
+        spec = new_spec(SimConfig())
+        robot = FR3Builder().build(spec, ROBOT_PREFIX, (0.0, 0.0, 0.0), 0.0)
+        return cls.from_robot(spec.compile(), robot, config)
+
+    @property
+    def num_joints(self) -> int:
+        return len(self.arm_joints)
+
+    def _full(self, q: np.ndarray) -> np.ndarray:
+        full = self.q_full.copy()
+        full[self.qpos_adr] = q
+        return full
+
+    def fk(self, q: np.ndarray) -> np.ndarray:
+        """(4, 4) ``T_base_tcp`` for arm angles ``q`` (n,)."""
+        self.configuration.update(self._full(np.asarray(q, dtype=np.float64)))
+        T_world_tcp = self.configuration.get_transform_frame_to_world(self.tcp_site, "site").as_matrix()
+        return geometry.invert_transform(self.T_world_base) @ T_world_tcp
+
+    def _check_q(self, q: np.ndarray) -> np.ndarray:
+        q = np.asarray(q, dtype=np.float64)
+        if q.shape != (self.num_joints,) or not np.isfinite(q).all():
+            raise InputError(f"IK: expected {self.num_joints} finite joint angles, got shape {q.shape}")
+        return np.clip(q, self.q_min, self.q_max)
+
+    def solve(
+        self, T_base_tcp: np.ndarray, q_init: np.ndarray, q_posture: np.ndarray | None = None
+    ) -> IKSolution:
+        """Joint angles reaching ``T_base_tcp`` from ``q_init`` (joint limits always respected)."""
+        mink = _mink()
+        cfg = self.config
+        T = np.asarray(T_base_tcp, dtype=np.float64)
+        geometry.check_transform(T, name="IK target T_base_tcp")
+        q0 = self._check_q(q_init)
+        target = mink.SE3.from_matrix(self.T_world_base @ T)
+        self.frame_task.set_target(target)
+        self.posture_task.set_target(self._full(q0 if q_posture is None else self._check_q(q_posture)))
+        self.configuration.update(self._full(q0))
+        tasks = [self.frame_task, self.posture_task]
+        iterations = 0
+        for iterations in range(1, cfg.max_iters + 1):  # noqa: B007 - the count is reported
+            velocity = mink.solve_ik(
+                self.configuration,
+                tasks,
+                cfg.step_dt_s,
+                cfg.solver,
+                damping=1e-12,
+                limits=self.limits,
+                constraints=self.constraints,
+            )
+            self.configuration.integrate_inplace(velocity, cfg.step_dt_s)
+            pos_err, rot_err = self._errors(T)
+            if pos_err < cfg.converge_m and (cfg.orientation_cost == 0 or rot_err < cfg.converge_rad):
+                break
+        q = np.clip(self.configuration.q[self.qpos_adr].copy(), self.q_min, self.q_max)
+        pos_err, rot_err = self._errors(T)
+        reachable = pos_err <= cfg.reach_tolerance_m and (
+            cfg.orientation_cost == 0 or rot_err <= cfg.reach_tolerance_rad
+        )
+        return IKSolution(q, pos_err, rot_err, iterations, bool(reachable))
+
+    def _errors(self, T_base_target: np.ndarray) -> tuple[float, float]:
+        T_world_tcp = self.configuration.get_transform_frame_to_world(self.tcp_site, "site").as_matrix()
+        T = geometry.invert_transform(self.T_world_base) @ T_world_tcp
+        pos = float(np.linalg.norm(T[:3, 3] - T_base_target[:3, 3]))
+        rot = float(rotation_angle(T[:3, :3].T @ T_base_target[:3, :3]))
+        return pos, rot
+
+    def solve_path(self, targets: np.ndarray, q_init: np.ndarray) -> IKPath:
+        """Solve consecutive targets (T, 4, 4), each warm-started and posture-regularised by the previous."""
+        targets = np.asarray(targets, dtype=np.float64)
+        if targets.ndim != 3 or targets.shape[1:] != (4, 4) or len(targets) == 0:
+            raise InputError(f"IK targets: expected shape (T, 4, 4) with T >= 1, got {targets.shape}")
+        q = self._check_q(q_init)
+        q_good = q
+        rows, pos_e, rot_e, ok, iters, times = [], [], [], [], [], []
+        for T in targets:
+            start = time.perf_counter()
+            sol = self.solve(T, q, q_posture=q)
+            times.append(time.perf_counter() - start)
+            rows.append(sol.q)
+            pos_e.append(sol.position_error_m)
+            rot_e.append(sol.rotation_error_rad)
+            ok.append(sol.reachable)
+            iters.append(sol.iterations)
+            if sol.reachable:
+                q_good = q = sol.q
+            else:
+                # An unreachable waypoint leaves the arm outstretched (near-singular); the next
+                # waypoint warm-starts from the last reachable solution instead.
+                q = q_good
+        return IKPath(
+            np.array(rows),
+            np.array(pos_e),
+            np.array(rot_e),
+            np.array(ok, bool),
+            np.array(iters),
+            np.array(times),
+        )

@@ -1,0 +1,118 @@
+"""End-effector point selection, robust Kabsch and path aggregation on synthetic traces."""
+
+import numpy as np
+import pytest
+
+from tracegen.control.config import PathConfig, SelectionConfig
+from tracegen.control.ee_path import (
+    aggregate_path,
+    ee_path_from_trace,
+    robust_rigid_motion,
+    select_ee_points,
+    select_moving_cluster,
+)
+from tracegen.control.rotations import kabsch, matrix_to_rotvec, rotation_angle, rotvec_to_matrix
+from tracegen.errors import InputError
+
+from .conftest import motion_sequence, rigid_scene_trace
+
+
+def test_kabsch_recovers_a_known_rigid_motion():
+    rng = np.random.default_rng(0)
+    src = rng.normal(size=(12, 3))
+    R = rotvec_to_matrix(np.array([0.3, -0.5, 0.8]))
+    t = np.array([0.1, -0.2, 0.3])
+    Rf, tf = kabsch(src, src @ R.T + t)
+    np.testing.assert_allclose(Rf, R, atol=1e-10)
+    np.testing.assert_allclose(tf, t, atol=1e-10)
+    assert np.linalg.det(Rf) == pytest.approx(1.0)
+
+
+def test_robust_rigid_fit_ignores_outliers():
+    rng = np.random.default_rng(1)
+    src = rng.uniform(-0.05, 0.05, size=(20, 3))
+    R = rotvec_to_matrix(np.array([0.0, 0.0, 0.4]))
+    dst = src @ R.T + np.array([0.05, 0.0, 0.02])
+    dst[:4] += rng.normal(scale=0.1, size=(4, 3))  # 20 % gross outliers (static background, bad tracks)
+    Rf, _, inliers = robust_rigid_motion(src, dst, PathConfig(inlier_threshold_m=0.005))
+    assert rotation_angle(Rf.T @ R) < 1e-6
+    assert not inliers[:4].any() and inliers[4:].all()
+    R_plain, _ = kabsch(src, dst)
+    assert rotation_angle(R_plain.T @ R) > 0.01  # the plain fit is pulled away: robustness matters
+
+
+def test_gripper_selection_finds_the_points_at_the_projected_gripper():
+    centre = np.array([0.45, 0.05, 0.0])
+    motion = motion_sequence(np.array([0.0, 0.15, 0.1]), np.zeros(3), centre, 6)
+    distractor = (np.array([0.5, -0.2, 0.0]), 0.09, np.array([0.2, 0.0, 0.0]))  # a bigger moving object
+    trace, T_base_cam, blob = rigid_scene_trace(centre, 0.07, motion, distractor)
+    T_base_tcp = np.eye(4)
+    T_base_tcp[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T_base_tcp[:3, 3] = centre
+    sel = select_ee_points(trace, T_base_cam, T_base_tcp, SelectionConfig(gripper_offsets_m=(0.0,)))
+    assert sel.method == "gripper"
+    assert sel.count >= 3
+    assert blob[sel.indices].all()  # only points of the gripper's blob, not the distractor
+    # Without robot state the larger moving object is the dominant cluster.
+    cluster = select_ee_points(trace, T_base_cam, None)
+    assert cluster.method == "moving-cluster"
+    assert not blob[cluster.indices].any()
+
+
+def test_gripper_selection_falls_back_to_the_moving_cluster_when_nothing_is_near():
+    centre = np.array([0.45, 0.05, 0.0])
+    trace, T_base_cam, blob = rigid_scene_trace(
+        centre, 0.05, motion_sequence(np.array([0.1, 0, 0]), np.zeros(3), centre, 5)
+    )
+    far = np.eye(4)
+    far[:3, 3] = [0.2, 0.6, 0.3]  # gripper outside the image
+    sel = select_ee_points(trace, T_base_cam, far)
+    assert sel.method == "moving-cluster"
+    assert blob[sel.indices].all()
+
+
+def test_static_scene_without_robot_state_selects_nothing():
+    centre = np.array([0.45, 0.0, 0.0])
+    trace, T_base_cam, _ = rigid_scene_trace(centre, 0.05, [np.eye(4)] * 4)
+    assert select_moving_cluster(trace, T_base_cam).method == "none"
+    with pytest.raises(InputError, match="no moving point"):
+        ee_path_from_trace(trace, T_base_cam, None)
+
+
+@pytest.mark.parametrize("orientation", ["kabsch", "fixed"])
+def test_path_follows_the_rigid_motion_of_the_selected_points(orientation):
+    centre = np.array([0.45, 0.0, 0.0])
+    translation = np.array([0.05, 0.12, 0.08])
+    rotvec = np.array([0.0, 0.0, 0.5]) if orientation == "kabsch" else np.zeros(3)
+    motion = motion_sequence(translation, rotvec, centre, 7)
+    trace, T_base_cam, _ = rigid_scene_trace(centre, 0.07, motion)
+    start = np.eye(4)
+    start[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    start[:3, 3] = centre + np.array([0.0, 0.0, 0.05])
+    sel = select_ee_points(
+        trace, T_base_cam, start, SelectionConfig(gripper_radius_m=0.08, depth_tolerance_m=0.2)
+    )
+    path = aggregate_path(trace, T_base_cam, sel, start, PathConfig(orientation=orientation, smooth_window=1))
+    final = path.poses[-1]
+    if orientation == "kabsch":
+        R = rotvec_to_matrix(rotvec)
+        expected = R @ (start[:3, 3] - centre) + centre + translation
+        np.testing.assert_allclose(final[:3, 3], expected, atol=2e-3)
+        np.testing.assert_allclose(matrix_to_rotvec(final[:3, :3] @ start[:3, :3].T), rotvec, atol=1e-3)
+        assert path.orientation == "kabsch"
+    else:
+        np.testing.assert_allclose(final[:3, :3], start[:3, :3], atol=1e-12)
+        np.testing.assert_allclose(final[:3, 3], start[:3, 3] + translation, atol=1e-6)
+    np.testing.assert_allclose(path.poses[0], start, atol=1e-12)
+
+
+def test_rotation_cap_limits_wild_rotations():
+    centre = np.array([0.45, 0.0, 0.0])
+    trace, T_base_cam, _ = rigid_scene_trace(
+        centre, 0.07, motion_sequence(np.zeros(3), np.array([0, 0, 2.0]), centre, 5)
+    )
+    sel = select_moving_cluster(trace, T_base_cam, SelectionConfig(cluster_tolerance_m=1.0))
+    path = aggregate_path(
+        trace, T_base_cam, sel, np.eye(4), PathConfig(max_rotation_rad=0.5, smooth_window=1)
+    )
+    assert rotation_angle(path.rotations[-1]) == pytest.approx(0.5, abs=1e-6)

@@ -1,0 +1,74 @@
+"""Trajectory files: JSON and npz round trips, explicit gripper events, the simulator's per-frame form."""
+
+import json
+
+import numpy as np
+import pytest
+
+from tracegen.control.trajectory import GripperEvent, RobotTrajectory
+from tracegen.errors import InputError
+
+
+def _trajectory() -> RobotTrajectory:
+    times = np.linspace(0, 2.0, 21)
+    q = np.stack([np.sin(times + j) for j in range(7)], axis=1)
+    reachable = np.ones(21, bool)
+    reachable[5] = False
+    return RobotTrajectory(
+        times,
+        q,
+        [f"j{i}" for i in range(7)],
+        [GripperEvent(0.5, "close", 0.0), GripperEvent(1.5, "open", 1.0)],
+        initial_opening=1.0,
+        tcp_targets=np.repeat(np.eye(4)[None], 21, axis=0),
+        position_error_m=np.full(21, 1e-4),
+        rotation_error_rad=np.zeros(21),
+        reachable=reachable,
+        meta={"robot": "fr3"},
+    )
+
+
+@pytest.mark.parametrize("suffix", [".json", ".npz"])
+def test_round_trip_through_either_file(tmp_path, suffix):
+    traj = _trajectory()
+    json_path, npz_path = traj.save(tmp_path / "plan")
+    assert json_path.is_file() and npz_path.is_file()
+    back = RobotTrajectory.load(tmp_path / f"plan{suffix}")
+    np.testing.assert_allclose(back.q, traj.q)
+    np.testing.assert_allclose(back.times, traj.times)
+    assert back.gripper_events == traj.gripper_events
+    assert back.unreachable_indices.tolist() == [5]
+    assert back.meta == {"robot": "fr3"}
+
+
+def test_json_is_self_describing_for_a_real_controller(tmp_path):
+    json_path, _ = _trajectory().save(tmp_path / "plan")
+    data = json.loads(json_path.read_text())
+    assert data["format"] == "tracegen.joint_trajectory"
+    assert data["gripper_events"][0] == {"time_s": 0.5, "action": "close", "opening": 0.0}
+    assert data["unreachable_samples"] == [5]
+    assert len(data["q"]) == 21 and len(data["q"][0]) == 7
+
+
+def test_gripper_opening_follows_the_events():
+    traj = _trajectory()
+    np.testing.assert_allclose(traj.opening_at(np.array([0.0, 0.49, 0.5, 1.0, 1.6])), [1, 1, 0, 0, 1])
+
+
+def test_simulator_form_has_one_row_per_frame():
+    pytest.importorskip("mujoco")
+    sim = _trajectory().to_sim(fps=10.0, settle_rows=3)
+    assert sim.q.shape == (20 + 3, 7)
+    np.testing.assert_allclose(sim.q[-1], _trajectory().q[-1])
+    assert sim.opening[4] == 0.0 and sim.opening[3] == 1.0  # row 4 ends at t = 0.5 s
+
+
+def test_inconsistent_trajectories_are_refused(tmp_path):
+    with pytest.raises(InputError, match="strictly increasing"):
+        RobotTrajectory(np.array([0.0, 0.0]), np.zeros((2, 7)), [f"j{i}" for i in range(7)])
+    with pytest.raises(InputError, match="joint_names"):
+        RobotTrajectory(np.array([0.0]), np.zeros((1, 7)), ["a"])
+    bad = tmp_path / "x.json"
+    bad.write_text('{"format": "other"}')
+    with pytest.raises(InputError, match="not a tracegen joint trajectory"):
+        RobotTrajectory.load(bad)
