@@ -107,7 +107,7 @@ class SortingTask(Task):
         return center + np.array([0.0, offset])
 
     def before_subtask(self, env, subtask: int) -> None:
-        """The appendix's scripted grasp: release anything held, grasp object ``subtask``, lift to the carry pose."""
+        """The appendix's scripted grasp: release what is held, grasp object ``subtask``, lift it."""
         name = OBJECTS[subtask]
         pos = env.body_pos(name)
         T = env.body_pose(name)

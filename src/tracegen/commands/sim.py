@@ -1,0 +1,159 @@
+"""``tracegen sim``: generate demonstrations, evaluate policies, look at tasks and ground truth."""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+TASKS = ("block", "ball", "brush", "clothes", "sorting")
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", default="default", help="sim preset (tiny, default, paper) or a YAML file")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config override, e.g. render.width=128 (repeatable)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="first episode seed (episode i uses seed + i)")
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="sim_command", metavar="COMMAND", required=True)
+
+    g = sub.add_parser("generate", help="write expert demonstration episodes (RGB-D folders + ground truth)")
+    g.add_argument("--task", required=True, choices=TASKS)
+    g.add_argument("--episodes", type=int, default=10)
+    g.add_argument("--out", required=True, help="output folder (episodes land in OUT/<task>_<seed>)")
+    g.add_argument("--workers", type=int, default=1, help="parallel worker processes")
+    g.add_argument("--camera", default="fixed", choices=("fixed", "handheld"))
+    _common(g)
+
+    e = sub.add_parser("eval", help="success rate of a policy over seeded episodes (Wilson 95%% interval)")
+    e.add_argument("--task", default="all", help="a task name, comma-separated names, or 'all'")
+    e.add_argument(
+        "--policy", default="expert", help="expert, no_motion, or package.module:factory returning a Policy"
+    )
+    e.add_argument("--episodes", type=int, default=20)
+    e.add_argument(
+        "--no-render",
+        action="store_true",
+        help="skip image observations (only for state-based policies such as expert / no_motion)",
+    )
+    e.add_argument("--json", default="", help="also write the results to this JSON file")
+    _common(e)
+
+    s = sub.add_parser("show", help="render one episode's frames (and a ground-truth trace) to a PNG sheet")
+    s.add_argument("--task", required=True, choices=TASKS)
+    s.add_argument("--out", required=True, help="PNG file to write")
+    s.add_argument("--frames", type=int, default=6, help="frames in the sheet")
+    s.add_argument("--query-frame", type=int, default=0, help="frame whose ground-truth trace is drawn")
+    _common(s)
+
+    sub.add_parser("tasks", help="list the tasks with an example instruction set")
+
+
+def run(args: argparse.Namespace) -> int:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from tracegen.sim.config import sim_config
+
+    if args.sim_command == "tasks":
+        return _tasks()
+    config = sim_config(args.config, args.overrides)
+    if args.sim_command == "generate":
+        from tracegen.sim.generate import generate
+
+        res = generate(args.task, args.episodes, args.seed, args.out, config, args.workers, args.camera)
+        print(
+            f"wrote {res.written} episode(s), skipped {res.skipped} finished, "
+            f"expert failed on {res.failed_expert}; under {args.out}"
+        )
+        return 0
+    if args.sim_command == "eval":
+        return _eval(args, config)
+    return _show(args, config)
+
+
+def _tasks() -> int:
+    import numpy as np
+
+    from tracegen.sim.tasks import make_task
+
+    for name in TASKS:
+        task = make_task(name)
+        rng = np.random.default_rng(0)
+        instr = task.instructions(task.sample_layout(rng), rng)
+        grasp = "starts grasped" if task.starts_grasped else "scripted grasp before each step"
+        print(f"{name:<8} ({grasp}; {task.num_subtasks} subtask(s))")
+        for text in instr:
+            print(f"    {text}")
+    return 0
+
+
+def _eval(args, config) -> int:
+    import json
+
+    from tracegen.errors import InputError
+    from tracegen.sim.eval import evaluate, format_table
+
+    names = list(TASKS) if args.task == "all" else [t.strip() for t in args.task.split(",") if t.strip()]
+    unknown = [n for n in names if n not in TASKS]
+    if unknown:
+        raise InputError(f"--task: unknown task(s) {unknown} (known: {', '.join(TASKS)})")
+    results = [
+        evaluate(n, args.policy, args.episodes, args.seed, config, render=not args.no_render) for n in names
+    ]
+    print(format_table(results))
+    if args.json:
+        from tracegen.io import atomic_write_text
+
+        data = [
+            {
+                "task": r.task,
+                "policy": r.policy,
+                "seeds": r.seeds,
+                "successes": r.successes,
+                "rate": r.rate,
+                "wilson95": list(r.interval),
+                "subtask_rates": r.subtask_rates(),
+            }
+            for r in results
+        ]
+        atomic_write_text(args.json, json.dumps(data, indent=1))
+    return 0
+
+
+def _show(args, config) -> int:
+    import cv2
+    import numpy as np
+
+    from tracegen.io import atomic_path
+    from tracegen.sim.env import SimEnv
+    from tracegen.sim.ground_truth import SimGroundTruth
+    from tracegen.sim.policy import ExpertPolicy, rollout
+    from tracegen.sim.tasks import make_task
+
+    with SimEnv(make_task(args.task), args.seed, config) as env:
+        result = rollout(env, ExpertPolicy())
+        gt = SimGroundTruth.from_env(env)
+        frames = [f.rgb for f in env.recording.frames]
+    trace = gt.trace(min(args.query_frame, len(frames) - 2), grid_size=12)
+    picks = np.linspace(0, len(frames) - 1, max(1, args.frames)).astype(int)
+    tiles = [frames[i].copy() for i in picks]
+    overlay = frames[trace.meta.query_frame].copy()
+    px = trace.to_pixels()
+    moving = np.linalg.norm(px[:, -1] - px[:, 0], axis=-1) > 1.0
+    for n in np.nonzero(moving)[0]:
+        pts = np.rint(px[n, trace.valid]).astype(np.int32)
+        cv2.polylines(overlay, [pts.reshape(-1, 1, 2)], False, (255, 60, 60), 1, cv2.LINE_AA)
+    sheet = np.concatenate([*tiles, overlay], axis=1)
+    with atomic_path(args.out) as tmp:
+        cv2.imwrite(str(tmp), sheet[..., ::-1])
+    print(
+        f"{args.task} seed {args.seed}: success={result.success}; "
+        f"instructions: {env.instructions[0]!r}; wrote {args.out}"
+    )
+    return 0

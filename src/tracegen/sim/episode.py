@@ -1,0 +1,212 @@
+"""Write and read simulated episodes in the RGB-D episode folder format (docs/data-format.md §2).
+
+Readers of RGB-D sources see an ordinary episode (meta.json, rgb/, depth/, cameras.npz). The ground
+truth lives apart under ``sim/`` so a pipeline cannot use it by accident:
+
+- ``sim/state.npz``: per frame ``qpos`` (T, nq), ``ctrl`` (T, nu), ``body_xpos`` (T, B, 3),
+  ``body_xquat`` (T, B, 4 wxyz), ``flexvert_xpos`` (T, V, 3), ``opening`` (T,) gripper command,
+  ``attached`` (T, A) grasp-assist state, ``depth_m`` (T, H, W) float32 exact rendered depth,
+  ``labels`` (T, H, W) int32 segmentation (geom id, ngeom + flex id, -1 background),
+  ``T_world_base`` (4, 4), ``robot_q`` (T, n_arm), ``gripper_width`` (T,).
+- ``sim/scene.json``: body / geom / flex names, ``geom_bodyid``, flex topology, robot element names
+  (joints, actuators, TCP site), grasp-assist bodies, the task layout and the success details.
+- ``sim/model.xml``: the compiled scene as MJCF (reload with ``mujoco.MjModel.from_xml_path``).
+
+The episode is written into a hidden temporary folder and renamed when complete, so an interrupted run
+leaves no partial episode and a resumed run can skip finished ones.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tracegen.errors import InputError
+from tracegen.io import atomic_write_text
+
+RGBD_FORMAT = "tracegen.rgbd"
+RGBD_VERSION = 1
+SIM_STATE_VERSION = 1
+
+
+def _names(model, kind, count: int) -> list[str]:
+    import mujoco
+
+    return [mujoco.mj_id2name(model, kind, i) or "" for i in range(count)]
+
+
+def write_episode(env, out_dir: str | Path, result, extra: dict[str, Any] | None = None) -> Path:
+    """Write ``env``'s recording (render=True) and rollout ``result`` to the folder ``out_dir`` atomically."""
+    import cv2
+    import mujoco
+
+    from tracegen.sim.ground_truth import flex_topology
+
+    rec = env.recording
+    if not rec.frames or len(rec.frames) != rec.num_frames:
+        raise InputError("write_episode: the env must be recorded with render=True")
+    out = Path(out_dir)
+    if out.exists():
+        raise InputError(f"{out}: episode folder already exists")
+    tmp = out.parent / f".{out.name}.partial"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    (tmp / "rgb").mkdir(parents=True)
+    (tmp / "depth").mkdir()
+    (tmp / "sim").mkdir()
+    r = env.config.render
+    unit = r.depth_unit_m
+    max_depth = np.iinfo(np.uint16).max * unit
+    for i, frame in enumerate(rec.frames):
+        cv2.imwrite(str(tmp / "rgb" / f"{i:06d}.png"), frame.rgb[..., ::-1])
+        d = np.where(frame.depth < max_depth, frame.depth, 0.0)
+        cv2.imwrite(str(tmp / "depth" / f"{i:06d}.png"), np.rint(d / unit).astype(np.uint16))
+    np.savez_compressed(tmp / "cameras.npz", K=np.stack(rec.K), T_world_cam=np.stack(rec.T_world_cam))
+    m = env.model
+    robot = env.robot
+    qpos = np.stack(rec.qpos)
+    np.savez_compressed(
+        tmp / "sim" / "state.npz",
+        version=np.array(SIM_STATE_VERSION),
+        qpos=qpos,
+        ctrl=np.stack(rec.ctrl),
+        body_xpos=np.stack(rec.body_xpos),
+        body_xquat=np.stack(rec.body_xquat),
+        flexvert_xpos=np.stack(rec.flexvert_xpos),
+        opening=np.asarray(rec.opening),
+        attached=np.stack(rec.attached),
+        depth_m=np.stack([f.depth for f in rec.frames]),
+        labels=np.stack([f.labels for f in rec.frames]),
+        T_world_base=env.T_world_base(),
+        robot_q=qpos[:, robot.arm_qpos],
+        gripper_width=qpos[:, robot.finger_qpos].sum(axis=1)
+        if len(robot.finger_qpos)
+        else np.zeros(len(qpos)),
+    )
+    obj = mujoco.mjtObj
+    topo = flex_topology(m)
+    rs = env.robot_spec
+    scene = {
+        "version": SIM_STATE_VERSION,
+        "body_names": _names(m, obj.mjOBJ_BODY, m.nbody),
+        "geom_names": _names(m, obj.mjOBJ_GEOM, m.ngeom),
+        "flex_names": _names(m, obj.mjOBJ_FLEX, m.nflex),
+        "geom_bodyid": m.geom_bodyid.tolist(),
+        "flex_vertadr": topo["flex_vertadr"],
+        "flex_elem": [e.tolist() for e in topo["flex_elem"]],
+        "label_encoding": "geom id; ngeom + flex id for cloth; -1 background",
+        "robot": {
+            "name": rs.name,
+            "base_body": rs.base_body,
+            "arm_joints": list(rs.arm_joints),
+            "arm_actuators": list(rs.arm_actuators),
+            "finger_joints": list(rs.finger_joints),
+            "tcp_site": rs.tcp_site,
+            "flange_site": rs.flange_site,
+            "hand_body": rs.hand_body,
+            "arm_qpos_index": robot.arm_qpos.tolist(),
+        },
+        "grasp_bodies": list(env._eq_ids),
+        "layout": env.layout,
+        "success_detail": result.detail,
+        "timestep_s": float(m.opt.timestep),
+    }
+    atomic_write_text(tmp / "sim" / "scene.json", json.dumps(_jsonable(scene)))
+    atomic_write_text(tmp / "sim" / "model.xml", env.spec.to_xml())
+    meta = {
+        "format": RGBD_FORMAT,
+        "version": RGBD_VERSION,
+        "fps": env.config.physics.fps,
+        "width": r.width,
+        "height": r.height,
+        "num_frames": rec.num_frames,
+        "depth_unit_m": unit,
+        "instructions": list(env.instructions),
+        "events": [{"label": label, "start": int(s), "end": int(e)} for label, s, e in rec.events],
+        "task": env.task.name,
+        "embodiment": rs.name,
+        "camera": env.camera.kind,
+        "source": "sim",
+        "seed": env.seed,
+        "success": bool(result.success),
+        "subtask_success": [bool(x) for x in result.subtasks],
+        "subtask_names": list(env.task.subtask_names),
+        "subtask_instructions": [
+            list(env.task.subtask_instructions(env.layout, k, env.instructions))
+            for k in range(env.task.num_subtasks)
+        ],
+        "starts_grasped": env.task.starts_grasped,
+        **(extra or {}),
+    }
+    atomic_write_text(tmp / "meta.json", json.dumps(_jsonable(meta), indent=1))
+    os.replace(tmp, out)
+    return out
+
+
+@dataclass
+class Episode:
+    """An RGB-D episode read back: rgb (T, H, W, 3) uint8, depth (T, H, W) float32 m, K, T_world_cam, meta."""
+
+    rgb: np.ndarray
+    depth: np.ndarray | None
+    K: np.ndarray | None
+    T_world_cam: np.ndarray | None
+    meta: dict[str, Any]
+
+
+def read_episode(episode_dir: str | Path) -> Episode:
+    """Read the public part of an episode folder (no ``sim/`` ground truth)."""
+    import cv2
+
+    root = Path(episode_dir)
+    meta_path = root / "meta.json"
+    if not meta_path.is_file():
+        raise InputError(f"{root}: not an RGB-D episode folder (no meta.json)")
+    meta = json.loads(meta_path.read_text())
+    if meta.get("format") != RGBD_FORMAT or int(meta.get("version", 0)) > RGBD_VERSION:
+        raise InputError(f"{meta_path}: expected format {RGBD_FORMAT} version <= {RGBD_VERSION}")
+    n = int(meta["num_frames"])
+    rgb = []
+    for i in range(n):
+        img = cv2.imread(str(root / "rgb" / f"{i:06d}.png"), cv2.IMREAD_COLOR)
+        if img is None:
+            raise InputError(f"{root}: missing or unreadable rgb/{i:06d}.png")
+        rgb.append(img[..., ::-1])
+    depth = None
+    if (root / "depth").is_dir():
+        frames = []
+        for i in range(n):
+            d = cv2.imread(str(root / "depth" / f"{i:06d}.png"), cv2.IMREAD_UNCHANGED)
+            if d is None or d.dtype != np.uint16:
+                raise InputError(f"{root}: missing or non-uint16 depth/{i:06d}.png")
+            frames.append(d.astype(np.float32) * float(meta["depth_unit_m"]))
+        depth = np.stack(frames)
+    K = T = None
+    if (root / "cameras.npz").is_file():
+        with np.load(root / "cameras.npz", allow_pickle=False) as c:
+            K = c["K"] if "K" in c.files else None
+            T = c["T_world_cam"] if "T_world_cam" in c.files else None
+    return Episode(np.stack(rgb), depth, K, T, meta)
+
+
+def episode_done(episode_dir: str | Path) -> bool:
+    """Whether a complete episode exists at ``episode_dir`` (used to resume generation)."""
+    return (Path(episode_dir) / "meta.json").is_file() and (Path(episode_dir) / "sim" / "state.npz").is_file()
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value

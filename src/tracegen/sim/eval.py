@@ -1,0 +1,89 @@
+"""Evaluate a policy over N seeded episodes per task: success rate with a Wilson 95 % interval."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from tracegen.sim.config import SimConfig
+from tracegen.sim.env import SimEnv
+from tracegen.sim.policy import Policy, make_policy, rollout
+from tracegen.sim.tasks import make_task
+
+
+def wilson_interval(successes: int, trials: int, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson score interval (low, high) of a binomial proportion (95 % for the default z)."""
+    if trials <= 0:
+        return 0.0, 1.0
+    p = successes / trials
+    denom = 1 + z * z / trials
+    centre = (p + z * z / (2 * trials)) / denom
+    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+@dataclass
+class TaskEvaluation:
+    """Per-task results: episode successes, per-subtask success counts, frames per episode."""
+
+    task: str
+    policy: str
+    seeds: list[int]
+    successes: list[bool] = field(default_factory=list)
+    subtask_successes: list[tuple[bool, ...]] = field(default_factory=list)
+    frames: list[int] = field(default_factory=list)
+
+    @property
+    def rate(self) -> float:
+        return sum(self.successes) / max(1, len(self.successes))
+
+    @property
+    def interval(self) -> tuple[float, float]:
+        return wilson_interval(sum(self.successes), len(self.successes))
+
+    def subtask_rates(self) -> list[float]:
+        if not self.subtask_successes:
+            return []
+        n = len(self.subtask_successes)
+        return [sum(s[k] for s in self.subtask_successes) / n for k in range(len(self.subtask_successes[0]))]
+
+
+def evaluate(
+    task_name: str,
+    policy: str | Callable[[], Policy],
+    episodes: int,
+    seed: int = 0,
+    config: SimConfig | None = None,
+    render: bool = True,
+    progress: bool = True,
+) -> TaskEvaluation:
+    """Run ``episodes`` seeded episodes (seeds seed, seed+1, ...) of a task with a policy."""
+    from tqdm import tqdm
+
+    factory = (lambda: make_policy(policy)) if isinstance(policy, str) else policy
+    seeds = list(range(seed, seed + episodes))
+    first = factory()
+    result = TaskEvaluation(task_name, first.name, seeds)
+    for i in tqdm(seeds, desc=f"eval {task_name}/{first.name}", disable=not progress, leave=False):
+        pol = first if i == seeds[0] else factory()
+        with SimEnv(make_task(task_name), i, config, render=render, record=False) as env:
+            r = rollout(env, pol)
+        result.successes.append(r.success)
+        result.subtask_successes.append(r.subtasks)
+        result.frames.append(env.frame + 1)
+    return result
+
+
+def format_table(results: list[TaskEvaluation]) -> str:
+    """A plain-text success table (task, policy, successes, rate, Wilson 95 %, per-subtask rates)."""
+    lines = [f"{'task':<9} {'policy':<10} {'success':>9} {'rate':>6}  {'wilson95':<13} subtasks"]
+    for r in results:
+        lo, hi = r.interval
+        subs = r.subtask_rates()
+        sub = " ".join(f"{x:.2f}" for x in subs) if len(subs) > 1 else ""
+        lines.append(
+            f"{r.task:<9} {r.policy:<10} {sum(r.successes):>4}/{len(r.successes):<4} {r.rate:>6.2f}  "
+            f"[{lo:.2f}, {hi:.2f}]  {sub}"
+        )
+    return "\n".join(lines)
