@@ -1,0 +1,93 @@
+"""The FR3 built with MjSpec matches the published kinematics, holds its pose, and loads from a file."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from tracegen.errors import InputError
+from tracegen.sim.config import SimConfig
+from tracegen.sim.robots import robot_builder
+from tracegen.sim.robots.fr3 import (
+    FR3_HOME_Q,
+    FR3_Q_MAX,
+    FR3_Q_MIN,
+    FR3Builder,
+    fr3_flange_pose,
+    fr3_tcp_pose,
+)
+from tracegen.sim.robots.mjcf import MjcfRobotBuilder, MjcfRobotNames
+from tracegen.sim.scene import new_spec
+
+
+def _build(builder=None, prefix="fr3/"):
+    spec = new_spec(SimConfig())
+    rs = (builder or FR3Builder()).build(spec, prefix)
+    model = spec.compile()
+    return spec, model, mujoco.MjData(model), rs.bind(model), rs
+
+
+def test_forward_kinematics_matches_the_published_dh_table():
+    _, model, data, robot, rs = _build()
+    site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, rs.flange_site)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        q = rng.uniform(robot.q_min, robot.q_max)
+        robot.set_q(data, q, 1.0)
+        mujoco.mj_kinematics(model, data)
+        np.testing.assert_allclose(robot.tcp_pose(data), fr3_tcp_pose(q), atol=1e-9)
+        np.testing.assert_allclose(data.site_xpos[site], fr3_flange_pose(q)[:3, 3], atol=1e-9)
+
+
+def test_home_pose_flange_is_where_franka_documents_it():
+    # At q = 0 the FR3 flange sits at x = a4 - a5 + a7 = 0.088 m, z = 0.333 + 0.316 + 0.384 - 0.107 = 0.926 m.
+    T = fr3_flange_pose(np.zeros(7))
+    np.testing.assert_allclose(T[:3, 3], [0.088, 0.0, 0.926], atol=1e-12)
+
+
+def test_joint_limits_are_the_fr3_limits_in_radians():
+    _, model, _, robot, _ = _build()
+    np.testing.assert_allclose(model.jnt_range[robot.arm_joints], np.stack([FR3_Q_MIN, FR3_Q_MAX], 1))
+    assert FR3_Q_MAX[3] == pytest.approx(-0.1518) and FR3_Q_MIN[5] == pytest.approx(0.5445)
+
+
+def test_position_servos_hold_the_home_pose_under_gravity():
+    _, model, data, robot, _ = _build()
+    robot.set_q(data, np.asarray(FR3_HOME_Q), 1.0)
+    for _ in range(1000):
+        mujoco.mj_step(model, data)
+    assert np.abs(robot.q(data) - FR3_HOME_Q).max() < 1e-3
+    assert robot.gripper_width(data) == pytest.approx(0.08, abs=1e-3)
+
+
+def test_user_mjcf_robot_loads_with_the_same_kinematics(tmp_path):
+    spec = new_spec(SimConfig())
+    rs = FR3Builder().build(spec, prefix="")
+    path = tmp_path / "fr3.xml"
+    path.write_text(spec.to_xml())
+    names = MjcfRobotNames(
+        base_body="base",
+        tcp_site="tcp",
+        hand_body="hand",
+        finger_joints=rs.finger_joints,
+        gripper_actuators=rs.gripper_actuators,
+    )
+    _, model, data, robot, _ = _build(MjcfRobotBuilder(path, names))
+    q = np.array([0.3, -0.5, 0.2, -2.0, 0.1, 1.8, 0.4])
+    robot.set_q(data, q, 1.0)
+    mujoco.mj_kinematics(model, data)
+    np.testing.assert_allclose(robot.tcp_pose(data), fr3_tcp_pose(q), atol=1e-5)
+
+
+def test_bad_robot_inputs_raise_one_line_errors(tmp_path):
+    with pytest.raises(InputError, match="not found"):
+        robot_builder("fr3", str(tmp_path / "missing.xml"))
+    with pytest.raises(InputError, match="unknown"):
+        robot_builder("ur99")
+    path = tmp_path / "fr3.xml"
+    spec = new_spec(SimConfig())
+    FR3Builder().build(spec, prefix="")
+    path.write_text(spec.to_xml())
+    with pytest.raises(InputError, match="no site named"):
+        _build(MjcfRobotBuilder(path, MjcfRobotNames(tcp_site="nope")))
