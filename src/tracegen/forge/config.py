@@ -71,6 +71,7 @@ class TrackingConfig:
     lk_window: LK search window side (pixels); lk_levels: pyramid levels above the base.
     fb_threshold: forward-backward error (pixels) above which a point becomes invisible.
     lk_max_iterations / lk_epsilon: LK termination criteria.
+    lk_min_eigen: OpenCV's minEigThreshold; lower keeps weakly textured points (status failures).
     cotracker_checkpoint: local CoTracker3 checkpoint (.pth) for the optional backend.
     cotracker_repo: local clone of facebookresearch/co-tracker for torch.hub (source="local").
     """
@@ -84,6 +85,7 @@ class TrackingConfig:
     fb_threshold: float = 1.0
     lk_max_iterations: int = 30
     lk_epsilon: float = 0.01
+    lk_min_eigen: float = 1e-5
     cotracker_checkpoint: str = ""
     cotracker_repo: str = ""
 
@@ -96,7 +98,9 @@ class OdometryConfig:
     ransac_iterations: Kabsch hypotheses (3-point samples) per frame.
     inlier_abs_m / inlier_rel: a 3D correspondence is an inlier if its residual is below
         max(inlier_abs_m, inlier_rel * depth).
-    pnp_reprojection_px: PnP RANSAC inlier threshold (pixels); pnp_refine: run the PnP refinement.
+    pnp_reprojection_px: PnP RANSAC inlier threshold (pixels); pnp_refine: refine the Kabsch pose by
+        PnP on its inliers (lower reprojection error, but on noise-free synthetic depth it makes the
+        translation worse: 2.3 vs 0.7 cm, so it is off by default; see benchmarks/forge_accuracy.py).
     min_inliers: fewer inliers than this and the frame's pose counts as failed.
     max_failed_fraction: windows with more failed frames than this are rejected.
     seed: RANSAC random seed (deterministic results).
@@ -104,10 +108,10 @@ class OdometryConfig:
 
     num_features: int = 300
     ransac_iterations: int = 256
-    inlier_abs_m: float = 0.01
-    inlier_rel: float = 0.02
-    pnp_reprojection_px: float = 2.0
-    pnp_refine: bool = True
+    inlier_abs_m: float = 0.005
+    inlier_rel: float = 0.01
+    pnp_reprojection_px: float = 1.0
+    pnp_refine: bool = False
     min_inliers: int = 12
     max_failed_fraction: float = 0.25
     seed: int = 0
@@ -169,7 +173,7 @@ class LiftConfig:
 
     compensate_camera: bool = True
     min_valid_steps: int = 4
-    min_visible_fraction: float = 0.2
+    min_visible_fraction: float = 0.1
 
 
 @dataclass(frozen=True)

@@ -50,10 +50,24 @@ class LKTracker:
             if len(idx):
                 p0 = current[idx].reshape(-1, 1, 2)
                 p1, st1, _ = cv2.calcOpticalFlowPyrLK(
-                    prev_gray, next_gray, p0, None, winSize=win, maxLevel=cfg.lk_levels, criteria=criteria
+                    prev_gray,
+                    next_gray,
+                    p0,
+                    None,
+                    winSize=win,
+                    maxLevel=cfg.lk_levels,
+                    criteria=criteria,
+                    minEigThreshold=cfg.lk_min_eigen,
                 )
                 p0r, st2, _ = cv2.calcOpticalFlowPyrLK(
-                    next_gray, prev_gray, p1, None, winSize=win, maxLevel=cfg.lk_levels, criteria=criteria
+                    next_gray,
+                    prev_gray,
+                    p1,
+                    None,
+                    winSize=win,
+                    maxLevel=cfg.lk_levels,
+                    criteria=criteria,
+                    minEigThreshold=cfg.lk_min_eigen,
                 )
                 p1 = p1.reshape(-1, 2)
                 fb = np.linalg.norm(p0r.reshape(-1, 2) - p0.reshape(-1, 2), axis=1)

@@ -1,0 +1,111 @@
+"""``tracegen forge``: turn videos and RGB-D episodes into a forged Parquet dataset (TraceForge)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "sources",
+        nargs="+",
+        metavar="SOURCE",
+        help="video file, image folder, RGB-D/sim episode folder, LeRobot root, released "
+        "TraceForge episode, or a folder holding any of these",
+    )
+    parser.add_argument(
+        "-o", "--output", required=True, help="dataset folder (created, or resumed if it exists)"
+    )
+    parser.add_argument(
+        "--kind",
+        default="auto",
+        help="force the source kind: auto, video, images, rgbd, sim, lerobot, released",
+    )
+    parser.add_argument(
+        "--source-name", help="dataset name recorded per sample (default: the source path's name)"
+    )
+    parser.add_argument("--config", default="default", help="preset (default, tiny, paper) or a YAML file")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config override, e.g. tracking.window_frames=32 (repeatable)",
+    )
+    parser.add_argument(
+        "--depth-backend",
+        choices=["auto", "sensor", "rgbd-odometry", "monocular", "none"],
+        help="depth/pose backend (shortcut for depth_pose.backend)",
+    )
+    parser.add_argument("--tracker", choices=["lk", "cotracker3"], help="point tracker (tracking.backend)")
+    parser.add_argument(
+        "--depth-unit", help="depth PNG unit for folders that do not state it: mm, 0.1mm, m, ..."
+    )
+    parser.add_argument("--fps", type=float, help="frame rate for sources that do not state it")
+    parser.add_argument("--embodiment", help="embodiment recorded per sample (human, fr3, ...)")
+    parser.add_argument("--camera", help="LeRobot video key to read (default: the first)")
+    parser.add_argument(
+        "--vlm-url", help="OpenAI-compatible endpoint for instructions, e.g. http://localhost:8000/v1"
+    )
+    parser.add_argument("--vlm-model", help="model name served at --vlm-url")
+    parser.add_argument("--workers", type=int, default=1, help="parallel worker processes (or Ray CPUs)")
+    parser.add_argument("--engine", choices=["local", "ray"], default="local", help="local processes or Ray")
+    parser.add_argument("--ray-address", help="Ray cluster address (default: start Ray locally)")
+    parser.add_argument("--no-resume", action="store_true", help="refuse to continue an existing dataset")
+    parser.add_argument(
+        "--previews", type=int, default=0, metavar="N", help="write N trace-overlay PNGs to OUTPUT/previews"
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from tracegen.errors import InputError
+    from tracegen.forge.config import resolve_config
+    from tracegen.forge.pipeline import run_forge
+    from tracegen.forge.sources import discover
+
+    overrides = list(args.overrides)
+    if args.depth_backend:
+        overrides.append(f"depth_pose.backend={args.depth_backend}")
+    if args.tracker:
+        overrides.append(f"tracking.backend={args.tracker}")
+    if args.vlm_url:
+        overrides += ["instructions.backend=vlm", f"instructions.base_url={args.vlm_url}"]
+    if args.vlm_model:
+        overrides.append(f"instructions.model={args.vlm_model}")
+    config = resolve_config(args.config, overrides)
+    if args.source_name and len(args.sources) > 1:
+        raise InputError("--source-name: give one SOURCE when naming it")
+    if args.workers < 1:
+        raise InputError(f"--workers: expected >= 1, got {args.workers}")
+    options = {
+        "depth_unit": args.depth_unit,
+        "fps": args.fps,
+        "embodiment": args.embodiment,
+        "camera": args.camera,
+    }
+    refs = []
+    for source in args.sources:
+        refs.extend(discover(source, kind=args.kind, source=args.source_name, options=options))
+    summary = run_forge(
+        refs,
+        args.output,
+        config,
+        workers=args.workers,
+        engine=args.engine,
+        ray_address=args.ray_address,
+        resume=not args.no_resume,
+        progress=not args.quiet and sys.stderr.isatty(),
+    )
+    for line in summary.lines():
+        print(line)
+    if args.previews > 0 and summary.samples + summary.episodes_resumed > 0:
+        from pathlib import Path
+
+        from tracegen.forge.preview import write_previews
+
+        paths = write_previews(args.output, Path(args.output) / "previews", args.previews)
+        print(f"previews: {len(paths)} PNG(s) in {Path(args.output) / 'previews'}")
+    return 0 if summary.samples or summary.episodes_resumed or not summary.failed else 1
