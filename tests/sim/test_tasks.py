@@ -95,7 +95,7 @@ def test_sorting_object_on_the_wrong_paper_fails_its_subtask(tiny_config):
 def test_half_folded_cloth_fails(tiny_config):
     with SimEnv(make_task("clothes"), 0, tiny_config, render=False, record=False) as env:
         trajectory = env.task.expert(env, 0)
-        cut = [e for label, s, e in trajectory.events if label == "fold_over"][0]
+        cut = next(e for label, _, e in trajectory.events if label == "fold_over")
         from tracegen.sim.trajectory import JointTrajectory
 
         env.execute(JointTrajectory(trajectory.q[:cut], np.ones(cut)))  # let go mid-fold

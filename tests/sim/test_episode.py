@@ -1,0 +1,84 @@
+"""Episode folders: the data-format §2 layout round-trips, ground truth reloads, generation resumes."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from tracegen.cli import main
+from tracegen.errors import InputError
+from tracegen.sim.episode import read_episode, write_episode
+from tracegen.sim.eval import wilson_interval
+from tracegen.sim.generate import generate
+from tracegen.sim.ground_truth import SimGroundTruth, episode_ground_truth
+
+
+def test_episode_files_round_trip(recorded_block, tmp_path):
+    env, result = recorded_block
+    out = write_episode(env, tmp_path / "ep", result)
+    ep = read_episode(out)
+    rec = env.recording
+    assert ep.meta["format"] == "tracegen.rgbd" and ep.meta["version"] == 1
+    assert ep.meta["num_frames"] == rec.num_frames == len(ep.rgb)
+    assert ep.meta["instructions"] == list(env.instructions) and ep.meta["success"] is True
+    assert ep.meta["task"] == "block" and ep.meta["camera"] == "fixed" and ep.meta["embodiment"] == "fr3"
+    assert all(0 <= e["start"] < e["end"] <= rec.num_frames for e in ep.meta["events"])
+    np.testing.assert_array_equal(ep.rgb, np.stack([f.rgb for f in rec.frames]))
+    depth = np.stack([f.depth for f in rec.frames])
+    assert np.abs(ep.depth - depth).max() <= ep.meta["depth_unit_m"] / 2 + 1e-6
+    np.testing.assert_allclose(ep.K, np.stack(rec.K))
+    np.testing.assert_allclose(ep.T_world_cam, np.stack(rec.T_world_cam))
+    assert (out / "sim" / "model.xml").is_file() and not (tmp_path / ".ep.partial").exists()
+    scene = json.loads((out / "sim" / "scene.json").read_text())
+    assert scene["robot"]["tcp_site"] == "fr3/tcp"
+
+
+def test_saved_ground_truth_equals_the_in_memory_one(recorded_block, tmp_path):
+    env, result = recorded_block
+    out = write_episode(env, tmp_path / "ep", result)
+    for q in (0, 7):
+        saved = episode_ground_truth(out, q, grid_size=10, horizon=16)
+        live = SimGroundTruth.from_env(env).trace(q, grid_size=10, horizon=16)
+        np.testing.assert_array_equal(saved.uvz, live.uvz)
+        np.testing.assert_array_equal(saved.visible, live.visible)
+
+
+def test_writer_refuses_to_overwrite_and_reader_rejects_other_folders(recorded_block, tmp_path):
+    env, result = recorded_block
+    write_episode(env, tmp_path / "ep", result)
+    with pytest.raises(InputError, match="already exists"):
+        write_episode(env, tmp_path / "ep", result)
+    with pytest.raises(InputError, match=r"meta\.json"):
+        read_episode(tmp_path)
+    with pytest.raises(InputError, match="not a simulated episode"):
+        SimGroundTruth.load(tmp_path)
+
+
+def test_generate_resumes_without_duplicates(tiny_config, tmp_path):
+    first = generate("block", 1, 5, tmp_path, tiny_config, progress=False)
+    assert (first.written, first.skipped, first.failed_expert) == (1, 0, 0)
+    second = generate("block", 2, 5, tmp_path, tiny_config, progress=False)
+    assert (second.written, second.skipped) == (1, 1)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["block_000005", "block_000006"]
+
+
+def test_cli_eval_prints_a_success_table(capsys):
+    code = main(["sim", "eval", "--task", "block", "--episodes", "2", "--no-render", "--config", "tiny"])
+    out = capsys.readouterr().out
+    assert code == 0 and "block" in out and "2/2" in out and "wilson95" in out
+
+
+def test_cli_rejects_unknown_tasks(capsys):
+    assert main(["sim", "eval", "--task", "juggling", "--no-render"]) == 1
+    assert "unknown task" in capsys.readouterr().err
+
+
+def test_wilson_interval_known_values():
+    lo, hi = wilson_interval(0, 10)
+    assert lo == 0.0 and hi == pytest.approx(0.2775, abs=1e-4)
+    lo, hi = wilson_interval(10, 10)
+    assert lo == pytest.approx(0.7225, abs=1e-4) and hi == pytest.approx(1.0)
+    lo, hi = wilson_interval(48, 50)
+    assert lo == pytest.approx(0.8654, abs=1e-3) and hi == pytest.approx(0.9890, abs=1e-3)
