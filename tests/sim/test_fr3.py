@@ -91,3 +91,23 @@ def test_bad_robot_inputs_raise_one_line_errors(tmp_path):
     path.write_text(spec.to_xml())
     with pytest.raises(InputError, match="no site named"):
         _build(MjcfRobotBuilder(path, MjcfRobotNames(tcp_site="nope")))
+
+
+def test_mink_solves_ik_on_the_exposed_fr3_model():
+    mink = pytest.importorskip("mink")
+    from tracegen.sim.robots.fr3 import fr3_model
+
+    model, rs = fr3_model()
+    q_goal = np.array([0.2, -0.4, 0.1, -2.2, 0.05, 1.9, 0.6])
+    target = fr3_tcp_pose(q_goal)
+    config = mink.Configuration(model)
+    config.update(np.concatenate([np.asarray(FR3_HOME_Q), np.zeros(model.nq - 7)]))
+    task = mink.FrameTask(rs.tcp_site, "site", position_cost=1.0, orientation_cost=1.0)
+    task.set_target(mink.SE3.from_matrix(target))
+    for _ in range(300):
+        vel = mink.solve_ik(
+            config, [task], 0.05, "daqp", damping=1e-6, limits=[mink.ConfigurationLimit(model)]
+        )
+        config.integrate_inplace(vel, 0.05)
+    reached = config.get_transform_frame_to_world(rs.tcp_site, "site").as_matrix()
+    np.testing.assert_allclose(reached[:3, 3], target[:3, 3], atol=1e-3)

@@ -236,3 +236,18 @@ class FR3Builder(RobotBuilder):
             gripper_open=FINGER_TRAVEL,
             gripper_closed=0.0,
         )
+
+
+def fr3_model(prefix: str = "fr3/"):
+    """A standalone compiled FR3 (no scene) and its :class:`RobotSpec`, for IK solvers such as mink.
+
+    The site ``RobotSpec.tcp_site`` (``fr3/tcp``) is the tool centre point, ``fr3/flange`` the flange;
+    the model's frames equal those of the simulated scene (the robot base is the scene's world origin).
+    """
+    import mujoco
+
+    spec = mujoco.MjSpec()
+    spec.compiler.degree = False
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    robot = FR3Builder().build(spec, prefix)
+    return spec.compile(), robot
