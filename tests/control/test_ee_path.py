@@ -81,6 +81,7 @@ def test_static_scene_without_robot_state_selects_nothing():
 
 @pytest.mark.parametrize("orientation", ["kabsch", "fixed"])
 def test_path_follows_the_rigid_motion_of_the_selected_points(orientation):
+    """Kabsch: position and rotation of the rigid motion; fixed: the translation, orientation kept."""
     centre = np.array([0.45, 0.0, 0.0])
     translation = np.array([0.05, 0.12, 0.08])
     rotvec = np.array([0.0, 0.0, 0.5]) if orientation == "kabsch" else np.zeros(3)
@@ -113,6 +114,29 @@ def test_rotation_cap_limits_wild_rotations():
     )
     sel = select_moving_cluster(trace, T_base_cam, SelectionConfig(cluster_tolerance_m=1.0))
     path = aggregate_path(
-        trace, T_base_cam, sel, np.eye(4), PathConfig(max_rotation_rad=0.5, smooth_window=1)
+        trace,
+        T_base_cam,
+        sel,
+        np.eye(4),
+        PathConfig(orientation="kabsch", max_rotation_rad=0.5, smooth_window=1),
     )
     assert rotation_angle(path.rotations[-1]) == pytest.approx(0.5, abs=1e-6)
+
+
+def test_kabsch_falls_back_to_fixed_orientation_for_non_rigid_motion():
+    centre = np.array([0.45, 0.0, 0.0])
+    trace, T_base_cam, blob = rigid_scene_trace(
+        centre, 0.08, motion_sequence(np.array([0.1, 0, 0]), np.zeros(3), centre, 5)
+    )
+    uvz = trace.uvz.copy()
+    rng = np.random.default_rng(0)
+    uvz[blob, 1:, 2] += rng.normal(
+        scale=0.03, size=(int(blob.sum()), uvz.shape[1] - 1)
+    )  # a deforming "cloth"
+    from tracegen.trace import Trace
+
+    soft = Trace(uvz, trace.valid, trace.visible, True, trace.meta)
+    sel = select_moving_cluster(soft, T_base_cam, SelectionConfig(cluster_tolerance_m=1.0))
+    path = aggregate_path(soft, T_base_cam, sel, np.eye(4), PathConfig(orientation="kabsch"))
+    assert path.orientation == "fixed"
+    assert any("rigidly" in n for n in path.notes)

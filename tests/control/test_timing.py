@@ -56,9 +56,12 @@ def test_rotation_limit_governs_pure_rotations():
     np.testing.assert_allclose(mid[:3, :3], rotvec_to_matrix(np.array([0, 0, 0.75])), atol=1e-9)
 
 
-def test_static_waypoints_collapse_to_one():
+def test_static_waypoints_take_no_time():
     path = time_parameterize(np.repeat(np.eye(4)[None], 5, axis=0))
-    assert len(path.times) == 1 and path.duration_s == 0.0
+    assert path.duration_s == 0.0 and len(path.times) == 5
+    np.testing.assert_allclose(
+        interpolate_poses(path, np.array([0.0, 1.0])), np.repeat(np.eye(4)[None], 2, 0)
+    )
 
 
 def test_joint_time_scale_restores_the_joint_limits():

@@ -72,3 +72,24 @@ def test_inconsistent_trajectories_are_refused(tmp_path):
     bad.write_text('{"format": "other"}')
     with pytest.raises(InputError, match="not a tracegen joint trajectory"):
         RobotTrajectory.load(bad)
+
+
+def test_gripper_plan_releases_at_the_last_low_point_and_cuts_the_retreat():
+    from tracegen.control.config import GripperConfig
+    from tracegen.control.gripper import gripper_plan
+
+    # block / ball: carried high, lowered, released, retreat up.
+    z = np.array([0.25, 0.2, 0.14, 0.14, 0.08, 0.03, 0.031, 0.1, 0.2])
+    plan = gripper_plan(z, starts_closed=True)
+    assert plan.release_index == 5 and plan.end_index == 5 and plan.grasp_index is None
+    # clothes: starts low (holding the near edge), lifted, laid down far away: the later low point wins.
+    z = np.array([0.028, 0.09, 0.12, 0.07, 0.03, 0.028, 0.15])
+    assert gripper_plan(z, starts_closed=True).release_index == 5
+    # starting open: grasp at the first low point, then place.
+    z = np.array([0.2, 0.05, 0.15, 0.15, 0.04, 0.2])
+    plan = gripper_plan(z, starts_closed=False)
+    assert (plan.grasp_index, plan.release_index) == (1, 4)
+    # no rise at the end: release at the end; keep mode never releases.
+    z = np.array([0.2, 0.1, 0.05])
+    assert gripper_plan(z, True).release_index == 2
+    assert gripper_plan(z, True, GripperConfig(mode="keep")).release_index is None

@@ -81,9 +81,11 @@ class SelectionConfig:
 class PathConfig:
     """Aggregation of the selected points into one end-effector path in the robot base frame.
 
-    orientation: ``kabsch`` applies the rotation of the best rigid fit of the selected points (needs at
-        least ``min_kabsch_points`` points spread over ``min_kabsch_spread_m``; otherwise the
-        orientation stays fixed for that path), ``fixed`` keeps the start orientation.
+    orientation: ``fixed`` (default) keeps the start orientation and follows the robust median
+        displacement; ``kabsch`` applies the rotation of the best rigid fit of the selected points. It
+        needs at least ``min_kabsch_points`` points spread over ``min_kabsch_spread_m`` that move
+        rigidly (median RMS fit residual at most ``max_rigid_residual_m``: a cloth does not);
+        otherwise that path keeps its orientation, with a note saying why.
     inlier_threshold_m: residuals above this (and above ``inlier_mad_factor`` robust sigmas) are
         dropped from the rigid fit, iterated ``robust_iterations`` times.
     max_rotation_rad: rotations of larger total angle are scaled down to it (a safety cap).
@@ -91,9 +93,10 @@ class PathConfig:
     min_step_m: consecutive waypoints closer than this (and rotating less than ``min_step_rad``) merge.
     """
 
-    orientation: Literal["kabsch", "fixed"] = "kabsch"
+    orientation: Literal["kabsch", "fixed"] = "fixed"
     min_kabsch_points: int = 4
     min_kabsch_spread_m: float = 0.02
+    max_rigid_residual_m: float = 0.01
     inlier_threshold_m: float = 0.02
     inlier_mad_factor: float = 3.0
     robust_iterations: int = 3
@@ -161,6 +164,8 @@ class IKConfig:
     max_iters / converge_m / converge_rad: iterations per waypoint and the early-stop tolerance.
     reach_tolerance_m / reach_tolerance_rad: a waypoint whose final error exceeds these is reported
         unreachable (never silently clipped).
+    on_unreachable: what the trajectory does at unreachable samples: ``hold`` the last reachable joint
+        angles, or ``best-effort`` (the closest the solver got, within joint limits). Both are reported.
     """
 
     solver: str = "daqp"
@@ -174,6 +179,7 @@ class IKConfig:
     converge_rad: float = 2e-3
     reach_tolerance_m: float = 0.005
     reach_tolerance_rad: float = 0.05
+    on_unreachable: Literal["hold", "best-effort"] = "hold"
 
     def __post_init__(self) -> None:
         if self.max_iters < 1 or self.step_dt_s <= 0:
@@ -184,27 +190,34 @@ class IKConfig:
 
 @dataclass(frozen=True)
 class GripperConfig:
-    """Gripper open/close events (explicit events in the trajectory file).
+    """Gripper open/close events (explicit events in the trajectory file), read from the path's shape.
 
-    mode: ``keep`` holds the current opening; ``release-at-end`` keeps it and opens at the end (placing
-        with the object already grasped); ``grasp-then-release`` closes at ``grasp_at`` of the path and
-        opens at the end; ``from-trace`` closes when points near the gripper that were static start to
-        move with it and opens at the end if the path ends with them still attached.
+    mode:
+      ``place`` (default): a gripper that starts closed releases at the path's last low point (the
+        bottom of the last dip that is followed by a rise of at least ``rise_m``); the trace's own
+        retreat after it is cut and replaced by a vertical lift of ``release_lift_m``. No such point:
+        release at the end. A gripper that starts open first closes at the first low point, then
+        places the same way.
+      ``keep``: never change the opening (tools held throughout, e.g. a brush).
+      ``release-at-end``: keep the whole path, open at its end, lift.
     open_opening / closed_opening: opening commands in [0, 1] (1 = fully open).
-    release_lift_m: after opening, retreat this far along the TCP's -z axis.
-    grasp_at: fraction of the path at which ``grasp-then-release`` closes.
+    closed_below_m: a measured finger opening below this counts as closed (start state).
+    hold_s: pause before and after a gripper event so the fingers settle.
     """
 
-    mode: Literal["keep", "release-at-end", "grasp-then-release", "from-trace"] = "release-at-end"
+    mode: Literal["place", "keep", "release-at-end"] = "place"
     open_opening: float = 1.0
     closed_opening: float = 0.0
-    release_lift_m: float = 0.05
-    grasp_at: float = 0.0
-    hold_s: float = 0.4
+    closed_below_m: float = 0.02
+    rise_m: float = 0.03
+    release_lift_m: float = 0.08
+    hold_s: float = 0.3
 
     def __post_init__(self) -> None:
-        if not (0 <= self.closed_opening <= 1 and 0 <= self.open_opening <= 1 and 0 <= self.grasp_at <= 1):
-            raise ConfigError("gripper: openings and grasp_at must lie in [0, 1]")
+        if not (0 <= self.closed_opening <= 1 and 0 <= self.open_opening <= 1):
+            raise ConfigError("gripper: openings must lie in [0, 1]")
+        if self.rise_m <= 0 or self.release_lift_m < 0 or self.hold_s < 0:
+            raise ConfigError("gripper: rise_m must be > 0; release_lift_m and hold_s >= 0")
 
 
 @dataclass(frozen=True)

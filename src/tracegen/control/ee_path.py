@@ -274,19 +274,30 @@ def aggregate_path(
     rotvecs = np.zeros((steps, 3))
     inlier_fraction = np.ones(steps)
     centroid0 = sel[:, 0].mean(axis=0)
-    for s in range(1, steps):
-        if use_rotation:
+    if use_rotation:
+        residuals = []
+        for s in range(1, steps):
             R, t, inliers = robust_rigid_motion(sel[:, 0], sel[:, s], cfg)
+            fit = sel[inliers, 0] @ R.T + t - sel[inliers, s]
+            residuals.append(float(np.sqrt((fit**2).sum(axis=1).mean())))
             angle = float(rotation_angle(R))
             if angle > cfg.max_rotation_rad:
                 R = rotvec_to_matrix(matrix_to_rotvec(R) * (cfg.max_rotation_rad / angle))
                 t = sel[inliers, s].mean(axis=0) - R @ sel[inliers, 0].mean(axis=0)
             rotvecs[s] = matrix_to_rotvec(R)
-            # Store the motion as a rotation about the selection's start centroid plus a translation.
+            # The motion as a rotation about the selection's start centroid plus a translation.
             translations[s] = R @ centroid0 + t - centroid0
-        else:
+            inlier_fraction[s] = inliers.mean()
+        if residuals and np.median(residuals) > cfg.max_rigid_residual_m:
+            use_rotation = False
+            notes.append(
+                f"orientation fixed: the points do not move rigidly (residual {np.median(residuals):.3f} m)"
+            )
+    if not use_rotation:
+        rotvecs[:] = 0.0
+        for s in range(1, steps):
             translations[s], inliers = robust_translation(sel[:, 0], sel[:, s], cfg)
-        inlier_fraction[s] = inliers.mean()
+            inlier_fraction[s] = inliers.mean()
     translations = _smooth(translations, cfg.smooth_window)
     rotvecs = _smooth(rotvecs, cfg.smooth_window)
     poses = np.empty((steps, 4, 4))

@@ -8,6 +8,7 @@ failed execution went wrong.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -16,6 +17,7 @@ import numpy as np
 from tracegen.control.config import ControlConfig
 from tracegen.control.depth_rescale import RescaleResult, rescale_trace
 from tracegen.control.ee_path import EEPath, ee_path_from_trace
+from tracegen.control.gripper import gripper_plan
 from tracegen.control.ik import IKPath, MinkIK
 from tracegen.control.timing import (
     TimedPath,
@@ -92,28 +94,45 @@ def plan_from_trace(
     if T_tcp0 is None:
         poses = np.concatenate([ik.fk(q_start)[None], poses])
         notes.append("approach from the home configuration to the path start")
-    timed = time_parameterize(poses, cfg.timing)
-    main_duration = timed.duration_s
-
-    # Gripper: events at path times; a release ends with a retreat along the tool's -z.
-    events: list[GripperEvent] = []
-    segments: list[tuple[float, TimedPath]] = [(0.0, timed)]
+    offset = 1 if T_tcp0 is None else 0  # the approach waypoint, if any, comes first
+    starts_closed = opening0 < 0.5
     g = cfg.gripper
-    initial = opening0
-    if g.mode == "grasp-then-release":
-        initial = g.open_opening
-        events.append(GripperEvent(g.grasp_at * main_duration, "close", g.closed_opening))
-    if g.mode in ("release-at-end", "grasp-then-release"):
-        end = timed.poses[-1]
-        events.append(GripperEvent(main_duration + g.hold_s, "open", g.open_opening))
+    gp = gripper_plan(path.positions[:, 2], starts_closed, g)
+    if gp.end_index < len(path.poses) - 1:
+        notes.append(f"path cut at waypoint {gp.end_index} of {len(path.poses) - 1}: release, then lift")
+    # Rest-to-rest segments between gripper events; each event sits in a pause of 2 * hold_s.
+    cuts = sorted(
+        {0, gp.end_index + offset} | ({gp.grasp_index + offset} if gp.grasp_index is not None else set())
+    )
+    segments: list[tuple[float, TimedPath]] = []
+    events: list[GripperEvent] = []
+    clock = 0.0
+    for a, b in itertools.pairwise(cuts):
+        seg = time_parameterize(poses[a : b + 1], cfg.timing)
+        segments.append((clock, seg))
+        clock += seg.duration_s
+        if gp.grasp_index is not None and b == gp.grasp_index + offset:
+            events.append(GripperEvent(clock + g.hold_s, "close", g.closed_opening))
+            clock += 2 * g.hold_s
+    if len(cuts) == 1:  # a one-waypoint path
+        segments.append((0.0, time_parameterize(poses[:1], cfg.timing)))
+    timed = time_parameterize(poses[: gp.end_index + offset + 1], cfg.timing)
+    initial = g.open_opening if gp.grasp_index is not None else opening0
+    if gp.release_index is not None:
+        end = poses[gp.end_index + offset]
+        events.append(GripperEvent(clock + g.hold_s, "open", g.open_opening))
+        clock += 2 * g.hold_s
         lifted = end.copy()
-        lifted[:3, 3] = end[:3, 3] - g.release_lift_m * end[:3, 2]
-        retreat = time_parameterize(_segment_to(end, lifted), cfg.timing)
-        offset = main_duration + 2 * g.hold_s
-        segments.append((offset, retreat))
+        lifted[2, 3] += g.release_lift_m  # straight up in the base frame
+        segments.append((clock, time_parameterize(_segment_to(end, lifted), cfg.timing)))
 
     times, targets = _sample_segments(segments, cfg.timing.control_dt_s)
     solved = ik.solve_path(targets, q_start)
+    if cfg.ik.on_unreachable == "hold" and not solved.all_reachable:
+        solved = _hold_unreachable(solved, q_start)
+        notes.append(
+            f"{len(solved.unreachable)} unreachable sample(s): holding the last reachable pose there"
+        )
     k, r_v, r_a = joint_time_scale(times, solved.q, cfg.timing)
     if k > 1.0:
         notes.append(
@@ -172,6 +191,20 @@ def _sample_segments(segments: list[tuple[float, TimedPath]], dt: float) -> tupl
                 offset, seg = candidate
         poses[i] = interpolate_poses(seg, np.array([t - offset]))[0]
     return grid, poses
+
+
+def _hold_unreachable(path: IKPath, q_start: np.ndarray) -> IKPath:
+    """Replace the joint angles of unreachable samples by the last reachable ones (flags unchanged)."""
+    q = path.q.copy()
+    last = np.asarray(q_start, dtype=np.float64)
+    for i, ok in enumerate(path.reachable):
+        if ok:
+            last = q[i]
+        else:
+            q[i] = last
+    return IKPath(
+        q, path.position_error_m, path.rotation_error_rad, path.reachable, path.iterations, path.solve_time_s
+    )
 
 
 def _append_hold(path: IKPath) -> IKPath:

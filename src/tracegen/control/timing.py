@@ -95,7 +95,8 @@ def _trapezoid_arc(t: np.ndarray, total: float, accel: float, speed: float = 1.0
 def time_parameterize(poses: np.ndarray, config: TimingConfig | None = None) -> TimedPath:
     """Times for the waypoints ``poses`` (S, 4, 4) of a rest-to-rest motion under the Cartesian limits.
 
-    Waypoints that do not move (no translation, no rotation) are merged into their predecessor.
+    Waypoints that do not move (no translation, no rotation) get the same time as their predecessor,
+    so ``times[i]`` always belongs to ``poses[i]``.
     """
     cfg = config or TimingConfig()
     poses = np.asarray(poses, dtype=np.float64)
@@ -107,8 +108,7 @@ def time_parameterize(poses: np.ndarray, config: TimingConfig | None = None) -> 
     rel = np.einsum("sji,sjk->sik", poses[:-1, :3, :3], poses[1:, :3, :3])
     dtheta = rotation_angle(rel) if len(rel) else np.zeros(0)
     seg = np.maximum(dp / cfg.max_speed_m_s, dtheta / cfg.max_angular_speed_rad_s)
-    keep = np.concatenate([[True], seg > 1e-9])
-    poses, seg = poses[keep], seg[seg > 1e-9]
+    seg = np.where(seg > 1e-9, seg, 0.0)
     arc = np.concatenate([[0.0], np.cumsum(seg)])
     accel = min(
         cfg.max_accel_m_s2 / cfg.max_speed_m_s, cfg.max_angular_accel_rad_s2 / cfg.max_angular_speed_rad_s

@@ -1,0 +1,233 @@
+"""TraceGen as a ``tracegen sim eval`` policy: observe -> predict a trace -> execute it, re-planning
+every k frames if asked.
+
+:class:`TracePolicy` turns any trace source into a :class:`tracegen.sim.policy.Policy`:
+:class:`ModelPredictor` runs a TraceGen checkpoint on the observation (several samples, the medoid is
+executed); :class:`ExpertTracePredictor` is a privileged reference that replays the exact ground-truth
+trace of the scripted expert's episode with the same seed, which isolates control from prediction.
+
+The policy reads, from the env it is reset with, only what a real robot's controller knows about
+itself: its MuJoCo model (for IK), the frame rate and its own gripper command. It never reads object
+state. ``keep_gripper_tasks`` names tasks whose tool stays in the hand (a brush); like a real operator
+the evaluator says so per task.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from tracegen.control.config import ControlConfig
+from tracegen.errors import InputError
+from tracegen.trace import Trace
+
+
+class TracePredictor(Protocol):
+    """Anything that gives a trace for an observation (``reset`` is called once per episode)."""
+
+    name: str
+
+    def reset(self, env: Any) -> None: ...
+
+    def predict(self, observation: Any) -> Trace: ...
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    """How the policy acts.
+
+    replan_every_frames: 0 executes each plan fully (open loop per subtask); k > 0 executes k frames,
+        then observes and predicts again (at most ``max_replans`` times per subtask; the last plan runs
+        to its end).
+    keep_gripper_tasks: task names whose held tool is never released (gripper mode ``keep``).
+    """
+
+    control: ControlConfig = field(default_factory=ControlConfig)
+    replan_every_frames: int = 0
+    max_replans: int = 2
+    keep_gripper_tasks: tuple[str, ...] = ("brush",)
+
+
+def medoid(traces: list[Trace]) -> int:
+    """Index of the sample with the smallest summed distance (mean 2D point distance) to the others."""
+    if len(traces) == 1:
+        return 0
+    stack = np.stack([t.uvz[..., :2].astype(np.float64) for t in traces])  # (S, N, L+1, 2)
+    d = np.array([[np.linalg.norm(a - b, axis=-1).mean() for b in stack] for a in stack])
+    return int(d.sum(axis=1).argmin())
+
+
+class ModelPredictor:
+    """A TraceGen checkpoint (or an in-memory model) predicting from the observation's RGB-D."""
+
+    name = "tracegen"
+
+    def __init__(
+        self,
+        model: Any,
+        num_samples: int = 4,
+        steps: int | None = None,
+        sampler: str | None = None,
+        guidance: float | None = None,
+        seed: int = 0,
+        use_depth: bool = True,
+    ) -> None:
+        self.model = model
+        self.num_samples = num_samples
+        self.steps = steps
+        self.sampler = sampler
+        self.guidance = guidance
+        self.seed = seed
+        self.use_depth = use_depth
+        self._calls = 0
+
+    @classmethod
+    def from_pretrained(cls, checkpoint: str, **kwargs: Any) -> ModelPredictor:
+        from tracegen.model import TraceGen
+
+        return cls(TraceGen.from_pretrained(checkpoint), **kwargs)
+
+    def reset(self, env: Any) -> None:
+        self._calls = 0
+
+    def predict(self, observation: Any) -> Trace:
+        import torch
+
+        with torch.no_grad():
+            traces = self.model.predict(
+                observation.rgb,
+                observation.depth if self.use_depth else None,
+                observation.instruction,
+                K=observation.K,
+                num_samples=self.num_samples,
+                steps=self.steps,
+                sampler=self.sampler,
+                guidance=self.guidance,
+                seed=self.seed + self._calls,
+            )
+        self._calls += 1
+        return traces[medoid(traces)]
+
+
+class ExpertTracePredictor:
+    """Privileged reference: the ground-truth trace of the scripted expert's episode (same task, seed,
+    config), one per subtask, with the query frame where the subtask starts."""
+
+    name = "gt_trace"
+
+    def __init__(self, grid_size: int = 20, horizon: int = 32) -> None:
+        self.grid_size = grid_size
+        self.horizon = horizon
+        self._traces: list[Trace] = []
+
+    def reset(self, env: Any) -> None:
+        self._traces = expert_ground_truth_traces(
+            env.task.name, env.seed, env.config, self.grid_size, self.horizon
+        )
+
+    def predict(self, observation: Any) -> Trace:
+        if observation.subtask >= len(self._traces):
+            raise InputError(f"ground truth: no trace for subtask {observation.subtask}")
+        return self._traces[observation.subtask]
+
+
+def expert_ground_truth_traces(
+    task_name: str, seed: int, config: Any, grid_size: int = 20, horizon: int = 32
+) -> list[Trace]:
+    """Run the scripted expert on (task, seed) and return each subtask's ground-truth trace, queried at the
+    frame where the policy would start acting (after the scripted set-up) and ending with the subtask."""
+    from tracegen.sim.env import SimEnv
+    from tracegen.sim.ground_truth import SimGroundTruth
+    from tracegen.sim.tasks import make_task
+
+    with SimEnv(make_task(task_name), seed, config, render=True, record=True) as env:
+        starts, ends = [], []
+        for k in range(env.task.num_subtasks):
+            env.subtask = k
+            env.task.before_subtask(env, k)
+            starts.append(env.recording.num_frames - 1)
+            env.execute(env.task.expert(env, k))
+            env.hold(0.2)
+            ends.append(env.recording.num_frames)
+        gt = SimGroundTruth.from_env(env)
+    return [
+        gt.trace(q, grid_size, horizon, retarget=True, end_frame=e) for q, e in zip(starts, ends, strict=True)
+    ]
+
+
+class TracePolicy:
+    """observe -> predict -> plan (depth rescaling, EE path, timing, IK) -> the simulator's trajectory."""
+
+    def __init__(
+        self, predictor: TracePredictor, config: PolicyConfig | None = None, name: str | None = None
+    ) -> None:
+        self.predictor = predictor
+        self.config = config or PolicyConfig()
+        self.name = name or predictor.name
+        self._env: Any = None
+        self._ik: Any = None
+        self._calls: dict[int, int] = {}
+        self._done: set[int] = set()
+        self.plans: list[Any] = []
+
+    def reset(self, env: Any) -> None:
+        from dataclasses import replace
+
+        from tracegen.control.ik import MinkIK
+
+        self._env = env
+        self._ik = MinkIK.from_robot(env.model, env.robot_spec, self.config.control.ik)
+        self._calls = {}
+        self._done = set()
+        self.plans = []
+        control = self.config.control
+        if env.task.name in self.config.keep_gripper_tasks:
+            control = replace(control, gripper=replace(control.gripper, mode="keep"))
+        self._control = control
+        self.predictor.reset(env)
+
+    def act(self, observation: Any) -> Any:
+        from tracegen.control.plan import RobotState, plan_from_trace
+
+        if self._env is None:
+            raise InputError("TracePolicy.act called before reset")
+        k = observation.subtask
+        if k in self._done:
+            return None
+        calls = self._calls.get(k, 0)
+        self._calls[k] = calls + 1
+        trace = self.predictor.predict(observation)
+        # The robot's own gripper command (not object state): closed below 0.5.
+        state = RobotState(np.asarray(observation.q, float), float(self._env.opening))
+        plan = plan_from_trace(
+            trace, observation.T_base_cam, self._ik, state, self._control, sensor_depth=observation.depth
+        )
+        self.plans.append(plan)
+        fps = self._env.config.physics.fps
+        sim_traj = plan.trajectory.to_sim(fps)
+        every = self.config.replan_every_frames
+        if every > 0 and calls < self.config.max_replans and sim_traj.num_steps > every:
+            from tracegen.sim.trajectory import JointTrajectory
+
+            return JointTrajectory(sim_traj.q[:every], sim_traj.opening[:every], (("trace", 0, every),))
+        self._done.add(k)
+        return sim_traj
+
+
+def ground_truth_policy() -> TracePolicy:
+    """``tracegen sim eval --policy tracegen.control.policy:ground_truth_policy``: expert GT traces."""
+    return TracePolicy(ExpertTracePredictor())
+
+
+def tracegen_policy() -> TracePolicy:
+    """``tracegen sim eval --policy tracegen.control.policy:tracegen_policy`` with the checkpoint folder
+    in the environment variable ``TRACEGEN_CHECKPOINT`` (and optionally ``TRACEGEN_REPLAN_EVERY``)."""
+    import os
+
+    checkpoint = os.environ.get("TRACEGEN_CHECKPOINT", "")
+    if not checkpoint:
+        raise InputError("tracegen_policy: set TRACEGEN_CHECKPOINT to a checkpoint folder")
+    every = int(os.environ.get("TRACEGEN_REPLAN_EVERY", "0"))
+    return TracePolicy(ModelPredictor.from_pretrained(checkpoint), PolicyConfig(replan_every_frames=every))
