@@ -84,6 +84,7 @@ class EpisodeForger:
         self.tracker = make_tracker(config.tracking)
         self.instructions = InstructionGenerator(config.instructions, cache_dir)
         self._monocular = None
+        self._depth_cache: dict[int, np.ndarray] = {}
 
     # ----- frames
 
@@ -177,6 +178,16 @@ class EpisodeForger:
             self._monocular = MonocularDepth(self.config.depth_pose.monocular)
         return self._monocular
 
+    def _predicted_depths(self, frames: Sequence[Frame]) -> np.ndarray:
+        """Monocular depth of a window's frames; overlapping windows reuse earlier predictions."""
+        first = frames[0].index
+        self._depth_cache = {i: d for i, d in self._depth_cache.items() if i >= first}
+        todo = [f for f in frames if f.index not in self._depth_cache]
+        if todo:
+            predicted = self._depth_model().predict(np.stack([f.rgb for f in todo]))
+            self._depth_cache.update({f.index: d for f, d in zip(todo, predicted, strict=True)})
+        return np.stack([self._depth_cache[f.index] for f in frames])
+
     def process_window(
         self, episode: Episode, frames: Sequence[Frame], backend: str, timer: _Timer, chunk_label: str = ""
     ) -> tuple[Trace | None, str | None, np.ndarray | None]:
@@ -222,7 +233,7 @@ class EpisodeForger:
             trace = lift_2d(grid_track, meta, homographies)
         else:
             if backend == "monocular":
-                depths = self._depth_model().predict(rgb)
+                depths = self._predicted_depths(frames)
             else:
                 depths = np.stack([f.depth for f in frames]).astype(np.float32)
             K = np.stack([f.K for f in frames])
@@ -270,11 +281,14 @@ class EpisodeForger:
         """Every stage for one episode; TracegenErrors become ``result.error`` (no rows)."""
         result = EpisodeResult(ref.episode_id, ref.kind)
         timer = _Timer()
+        self._depth_cache = {}
         try:
             if ref.kind == "released":
                 self._forge_released(ref, result, timer)
             else:
                 self._forge_frames(ref, result, timer)
+        except (BackendUnavailableError, ConfigError):
+            raise  # a missing backend or a bad config concerns every episode: stop the run
         except TracegenError as err:
             result.rows = []
             result.error = str(err)
