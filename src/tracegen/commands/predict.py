@@ -1,0 +1,47 @@
+"""``tracegen predict``: checkpoint + RGB (+ depth + K) + instruction -> trace files and pictures."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--checkpoint", required=True, help="checkpoint folder (config.json + model.safetensors)"
+    )
+    parser.add_argument("--rgb", required=True, help="query image (PNG/JPG)")
+    parser.add_argument("--instruction", required=True, help="what to do, in words")
+    parser.add_argument("--depth", help="depth map (16-bit PNG or .npy) of the same size as the image")
+    parser.add_argument("--depth-unit", help="unit of the depth values: m, mm, 0.1mm, cm or metres per unit")
+    parser.add_argument(
+        "--K", dest="intrinsics", help="intrinsics JSON ({'K': 3x3} or fx/fy/cx/cy); needed with depth"
+    )
+    parser.add_argument("--samples", type=int, default=4, help="traces to sample (default 4)")
+    parser.add_argument("--steps", type=int, help="sampler steps (default: the checkpoint's)")
+    parser.add_argument("--sampler", choices=("euler", "heun"), help="ODE solver (default: the checkpoint's)")
+    parser.add_argument("--guidance", type=float, help="classifier-free guidance scale (1 = off)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", required=True, help="output folder")
+
+
+def run(args: argparse.Namespace) -> int:
+    from tracegen.control.predict import load_observation, predict_traces, write_prediction
+
+    observation = load_observation(args.rgb, args.instruction, args.depth, args.depth_unit, args.intrinsics)
+    from tracegen.model import TraceGen
+
+    model = TraceGen.from_pretrained(args.checkpoint)
+    traces = predict_traces(
+        model, observation, args.samples, args.steps, args.sampler, args.guidance, args.seed
+    )
+    summary = write_prediction(args.out, observation, traces, {"checkpoint": str(args.checkpoint)})
+    print(
+        f"{summary['samples']} sample(s), {summary['moving_points']} moving points; disagreement: endpoint "
+        f"{summary['endpoint_spread_px']:.1f} px"
+        + (f" / {summary['endpoint_spread_cm']:.1f} cm" if "endpoint_spread_cm" in summary else "")
+        + f", mean {summary['mean_spread_px']:.1f} px"
+    )
+    print(
+        f"wrote {args.out}/trace.npz (medoid sample), samples/, overlay.png, overlay_samples.png, trace3d.png"
+    )
+    return 0

@@ -1,0 +1,97 @@
+"""``tracegen execute`` as a library: a trace file + the camera's pose in the robot base -> a joint
+trajectory (``STEM.json`` + ``STEM.npz``) for a real controller, with explicit gripper events.
+
+All inputs are read and checked before planning; with ``strict=True`` unreachable waypoints are an
+error and nothing is written; otherwise they are listed in the files and the report.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from tracegen.control.config import ControlConfig
+from tracegen.control.inputs import check_depth_matches, parse_vector, read_depth, read_transform
+from tracegen.control.plan import ExecutionPlan, RobotState, plan_from_trace
+from tracegen.errors import InputError
+from tracegen.trace import Trace
+
+
+def build_ik(robot: str = "fr3", robot_path: str = "", config: ControlConfig | None = None):
+    """mink IK on the simulator's robot model: the built-in FR3, or a user MJCF/URDF (``robot_path``)."""
+    from tracegen.control.ik import MinkIK
+
+    cfg = config or ControlConfig()
+    if not robot_path and robot == "fr3":
+        return MinkIK.fr3(cfg.ik)
+    from tracegen.sim.config import SimConfig
+    from tracegen.sim.robots import robot_builder
+    from tracegen.sim.scene import ROBOT_PREFIX, new_spec
+
+    spec = new_spec(SimConfig())
+    robot_spec = robot_builder(robot, robot_path).build(spec, ROBOT_PREFIX, (0.0, 0.0, 0.0), 0.0)
+    return MinkIK.from_robot(spec.compile(), robot_spec, cfg.ik)
+
+
+def execute_files(
+    trace_path: str | Path,
+    T_base_cam_path: str | Path,
+    out_stem: str | Path,
+    q0: str | None = None,
+    opening: float = 1.0,
+    depth: str | Path | None = None,
+    depth_unit: str | float | None = None,
+    reference_depth: str | Path | None = None,
+    config: ControlConfig | None = None,
+    robot: str = "fr3",
+    robot_path: str = "",
+    strict: bool = False,
+) -> ExecutionPlan:
+    """Plan the trace in ``trace_path`` and write ``out_stem``.json / .npz (see the module docstring).
+
+    q0: the robot's joint angles at the query frame (``"a,b,..."`` or a JSON file); without it the robot
+    starts at its home pose, approaches the dominant moving cluster top-down and follows it.
+    depth / reference_depth: sensor depth (and the depth the model saw) for depth rescaling, in
+    ``depth_unit``.
+    """
+    cfg = config or ControlConfig()
+    trace = Trace.load(trace_path)
+    if not trace.has_depth:
+        raise InputError(f"{trace_path}: the trace has no depth (2D-only); execution needs a 3D trace")
+    if trace.meta.K is None:
+        raise InputError(f"{trace_path}: missing K: the trace carries no intrinsics; re-run predict with --K")
+    T_base_cam = read_transform(T_base_cam_path, "T_base_cam")
+    w, h = trace.meta.image_size
+    sensor = ref = None
+    if depth is not None:
+        sensor = read_depth(depth, depth_unit)
+        check_depth_matches(sensor, w, h, name=str(depth))
+    if reference_depth is not None:
+        if depth is None:
+            raise InputError("--reference-depth needs --depth (the sensor depth to rescale to)")
+        ref = read_depth(reference_depth, depth_unit)
+        check_depth_matches(ref, w, h, name=str(reference_depth))
+    if not 0.0 <= opening <= 1.0:
+        raise InputError(f"opening: expected a value in [0, 1], got {opening}")
+    ik = build_ik(robot, robot_path, cfg)
+    state = None if q0 is None else RobotState(parse_vector(q0, ik.num_joints, "q0"), opening)
+    home = None
+    if state is None:
+        from tracegen.sim.robots.fr3 import FR3_HOME_Q
+
+        home = np.asarray(FR3_HOME_Q) if ik.num_joints == len(FR3_HOME_Q) else (ik.q_min + ik.q_max) / 2
+    plan = plan_from_trace(
+        trace, T_base_cam, ik, state, cfg, sensor_depth=sensor, reference_depth=ref, home_q=home
+    )
+    bad = plan.trajectory.unreachable_indices
+    if strict and len(bad):
+        traj = plan.trajectory
+        raise InputError(
+            f"{len(bad)} of {traj.num_samples} waypoints are unreachable (first at "
+            f"{traj.times[bad[0]]:.2f} s, error {traj.position_error_m[bad[0]]:.3f} m); "
+            "nothing written (drop --strict to write them flagged)"
+        )
+    plan.trajectory.meta.update({"trace": str(trace_path), "robot": robot_path or robot})
+    plan.trajectory.save(out_stem)
+    return plan
