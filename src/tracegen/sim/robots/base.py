@@ -15,6 +15,12 @@ import numpy as np
 
 from tracegen.errors import InputError
 
+# Collision bits shared by robots and tasks: links of an arm carry ARM_COLLISION_BIT as contype and collide
+# with task objects (whose conaffinity includes the bit) but not with each other nor with the table.
+WORLD_COLLISION_BIT = 1
+ARM_COLLISION_BIT = 2
+OBJECT_CONAFFINITY = WORLD_COLLISION_BIT | ARM_COLLISION_BIT
+
 
 @dataclass(frozen=True)
 class RobotSpec:

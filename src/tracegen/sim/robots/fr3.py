@@ -5,8 +5,9 @@ frankaemika.github.io/docs/control_parameters.html), FR3 section: the modified (
 parameters below, the FR3 joint position limits, the flange offset d = 0.107 m, and the Franka Hand
 mounted at the flange rotated by -pi/4 about z with its tool centre point 0.1034 m along the flange z.
 Each link's frame is exactly the DH frame ``i``: frame i = frame i-1 * RotX(alpha) * TransX(a) *
-RotZ(theta_i) * TransZ(d). Geometry is capsules between joint origins (visual only, no collisions) and
-box-shaped hand and finger pads (these collide). Links have gravity compensation and position servos.
+RotZ(theta_i) * TransZ(d). Geometry: capsules between joint origins that collide with task objects
+(not with each other nor the table), and box-shaped hand and finger pads that collide with everything.
+Links have gravity compensation and position servos.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tracegen.sim.robots.base import RobotBuilder, RobotSpec
+from tracegen.sim.robots.base import ARM_COLLISION_BIT, RobotBuilder, RobotSpec
 
 # (a [m], d [m], alpha [rad]) per joint, modified DH, from the FR3 FCI documentation.
 FR3_DH: tuple[tuple[float, float, float], ...] = (
@@ -141,7 +142,7 @@ class FR3Builder(RobotBuilder):
                 type=geom_t.mjGEOM_CYLINDER,
                 size=[g.link_radius, 0.06, 0],
                 rgba=list(g.joint_rgba),
-                contype=0,
+                contype=ARM_COLLISION_BIT,
                 conaffinity=0,
                 mass=0.3 * g.link_mass[i],
             )
@@ -152,7 +153,7 @@ class FR3Builder(RobotBuilder):
                     size=[g.link_radius * 0.9, 0, 0],
                     fromto=[0, 0, 0, *p_next.tolist()],
                     rgba=list(g.link_rgba),
-                    contype=0,
+                    contype=ARM_COLLISION_BIT,
                     conaffinity=0,
                     mass=0.7 * g.link_mass[i],
                 )

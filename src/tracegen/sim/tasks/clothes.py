@@ -1,9 +1,10 @@
 """``clothes``: fold a cloth in half (MuJoCo flex cloth, inextensible edges, self-collision).
 
-The cloth is a ``flexcomp`` grid (nx x ny vertices). The episode starts with the middle of its near
-edge (row j = 0) held by the gripper (the paper's "already grasped" protocol). Folding brings that edge
-onto the far edge (row j = ny - 1). Success: every vertex of the near half lies within ``tolerance`` (xy)
-of its mirror vertex across the fold line (mean and near-edge mean), and the cloth is back on the table.
+The cloth is a ``flexcomp`` grid (nx x ny vertices, 7 x 7 by default). The episode starts with the
+middle of its near edge (row j = 0) held by the gripper (the paper's "already grasped" protocol).
+Folding brings that edge onto the far edge (row j = ny - 1). Success: every vertex of the near half
+lies within ``tolerance`` (xy) of its mirror vertex across the fold line (mean and near-edge mean),
+and the cloth is back on the table, released.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from tracegen.errors import InputError
 from tracegen.sim.env import GraspGroup
 from tracegen.sim.tasks.base import SuccessResult, Task
 from tracegen.sim.tasks.common import COLORS, pick, yaw_quat
@@ -26,7 +28,6 @@ class ClothesTask(Task):
 
     name = "clothes"
     starts_grasped = True
-    count = (9, 9)
     size_m = ((0.22, 0.26), (0.2, 0.24))  # along x (edge length), along y (fold direction)
     mass_kg = 0.05
     grasp_vertices = 3
@@ -35,6 +36,16 @@ class ClothesTask(Task):
     edge_tolerance_m = 0.04
     rest_height_m = 0.05
     settle_s = 0.5
+
+    def __init__(self, count: tuple[int, int] = (7, 7), selfcollide: str = "auto") -> None:
+        """count: vertices along x (edge) and y (fold direction); odd, so the edge has a middle vertex.
+        selfcollide: MuJoCo flex self-collision mode ("auto" keeps the folded layers apart; "none" is
+        about 2x faster but lets the top layer sink into the bottom one). 7x7 is the default: 9x9 with
+        self-collision costs about 2x the time (benchmarks/sim_speed.py)."""
+        if count[0] % 2 == 0 or min(count) < 3:
+            raise InputError(f"clothes: count must be >= 3 with an odd edge vertex count, got {count}")
+        self.count = (int(count[0]), int(count[1]))
+        self.selfcollide = selfcollide
 
     def sample_layout(self, rng: np.random.Generator) -> dict[str, Any]:
         return {
@@ -56,7 +67,7 @@ class ClothesTask(Task):
         xml = f"""<mujoco><worldbody>
           <flexcomp name="{CLOTH}" type="grid" count="{nx} {ny} 1" spacing="{sx} {sy} 0.01" pos="0 0 0.004"
                     radius="0.003" dim="2" mass="{self.mass_kg}" rgba="{r} {g} {b} 1">
-            <contact condim="3" selfcollide="auto" friction="0.9" solref="0.01 1"/>
+            <contact condim="3" selfcollide="{self.selfcollide}" friction="0.9" solref="0.01 1"/>
             <edge equality="true" damping="0.002"/>
           </flexcomp></worldbody></mujoco>"""
         child = mujoco.MjSpec.from_string(xml)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from tracegen.errors import InputError
+from tracegen.sim.robots.base import OBJECT_CONAFFINITY, WORLD_COLLISION_BIT
 
 COLORS: dict[str, tuple[float, float, float]] = {
     "purple": (0.5, 0.2, 0.7),
@@ -49,15 +50,14 @@ def add_static_box(body, name: str, pos, half, color: str, collide: bool = True)
     """A box geom on a (static or moving) body."""
     import mujoco
 
-    flag = 1 if collide else 0
     body.add_geom(
         name=name,
         type=mujoco.mjtGeom.mjGEOM_BOX,
         size=list(half),
         pos=list(pos),
         rgba=rgba(color),
-        contype=flag,
-        conaffinity=flag,
+        contype=WORLD_COLLISION_BIT if collide else 0,
+        conaffinity=OBJECT_CONAFFINITY if collide else 0,
     )
 
 
@@ -88,6 +88,8 @@ def add_free_body(
         mass=mass,
         friction=list(friction),
         condim=4,
+        contype=WORLD_COLLISION_BIT,
+        conaffinity=OBJECT_CONAFFINITY,
     )
     return body
 
