@@ -55,6 +55,25 @@ def physics_rate(task: str, steps: int = 2000) -> float:
         return steps / (time.perf_counter() - t0)
 
 
+def cloth_variants(seeds: int) -> None:
+    """Seconds per clothes episode (physics + expert, no rendering) for cloth resolutions / self-collision."""
+    from tracegen.sim.policy import ExpertPolicy, rollout
+    from tracegen.sim.tasks.clothes import ClothesTask
+
+    print(f"{'cloth':<14} {'s/episode (median)':>19} {'expert success':>15}")
+    for count, mode in (((7, 7), "auto"), ((9, 9), "auto"), ((9, 9), "none")):
+        times, ok = [], 0
+        for seed in range(seeds):
+            t0 = time.perf_counter()
+            with SimEnv(
+                ClothesTask(count, mode), seed, sim_config("default"), render=False, record=False
+            ) as env:
+                ok += rollout(env, ExpertPolicy()).success
+            times.append(time.perf_counter() - t0)
+        label = f"{count[0]}x{count[1]} {mode}"
+        print(f"{label:<14} {statistics.median(times):>19.2f} {ok:>11}/{seeds}", flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--episodes", type=int, default=3)
@@ -81,6 +100,7 @@ def main() -> None:
                 f"{physics_rate(task):>16.0f}",
                 flush=True,
             )
+    cloth_variants(args.episodes)
 
 
 if __name__ == "__main__":

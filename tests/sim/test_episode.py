@@ -82,3 +82,34 @@ def test_wilson_interval_known_values():
     assert lo == pytest.approx(0.7225, abs=1e-4) and hi == pytest.approx(1.0)
     lo, hi = wilson_interval(48, 50)
     assert lo == pytest.approx(0.8654, abs=1e-3) and hi == pytest.approx(0.9890, abs=1e-3)
+
+
+def test_cli_show_draws_a_saved_episode(recorded_block, tmp_path, capsys):
+    import cv2
+
+    env, result = recorded_block
+    folder = write_episode(env, tmp_path / "ep", result)
+    png = tmp_path / "sheet.png"
+    assert main(["sim", "show", "--episode", str(folder), "--out", str(png), "--frames", "3"]) == 0
+    sheet = cv2.imread(str(png))
+    assert sheet.shape == (64, 4 * 64, 3)
+    assert "moving points" in capsys.readouterr().out
+
+
+def test_cli_eval_accepts_a_policy_factory(capsys):
+    code = main(
+        [
+            "sim",
+            "eval",
+            "--task",
+            "ball",
+            "--episodes",
+            "1",
+            "--no-render",
+            "--config",
+            "tiny",
+            "--policy",
+            "tracegen.sim.policy:NoMotionPolicy",
+        ]
+    )
+    assert code == 0 and "0/1" in capsys.readouterr().out

@@ -46,11 +46,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     e.add_argument("--json", default="", help="also write the results to this JSON file")
     _common(e)
 
-    s = sub.add_parser("show", help="render one episode's frames (and a ground-truth trace) to a PNG sheet")
-    s.add_argument("--task", required=True, choices=TASKS)
+    s = sub.add_parser("show", help="frames of an episode and a ground-truth trace overlay, as one PNG sheet")
+    s.add_argument("--task", choices=TASKS, help="simulate a fresh expert episode of this task")
+    s.add_argument("--episode", default="", help="or show a saved episode folder (from sim generate)")
     s.add_argument("--out", required=True, help="PNG file to write")
     s.add_argument("--frames", type=int, default=6, help="frames in the sheet")
     s.add_argument("--query-frame", type=int, default=0, help="frame whose ground-truth trace is drawn")
+    s.add_argument("--grid-size", type=int, default=12, help="query grid of the drawn trace")
     _common(s)
 
     sub.add_parser("tasks", help="list the tasks with an example instruction set")
@@ -130,30 +132,43 @@ def _show(args, config) -> int:
     import cv2
     import numpy as np
 
+    from tracegen.errors import InputError
     from tracegen.io import atomic_path
-    from tracegen.sim.env import SimEnv
     from tracegen.sim.ground_truth import SimGroundTruth
-    from tracegen.sim.policy import ExpertPolicy, rollout
-    from tracegen.sim.tasks import make_task
 
-    with SimEnv(make_task(args.task), args.seed, config) as env:
-        result = rollout(env, ExpertPolicy())
-        gt = SimGroundTruth.from_env(env)
-        frames = [f.rgb for f in env.recording.frames]
-    trace = gt.trace(min(args.query_frame, len(frames) - 2), grid_size=12)
+    if bool(args.task) == bool(args.episode):
+        raise InputError("sim show: pass exactly one of --task or --episode")
+    if args.episode:
+        from tracegen.sim.episode import read_episode
+
+        episode = read_episode(args.episode)
+        frames = list(episode.rgb)
+        gt = SimGroundTruth.load(args.episode)
+        title = f"{args.episode}: success={episode.meta.get('success')}; {episode.meta['instructions'][0]!r}"
+    else:
+        from tracegen.sim.env import SimEnv
+        from tracegen.sim.policy import ExpertPolicy, rollout
+        from tracegen.sim.tasks import make_task
+
+        with SimEnv(make_task(args.task), args.seed, config) as env:
+            result = rollout(env, ExpertPolicy())
+            gt = SimGroundTruth.from_env(env)
+            frames = [f.rgb for f in env.recording.frames]
+        title = f"{args.task} seed {args.seed}: success={result.success}; {env.instructions[0]!r}"
+    if not 0 <= args.query_frame < len(frames) - 1:
+        raise InputError(f"--query-frame: expected 0 <= frame < {len(frames) - 1}, got {args.query_frame}")
+    trace = gt.trace(args.query_frame, grid_size=args.grid_size)
     picks = np.linspace(0, len(frames) - 1, max(1, args.frames)).astype(int)
     tiles = [frames[i].copy() for i in picks]
-    overlay = frames[trace.meta.query_frame].copy()
+    overlay = frames[args.query_frame].copy()
     px = trace.to_pixels()
     moving = np.linalg.norm(px[:, -1] - px[:, 0], axis=-1) > 1.0
     for n in np.nonzero(moving)[0]:
         pts = np.rint(px[n, trace.valid]).astype(np.int32)
         cv2.polylines(overlay, [pts.reshape(-1, 1, 2)], False, (255, 60, 60), 1, cv2.LINE_AA)
+        cv2.circle(overlay, tuple(int(x) for x in pts[0]), 1, (255, 255, 0), -1)
     sheet = np.concatenate([*tiles, overlay], axis=1)
     with atomic_path(args.out) as tmp:
         cv2.imwrite(str(tmp), sheet[..., ::-1])
-    print(
-        f"{args.task} seed {args.seed}: success={result.success}; "
-        f"instructions: {env.instructions[0]!r}; wrote {args.out}"
-    )
+    print(f"{title}; wrote {args.out} ({int(moving.sum())} moving points drawn on frame {args.query_frame})")
     return 0
