@@ -57,7 +57,9 @@ class EpisodeResult:
     backend: str = ""
 
 
-class _Timer:
+class StageTimer:
+    """Seconds spent per stage (see ``STAGES``)."""
+
     def __init__(self) -> None:
         self.seconds: Counter[str] = Counter()
 
@@ -99,7 +101,7 @@ class EpisodeForger:
             return 1
         return max(1, round(episode.fps / target))
 
-    def _frames(self, episode: Episode, timer: _Timer) -> Iterator[Frame]:
+    def _frames(self, episode: Episode, timer: StageTimer) -> Iterator[Frame]:
         """Sampled, resized frames with K scaled to the working size."""
         import cv2
 
@@ -127,7 +129,7 @@ class EpisodeForger:
 
     # ----- chunking
 
-    def _chunks(self, episode: Episode, timer: _Timer) -> tuple[list[Chunk], int]:
+    def _chunks(self, episode: Episode, timer: StageTimer) -> tuple[list[Chunk], int]:
         cfg = self.config.chunking
         if cfg.use_events and episode.events:
             return chunks_from_events(episode.events, episode.num_frames), 0
@@ -189,7 +191,12 @@ class EpisodeForger:
         return np.stack([self._depth_cache[f.index] for f in frames])
 
     def process_window(
-        self, episode: Episode, frames: Sequence[Frame], backend: str, timer: _Timer, chunk_label: str = ""
+        self,
+        episode: Episode,
+        frames: Sequence[Frame],
+        backend: str,
+        timer: StageTimer,
+        chunk_label: str = "",
     ) -> tuple[Trace | None, str | None, np.ndarray | None]:
         """(retargeted trace, None, query depth) or (None, rejection reason, None) for one window."""
         cfg = self.config
@@ -280,7 +287,7 @@ class EpisodeForger:
     def forge(self, ref: EpisodeRef) -> EpisodeResult:
         """Every stage for one episode; TracegenErrors become ``result.error`` (no rows)."""
         result = EpisodeResult(ref.episode_id, ref.kind)
-        timer = _Timer()
+        timer = StageTimer()
         self._depth_cache = {}
         try:
             if ref.kind == "released":
@@ -295,7 +302,7 @@ class EpisodeForger:
         result.seconds = dict(timer.seconds)
         return result
 
-    def _forge_released(self, ref: EpisodeRef, result: EpisodeResult, timer: _Timer) -> None:
+    def _forge_released(self, ref: EpisodeRef, result: EpisodeResult, timer: StageTimer) -> None:
         from tracegen.forge.sources.released import read_instructions, read_released_samples
 
         folder = Path(ref.path)
@@ -335,7 +342,7 @@ class EpisodeForger:
         result.frames = len(samples)
         result.rejected = dict(rejected)
 
-    def _forge_frames(self, ref: EpisodeRef, result: EpisodeResult, timer: _Timer) -> None:
+    def _forge_frames(self, ref: EpisodeRef, result: EpisodeResult, timer: StageTimer) -> None:
         cfg = self.config
         episode = open_episode(ref)
         backend = resolve_backend(cfg.depth_pose, episode)

@@ -109,12 +109,19 @@ class SyntheticScene:
             if not sel.any():
                 continue
             th, tw = plane.tex.shape[:2]
-            mx = (coords[sel, 0] / plane.size[0] * tw - 0.5).astype(np.float32)
-            my = (coords[sel, 1] / plane.size[1] * th - 0.5).astype(np.float32)
+            mx = np.zeros(len(uv), np.float32)
+            my = np.zeros(len(uv), np.float32)
+            mx[sel] = coords[sel, 0] / plane.size[0] * tw - 0.5
+            my[sel] = coords[sel, 1] / plane.size[1] * th - 0.5
+            shape = (self.height, self.width)
             sampled = cv2.remap(
-                plane.tex, mx[:, None], my[:, None], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT
+                plane.tex,
+                mx.reshape(shape),
+                my.reshape(shape),
+                cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_REFLECT,
             )
-            rgb[sel] = sampled[:, 0]
+            rgb[sel] = sampled.reshape(-1, 3)[sel]
         depth = np.where(which >= 0, depth, 0.0)
         return rgb.reshape(self.height, self.width, 3), depth.reshape(self.height, self.width).astype(
             np.float32

@@ -1,0 +1,173 @@
+"""TraceForge accuracy against the simulator's exact ground truth (fixed and hand-held cameras).
+
+For every simulated FR3 episode (``tracegen sim generate``; made here if ``--generate``), every
+depth/pose backend (``sensor``: the simulator's depth and camera poses; ``rgbd-odometry``: its depth
+only, poses estimated) and with / without camera-motion compensation, TraceForge traces are compared
+with ``tracegen.sim.ground_truth`` tracks of the same query pixels, interpolated at the traces'
+retargeted source times:
+
+(a) the paper's appendix check: the grid point whose query-frame projection is nearest the end
+    effector (FR3 TCP by forward kinematics); its endpoint error per axis (x, y, z of the query camera, cm)
+    against the end-effector trajectory (paper: mean 1.66 / 1.79 / 2.26, std 0.82 / 1.82 / 2.69 cm), and
+    against the ground-truth track of that same grid point;
+(b) all points visible in both: mean 3D error (cm) and 2D error (pixels), plus 2D end-point error.
+
+    MUJOCO_GL=egl nice -n 10 .venv/bin/python benchmarks/forge_accuracy.py --generate 6 --root /tmp/simeps
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def interpolate(values: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """values (N, T, D) at fractional steps (S,) -> (N, S, D)."""
+    i0 = np.clip(np.floor(times).astype(int), 0, values.shape[1] - 1)
+    i1 = np.minimum(i0 + 1, values.shape[1] - 1)
+    a = (times - i0)[None, :, None]
+    return values[:, i0] * (1 - a) + values[:, i1] * a
+
+
+def episode_errors(ep_dir: Path, backend: str, compensate: bool, window: int, stride: int) -> dict:
+    from tracegen import geometry
+    from tracegen.forge.config import default_config
+    from tracegen.forge.pipeline import EpisodeForger, StageTimer, with_overrides
+    from tracegen.forge.sources import discover, open_episode
+    from tracegen.sim.ground_truth import SimGroundTruth
+    from tracegen.sim.robots.fr3 import fr3_tcp_pose
+
+    config = with_overrides(
+        default_config(),
+        depth_pose={"backend": backend},
+        lift={"compensate_camera": compensate, "min_valid_steps": 1},
+        chunking={"use_events": False, "by_motion": False},
+        sampling={"max_side": 1024, "target_fps": None},
+    )
+    forger = EpisodeForger(config)
+    episode = open_episode(discover(ep_dir)[0])
+    frames = list(forger._frames(episode, StageTimer()))
+    gt = SimGroundTruth.load(ep_dir)
+    state = np.load(ep_dir / "sim" / "state.npz", allow_pickle=False)
+    T_world_base = state["T_world_base"]
+    ee_world = np.stack([(T_world_base @ fr3_tcp_pose(q))[:3, 3] for q in state["robot_q"]])
+    out = {"err3d_cm": [], "err2d_px": [], "fde2d_px": [], "ee_vs_fk_cm": [], "ee_vs_track_cm": []}
+    for q in range(0, len(frames) - 8, stride):
+        win = frames[q : q + window]
+        trace, reason, _ = forger.process_window(episode, win, backend, StageTimer())
+        if trace is None:
+            out.setdefault("rejected", []).append(reason)
+            continue
+        K = gt.K[q]
+        grid = trace.to_pixels()[:, 0]
+        tracked = gt.track(q, grid, end_frame=q + len(win))
+        gt_uvz = geometry.world_to_reference_uvz(tracked.points_world, gt.T_world_cam[q], K)
+        gt_vis = gt.visibility(tracked.points_world, q) & tracked.has_surface[:, None]
+        times = np.asarray(trace.meta.retarget["source_time"])
+        valid = trace.valid
+        g = interpolate(gt_uvz, times)
+        gv = interpolate(gt_vis[..., None].astype(float), times)[..., 0] > 0.999
+        p = trace.uvz.astype(np.float64) * np.array([trace.meta.image_size[0], trace.meta.image_size[1], 1.0])
+        mask = trace.visible & gv & valid[None]
+        p_xyz = geometry.unproject(p[..., :2], np.maximum(p[..., 2], 1e-6), K)
+        g_xyz = geometry.unproject(g[..., :2], np.maximum(g[..., 2], 1e-6), K)
+        out["err3d_cm"].append(100 * np.linalg.norm(p_xyz - g_xyz, axis=-1)[mask])
+        out["err2d_px"].append(np.linalg.norm(p[..., :2] - g[..., :2], axis=-1)[mask])
+        last = int(valid.sum()) - 1
+        end_ok = mask[:, last]
+        out["fde2d_px"].append(np.linalg.norm(p[end_ok, last, :2] - g[end_ok, last, :2], axis=-1))
+        if q == 0:  # the appendix check, on the first window of the episode
+            T_ref_world = geometry.invert_transform(gt.T_world_cam[q])
+            ee_cam = geometry.transform_points(T_ref_world, ee_world[q : q + len(win)])
+            ee_pix = geometry.project(ee_cam[:1], K)[0]
+            n = int(np.argmin(np.linalg.norm(grid - ee_pix, axis=1)))
+            t_end = times[last]
+            ee_end = interpolate(ee_cam[None], np.array([t_end]))[0, 0]
+            out["ee_vs_fk_cm"].append(100 * np.abs(p_xyz[n, last] - ee_end))
+            out["ee_vs_track_cm"].append(100 * np.abs(p_xyz[n, last] - g_xyz[n, last]))
+    return out
+
+
+def summarise(rows: list[dict]) -> dict:
+    cat = {
+        k: np.concatenate(
+            [
+                np.concatenate(r[k]) if k.startswith("err") or k == "fde2d_px" else np.stack(r[k])
+                for r in rows
+                if r[k]
+            ]
+        )
+        for k in rows[0]
+        if k != "rejected"
+    }
+    return {
+        "mean3d_cm": float(cat["err3d_cm"].mean()),
+        "median2d_px": float(np.median(cat["err2d_px"])),
+        "mean2d_px": float(cat["err2d_px"].mean()),
+        "fde2d_px": float(cat["fde2d_px"].mean()),
+        "ee_fk_mean": cat["ee_vs_fk_cm"].mean(axis=0).tolist(),
+        "ee_fk_std": cat["ee_vs_fk_cm"].std(axis=0).tolist(),
+        "ee_track_mean": cat["ee_vs_track_cm"].mean(axis=0).tolist(),
+        "rejected": sum(len(r.get("rejected", [])) for r in rows),
+        "episodes": len(rows),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--root", default="/tmp/simeps", help="folder with fixed/ and handheld/ episode folders"
+    )
+    parser.add_argument(
+        "--generate", type=int, default=0, help="generate this many episodes per camera first"
+    )
+    parser.add_argument("--task", default="block")
+    parser.add_argument("--window", type=int, default=48)
+    parser.add_argument("--stride", type=int, default=5)
+    parser.add_argument("--json", help="also write the table as JSON here")
+    parser.add_argument("--cameras", default="fixed,handheld")
+    parser.add_argument("--max-episodes", type=int, default=100)
+    args = parser.parse_args()
+    root = Path(args.root)
+    if args.generate:
+        from tracegen.sim.generate import generate
+
+        for i, camera in enumerate(("fixed", "handheld")):
+            generate(args.task, args.generate, 1000 * i, root / camera, camera=camera, progress=False)
+    table = []
+    print(
+        "| camera | backend | compensation | episodes | mean 3D err (cm) | 2D err median / mean (px) | "
+        "2D FDE (px) | EE endpoint vs FK x/y/z mean (std) cm | vs GT track of that point x/y/z cm |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    for camera in args.cameras.split(","):
+        eps = sorted(p for p in (root / camera).iterdir() if (p / "meta.json").is_file())[: args.max_episodes]
+        for backend in ("sensor", "rgbd-odometry"):
+            for compensate in (True, False):
+                rows = [episode_errors(ep, backend, compensate, args.window, args.stride) for ep in eps]
+                s = summarise(rows)
+                table.append({"camera": camera, "backend": backend, "compensate": compensate, **s})
+                fk = " / ".join(
+                    f"{m:.2f} ({d:.2f})" for m, d in zip(s["ee_fk_mean"], s["ee_fk_std"], strict=True)
+                )
+                tr = " / ".join(f"{m:.2f}" for m in s["ee_track_mean"])
+                print(
+                    f"| {camera} | {backend} | {'on' if compensate else 'off'} | {s['episodes']} | "
+                    f"{s['mean3d_cm']:.2f} | {s['median2d_px']:.2f} / {s['mean2d_px']:.2f} | "
+                    f"{s['fde2d_px']:.2f} | "
+                    f"{fk} | {tr} |",
+                    flush=True,
+                )
+    print(
+        "\npaper (appendix, 9 real teleoperated episodes, VGGT + TAPIP3D): EE endpoint x/y/z "
+        "mean 1.66 / 1.79 / 2.26 cm, std 0.82 / 1.82 / 2.69 cm"
+    )
+    if args.json:
+        Path(args.json).write_text(json.dumps(table, indent=1))
+
+
+if __name__ == "__main__":
+    main()
