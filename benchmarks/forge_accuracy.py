@@ -7,7 +7,9 @@ with ``tracegen.sim.ground_truth`` tracks of the same query pixels, interpolated
 retargeted source times:
 
 (a) the paper's appendix check: the grid point whose query-frame projection is nearest the end
-    effector (FR3 TCP by forward kinematics); its endpoint error per axis (x, y, z of the query camera, cm)
+    effector (FR3 TCP by forward kinematics), among the grid points that lie on the gripper (the
+    nearest one overall is often the table seen between the fingers); its endpoint error per axis
+    (x, y, z of the query camera, cm)
     against the end-effector trajectory (paper: mean 1.66 / 1.79 / 2.26, std 0.82 / 1.82 / 2.69 cm), and
     against the ground-truth track of that same grid point;
 (b) all points visible in both: mean 3D error (cm) and 2D error (pixels), plus 2D end-point error.
@@ -54,6 +56,8 @@ def episode_errors(ep_dir: Path, backend: str, compensate: bool, window: int, st
     state = np.load(ep_dir / "sim" / "state.npz", allow_pickle=False)
     T_world_base = state["T_world_base"]
     ee_world = np.stack([(T_world_base @ fr3_tcp_pose(q))[:3, 3] for q in state["robot_q"]])
+    names = json.loads((ep_dir / "sim" / "scene.json").read_text())["body_names"]
+    gripper = [i for i, name in enumerate(names) if name in ("fr3/hand", "fr3/finger1", "fr3/finger2")]
     out = {"err3d_cm": [], "err2d_px": [], "fde2d_px": [], "ee_vs_fk_cm": [], "ee_vs_track_cm": []}
     for q in range(0, len(frames) - 8, stride):
         win = frames[q : q + window]
@@ -83,7 +87,13 @@ def episode_errors(ep_dir: Path, backend: str, compensate: bool, window: int, st
             T_ref_world = geometry.invert_transform(gt.T_world_cam[q])
             ee_cam = geometry.transform_points(T_ref_world, ee_world[q : q + len(win)])
             ee_pix = geometry.project(ee_cam[:1], K)[0]
-            n = int(np.argmin(np.linalg.norm(grid - ee_pix, axis=1)))
+            dist = np.linalg.norm(grid - ee_pix, axis=1)
+            on_gripper = np.isin(tracked.body, gripper)  # the nearest grid point that lies on the gripper
+            n = (
+                int(np.argmin(np.where(on_gripper, dist, np.inf)))
+                if on_gripper.any()
+                else int(np.argmin(dist))
+            )
             t_end = times[last]
             ee_end = interpolate(ee_cam[None], np.array([t_end]))[0, 0]
             out["ee_vs_fk_cm"].append(100 * np.abs(p_xyz[n, last] - ee_end))
