@@ -1,16 +1,29 @@
-"""tracegen demo (stage 0): camera-motion compensation and retargeting on a synthetic hand-held scene."""
+"""tracegen demo (smoke preset): the whole loop runs end to end and reports honest numbers."""
 
 import json
 
-from tracegen.demo import SyntheticSceneConfig, run_demo
-from tracegen.trace import Trace
+import pytest
+
+pytest.importorskip("mujoco")
+pytest.importorskip("mink")
 
 
-def test_demo_writes_its_files_and_compensation_removes_camera_motion(tmp_path):
-    summary = run_demo(tmp_path, SyntheticSceneConfig(width=96, height=72))
-    assert summary["static_drift_px_without_compensation"] > 5.0  # the camera really moves
-    assert summary["static_drift_px_with_compensation"] < 1e-6
-    trace = Trace.load(tmp_path / "trace.npz")
-    assert trace.num_steps == 33 and 1 < trace.num_valid < 33
-    assert {p.name for p in tmp_path.iterdir()} == {"trace.npz", "overlay.png", "trace3d.png", "report.md"}
-    json.dumps(summary)
+def test_demo_smoke_runs_the_whole_loop_and_writes_the_report(tmp_path):
+    from tracegen.demo import demo_config, run_demo
+
+    lines = []
+    result = run_demo(tmp_path, demo_config("smoke"), log=lines.append)
+    policies = {(r["task"], r["policy"]) for r in result.rows}
+    assert policies == {("block", p) for p in ("tracegen", "expert", "gt_trace", "no_motion")}
+    rates = {r["policy"]: r["rate"] for r in result.rows}
+    assert rates["expert"] == 1.0 and rates["gt_trace"] == 1.0  # the references discriminate ...
+    assert rates["no_motion"] == 0.0  # ... so the model's row means something
+    assert set(result.timings_s) == {"simulate", "forge", "train", "evaluate"}
+    report = (tmp_path / "report.md").read_text()
+    assert "| block | tracegen |" in report and "Verdict" in report
+    assert list((tmp_path / "overlays").glob("*_pred.png")) and list((tmp_path / "overlays").glob("*_gt.png"))
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert saved["rows"] == result.rows
+    if rates["tracegen"] < 0.5:  # a 2-step model: the verdict must say it fails
+        assert "FAILS MOST TASKS" in result.verdict
+    assert any("success" in line or "tracegen" in line for line in lines)

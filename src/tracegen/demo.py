@@ -1,132 +1,453 @@
-"""``tracegen demo``: the end-to-end loop on embedded defaults, offline, on a laptop CPU.
+"""``tracegen demo``: the whole loop end to end, offline, on a laptop CPU.
 
-Stage 0 (what this version runs): a synthetic scene seen by a hand-held camera, turned into a
-trace exactly as TraceForge does it (world tracks -> query-camera (u, v, z) -> speed retargeting),
-saved as a trace file with an overlay and a 3D view. Later stages (simulated data, forging,
-training, prediction, execution) are added as those parts of the package land.
+1. **simulate**: scripted-expert episodes of the FR3 tasks (``tracegen sim generate``), RGB-D + poses;
+2. **forge**: TraceForge turns them into a forged dataset (sensor depth and poses, LK point tracking);
+3. **train**: the ``tiny`` TraceGen model from scratch on that dataset (bf16 on CPU);
+4. **predict + execute**: on *unseen* layouts (held-out seeds), the trained model predicts a trace from
+   the first RGB-D frame and the instruction; ``tracegen.control`` turns it into joint commands
+   (depth rescaling, end-effector path, timing, mink IK, gripper events), which the simulator runs;
+5. **report**: a success table (with the scripted expert, the ground-truth trace executed through the
+   same controller, and a no-motion policy as references, each with a Wilson 95 % interval) and
+   ``report.md`` with overlays of predicted vs ground-truth traces. The verdict in the report is
+   computed from the numbers; it says plainly when the tiny model fails.
+
+Presets: ``default`` (about 20 minutes on a 2-core CPU) and ``smoke`` (seconds; what the test runs).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
-import numpy as np
-
-from tracegen import geometry
+from tracegen.config import resolve
+from tracegen.errors import ConfigError, InputError
 from tracegen.io import atomic_write_text
-from tracegen.trace import Trace, TraceMeta, TraceSpec, query_grid
 
 
 @dataclass(frozen=True)
-class SyntheticSceneConfig:
-    """A table plane at ``table_depth`` metres with a cube sliding on it, filmed by a shaking camera.
+class DemoConfig:
+    """What the demo runs. Seeds: training episodes use ``train_seed ..``, evaluation ``eval_seed ..``
+    (disjoint, so evaluation layouts are unseen).
 
-    Units: pixels, metres, radians, frames.
+    sim / forge / train: presets of each part, then their ``*_overrides`` (``key=value``).
+    model_overrides: overrides of the ``tiny`` model config.  samples / steps / sampler: prediction.
+    baselines: reference policies evaluated on the same seeds (``expert``, ``gt_trace``, ``no_motion``).
+    overlays_per_task: evaluation episodes per task drawn in the report.
     """
 
-    width: int = 256
-    height: int = 192
-    fovy: float = 1.0
-    table_depth: float = 1.2
-    cube_half_size: float = 0.12
-    cube_travel: tuple[float, float, float] = (0.35, -0.1, 0.15)
-    pause_frames: int = 12
-    move_frames: int = 24
-    camera_shake: float = 0.02
-    seed: int = 0
-
-
-def synthetic_world_tracks(
-    config: SyntheticSceneConfig,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """World tracks of the query grid's surface points under a hand-held camera.
-
-    Returns (tracks (N, T, 3) world metres, T_world_cam (T, 4, 4), K (3, 3), moving (N,) bool).
-    The cube moves, pauses, then moves again; the camera's pose changes every frame.
-    """
-    rng = np.random.default_rng(config.seed)
-    K = geometry.intrinsics_from_fov(config.width, config.height, config.fovy)
-    grid = query_grid(config.width, config.height, TraceSpec().grid_size)
-    points_cam0 = geometry.unproject(grid, np.full(len(grid), config.table_depth), K)
-    on_cube = (np.abs(points_cam0[:, 0]) < config.cube_half_size) & (
-        np.abs(points_cam0[:, 1]) < config.cube_half_size
+    tasks: tuple[str, ...] = ("block", "ball", "brush")
+    train_episodes: int = 30
+    eval_episodes: int = 10
+    train_seed: int = 0
+    eval_seed: int = 100_000
+    sim: str = "default"
+    sim_overrides: tuple[str, ...] = ("render.width=128", "render.height=128")
+    forge: str = "default"
+    forge_overrides: tuple[str, ...] = (
+        "sampling.max_side=128",
+        "chunking.use_events=false",
+        "chunking.by_motion=false",
+        "tracking.query_stride=4",
     )
-    points_cam0[on_cube, 2] -= config.cube_half_size  # the cube's front face stands out of the table
-    T_world_cam0 = np.eye(4)
-    points_world = geometry.transform_points(T_world_cam0, points_cam0)
+    train_steps: int = 1200
+    batch_size: int = 8
+    train_overrides: tuple[str, ...] = ("val.every=0", "val.max_batches=2", "save_every=100000")
+    model_overrides: tuple[str, ...] = ()
+    samples: int = 4
+    steps: int = 10
+    sampler: str = "heun"
+    replan_every_frames: int = 0
+    baselines: tuple[str, ...] = ("expert", "gt_trace", "no_motion")
+    overlays_per_task: int = 2
+    workers: int = 1
 
-    half = config.move_frames // 2
-    progress = np.concatenate(
-        [np.linspace(0, 0.5, half), np.full(config.pause_frames, 0.5), np.linspace(0.5, 1.0, half)]
+    def __post_init__(self) -> None:
+        if not self.tasks:
+            raise ConfigError("demo.tasks: name at least one task")
+        if min(self.train_episodes, self.eval_episodes, self.train_steps, self.batch_size, self.samples) < 1:
+            raise ConfigError("demo: episode counts, train_steps, batch_size and samples must be >= 1")
+        unknown = set(self.baselines) - {"expert", "gt_trace", "no_motion"}
+        if unknown:
+            raise ConfigError(f"demo.baselines: unknown {sorted(unknown)} (expert, gt_trace, no_motion)")
+
+
+def _smoke() -> DemoConfig:
+    return DemoConfig(
+        tasks=("block",),
+        train_episodes=2,
+        eval_episodes=1,
+        sim_overrides=("render.width=64", "render.height=64"),
+        forge_overrides=(
+            "sampling.max_side=64",
+            "chunking.use_events=false",
+            "chunking.by_motion=false",
+            "tracking.query_stride=8",
+        ),
+        train_steps=2,
+        batch_size=2,
+        train_overrides=("val.every=0", "val.max_batches=1", "save_every=100000", "progress=false"),
+        model_overrides=(
+            "rgb_primary.image_size=32",
+            "rgb_primary.conv_channels=[8,16,32]",
+            "depth.image_size=32",
+            "depth.conv_channels=[8,16,16]",
+            "fusion.width=64",
+            "decoder.num_layers=1",
+            "decoder.num_heads=2",
+            "decoder.head_dim=32",
+            "decoder.time_embed_dim=64",
+        ),
+        samples=2,
+        steps=2,
+        sampler="euler",
+        baselines=("expert", "gt_trace", "no_motion"),
+        overlays_per_task=1,
     )
-    steps = len(progress)
-    tracks = np.repeat(points_world[:, None], steps, axis=1)
-    tracks[on_cube] += progress[None, :, None] * np.asarray(config.cube_travel)
-
-    poses = [T_world_cam0]
-    for _ in range(steps - 1):
-        angle = rng.normal(scale=config.camera_shake, size=3)
-        R = _small_rotation(angle)
-        t = rng.normal(scale=config.camera_shake, size=3)
-        poses.append(poses[-1] @ geometry.make_transform(R, t))
-    return tracks, np.stack(poses), K, on_cube
 
 
-def _small_rotation(angles: np.ndarray) -> np.ndarray:
-    ax, ay, az = angles
-    rx = np.array([[1, 0, 0], [0, np.cos(ax), -np.sin(ax)], [0, np.sin(ax), np.cos(ax)]])
-    ry = np.array([[np.cos(ay), 0, np.sin(ay)], [0, 1, 0], [-np.sin(ay), 0, np.cos(ay)]])
-    rz = np.array([[np.cos(az), -np.sin(az), 0], [np.sin(az), np.cos(az), 0], [0, 0, 1]])
-    return rz @ ry @ rx
+DEMO_PRESETS: dict[str, Callable[[], DemoConfig]] = {"default": DemoConfig, "smoke": _smoke}
 
 
-def synthetic_image(config: SyntheticSceneConfig, K: np.ndarray) -> np.ndarray:
-    """A flat rendering of the query frame: grey table, orange cube face. (H, W, 3) uint8."""
-    image = np.full((config.height, config.width, 3), (150, 140, 125), np.uint8)
-    corners = np.array([[-1, -1], [1, 1]]) * config.cube_half_size
-    depth = config.table_depth - config.cube_half_size
-    (u0, v0), (u1, v1) = geometry.project(np.c_[corners, [depth, depth]], K)
-    image[int(v0) : int(v1) + 1, int(u0) : int(u1) + 1] = (230, 120, 40)
-    return image
+def demo_config(name_or_path: str = "default", overrides: tuple[str, ...] | list[str] = ()) -> DemoConfig:
+    """A preset (``default``, ``smoke``) or YAML file, then ``key=value`` overrides."""
+    return resolve(DemoConfig, DEMO_PRESETS, name_or_path, list(overrides))
 
 
-def run_demo(out_dir: str | Path = "outputs/demo", config: SyntheticSceneConfig | None = None) -> dict:
-    """Run the demo and write ``trace.npz``, ``overlay.png``, ``trace3d.png`` and ``report.md``."""
-    from tracegen.viz import save_overlay, save_trace_3d
+@dataclass
+class DemoResult:
+    """What the demo measured: per-policy success tables, stage timings, training summary, files."""
 
-    config = config or SyntheticSceneConfig()
-    out = Path(out_dir)
-    tracks, poses, K, moving = synthetic_world_tracks(config)
-    # What a camera that moved would have seen, without compensation: each frame in its own camera.
-    uncompensated = np.stack(
-        [
-            geometry.project_uvz(
-                geometry.transform_points(geometry.invert_transform(poses[t]), tracks[:, t]), K
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    timings_s: dict[str, float] = field(default_factory=dict)
+    training: dict[str, Any] = field(default_factory=dict)
+    dataset: dict[str, Any] = field(default_factory=dict)
+    verdict: str = ""
+    report: Path | None = None
+
+    def table(self) -> str:
+        """The success table as plain text."""
+        lines = [f"{'task':<8} {'policy':<10} {'success':>8} {'rate':>6}  wilson95"]
+        for r in self.rows:
+            lines.append(
+                f"{r['task']:<8} {r['policy']:<10} {r['successes']:>3}/{r['episodes']:<4} {r['rate']:>6.2f}  "
+                f"[{r['wilson95'][0]:.2f}, {r['wilson95'][1]:.2f}]"
             )
-            for t in range(tracks.shape[1])
-        ],
-        axis=1,
-    )
-    compensated = geometry.world_to_reference_uvz(tracks, poses[0], K)
-    meta = TraceMeta(image_size=(config.width, config.height), K=K, source="synthetic", T_world_cam=poses)
-    raw = Trace.from_pixels(compensated[..., :2], compensated[..., 2], meta)
-    trace = raw.retargeted(TraceSpec())
-    image = synthetic_image(config, K)
-    trace.save(out / "trace.npz")
-    save_overlay(out / "overlay.png", image, trace, title="hand-held camera, compensated + retargeted")
-    save_trace_3d(out / "trace3d.png", trace)
-    static_drift_px = float(np.abs(uncompensated[~moving, :, :2] - uncompensated[~moving, :1, :2]).max())
-    static_after_px = float(np.abs(compensated[~moving, :, :2] - compensated[~moving, :1, :2]).max())
-    summary = {
-        "source_frames": int(tracks.shape[1]),
-        "retargeted_valid_steps": trace.num_valid,
-        "moving_points": int(moving.sum()),
-        "static_drift_px_without_compensation": round(static_drift_px, 2),
-        "static_drift_px_with_compensation": round(static_after_px, 6),
+        return "\n".join(lines)
+
+
+def _stage(timings: dict[str, float], name: str, start: float, log: Callable[[str], None]) -> None:
+    timings[name] = round(time.perf_counter() - start, 1)
+    log(f"[demo] {name}: {timings[name]:.1f} s")
+
+
+def run_demo(
+    out_dir: str | Path = "outputs/demo",
+    config: DemoConfig | None = None,
+    log: Callable[[str], None] = print,
+) -> DemoResult:
+    """Run the whole loop into ``out_dir`` (see the module docstring); resumes finished stages."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    cfg = config or DemoConfig()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    from tracegen.sim.config import sim_config
+    from tracegen.sim.tasks import make_task
+
+    for task in cfg.tasks:
+        make_task(task)  # unknown names fail before any work
+    sim_cfg = sim_config(cfg.sim, list(cfg.sim_overrides))
+    result = DemoResult()
+    timings = result.timings_s
+
+    # 1. simulate
+    start = time.perf_counter()
+    from tracegen.sim.generate import generate
+
+    episodes_dir = out / "episodes"
+    failed = 0
+    for task in cfg.tasks:
+        gen = generate(
+            task, cfg.train_episodes, cfg.train_seed, episodes_dir, sim_cfg, cfg.workers, progress=False
+        )
+        failed += gen.failed_expert
+    log(f"[demo] simulated {cfg.train_episodes} expert episode(s) per task for {', '.join(cfg.tasks)}")
+    _stage(timings, "simulate", start, log)
+
+    # 2. forge
+    start = time.perf_counter()
+    from tracegen.forge.config import resolve_config
+    from tracegen.forge.pipeline import run_forge
+    from tracegen.forge.sources import discover
+
+    dataset_dir = out / "dataset"
+    forge_cfg = resolve_config(cfg.forge, list(cfg.forge_overrides))
+    refs = discover(episodes_dir, source="demo_sim")
+    summary = run_forge(refs, dataset_dir, forge_cfg, workers=cfg.workers, progress=False)
+    for line in summary.lines():
+        log(f"[demo] {line}")
+    result.dataset = {
+        "episodes": len(refs),
+        "samples": summary.samples + _existing_samples(dataset_dir, summary),
+        "expert_failures": failed,
     }
-    lines = ["# tracegen demo (stage 0: synthetic scene)", "", "| quantity | value |", "|---|---|"]
-    lines += [f"| {k} | {v} |" for k, v in summary.items()]
-    lines += ["", "![overlay](overlay.png)", "", "![3D view](trace3d.png)", ""]
-    atomic_write_text(out / "report.md", "\n".join(lines))
-    return summary
+    if result.dataset["samples"] == 0:
+        raise InputError(f"{dataset_dir}: forging produced no samples; nothing to train on")
+    _stage(timings, "forge", start, log)
+
+    # 3. train
+    start = time.perf_counter()
+    checkpoint = _train(cfg, dataset_dir, out / "run", result, log)
+    _stage(timings, "train", start, log)
+
+    # 4. predict + execute on unseen layouts, with the reference policies on the same seeds
+    start = time.perf_counter()
+    import torch
+
+    from tracegen.model import TraceGen
+
+    torch.set_num_threads(max(1, os.cpu_count() or 1))
+    model = TraceGen.from_pretrained(checkpoint)
+    model.eval()
+    examples = _evaluate(cfg, model, sim_cfg, result, log)
+    _stage(timings, "evaluate", start, log)
+
+    # 5. report
+    result.verdict = _verdict(result.rows)
+    result.report = _write_report(out, cfg, result, examples)
+    log("")
+    log(result.table())
+    log("")
+    log(result.verdict)
+    log(f"[demo] report: {result.report}")
+    atomic_write_text(out / "results.json", json.dumps(_jsonable(result), indent=1) + "\n")
+    return result
+
+
+def _existing_samples(dataset_dir: Path, summary: Any) -> int:
+    """Samples already in a resumed dataset (its card counts them)."""
+    if not summary.episodes_resumed:
+        return 0
+    card = json.loads((dataset_dir / "dataset.json").read_text())
+    return int(card.get("counts", {}).get("samples", 0)) - summary.samples
+
+
+def _train(cfg: DemoConfig, dataset_dir: Path, run_dir: Path, result: DemoResult, log) -> Path:
+    from tracegen.train.config import load_train_config
+    from tracegen.train.trainer import train
+
+    final = run_dir / "final"
+    if (final / "model.safetensors").is_file() and (run_dir / "demo_done.json").is_file():
+        result.training = json.loads((run_dir / "demo_done.json").read_text())
+        log(f"[demo] reusing the trained checkpoint {final}")
+        return final
+    overrides = [
+        f"data.paths=[{str(dataset_dir)!r}]",
+        f"steps={cfg.train_steps}",
+        f"batch_size={cfg.batch_size}",
+        f"schedule.warmup_steps={max(1, min(100, cfg.train_steps // 10))}",
+        *cfg.train_overrides,
+    ]
+    if cfg.model_overrides:
+        overrides.append(f"model_overrides={list(cfg.model_overrides)}")
+    train_cfg = load_train_config("tiny", overrides)
+    log(f"[demo] training the tiny model for {cfg.train_steps} steps (batch {cfg.batch_size})")
+    res = train(train_cfg, run_dir)
+    if res.final_dir is None:
+        raise InputError(f"{run_dir}: training finished without a final checkpoint")
+    result.training = {
+        "steps": res.step,
+        "train_loss": res.train_loss,
+        "samples_per_s": res.samples_per_s,
+        "validation": res.last_val,
+        "checkpoint": str(res.final_dir),
+    }
+    atomic_write_text(run_dir / "demo_done.json", json.dumps(_jsonable(result.training), indent=1))
+    return Path(res.final_dir)
+
+
+def _evaluate(cfg: DemoConfig, model: Any, sim_cfg: Any, result: DemoResult, log) -> list[dict[str, Any]]:
+    from tracegen.control.policy import ExpertTracePredictor, ModelPredictor, PolicyConfig, TracePolicy
+    from tracegen.sim.eval import evaluate
+
+    policy_cfg = PolicyConfig(replan_every_frames=cfg.replan_every_frames)
+    examples: list[dict[str, Any]] = []
+    for task in cfg.tasks:
+        made: dict[str, list[TracePolicy]] = {"tracegen": [], "gt_trace": []}
+
+        def model_policy(made=made) -> TracePolicy:
+            predictor = ModelPredictor(model, cfg.samples, cfg.steps, cfg.sampler, guidance=None, seed=0)
+            made["tracegen"].append(TracePolicy(predictor, policy_cfg, name="tracegen"))
+            return made["tracegen"][-1]
+
+        def gt_policy(made=made) -> TracePolicy:
+            made["gt_trace"].append(TracePolicy(ExpertTracePredictor(), policy_cfg, name="gt_trace"))
+            return made["gt_trace"][-1]
+
+        factories: list[tuple[str, Any]] = [("tracegen", model_policy)]
+        for name in cfg.baselines:
+            factories.append((name, gt_policy if name == "gt_trace" else name))
+        for name, factory in factories:
+            ev = evaluate(task, factory, cfg.eval_episodes, cfg.eval_seed, sim_cfg, progress=False)
+            lo, hi = ev.interval
+            result.rows.append(
+                {
+                    "task": task,
+                    "policy": name,
+                    "successes": int(sum(ev.successes)),
+                    "episodes": len(ev.successes),
+                    "rate": ev.rate,
+                    "wilson95": [lo, hi],
+                    "per_episode": [bool(s) for s in ev.successes],
+                }
+            )
+            log(f"[demo] {task:<8} {name:<10} {int(sum(ev.successes))}/{len(ev.successes)}")
+        for i, (pol, gt) in enumerate(
+            zip(made["tracegen"], made["gt_trace"] or [None] * len(made["tracegen"]), strict=False)
+        ):
+            if i >= cfg.overlays_per_task or not pol.history:
+                break
+            examples.append(
+                {
+                    "task": task,
+                    "seed": cfg.eval_seed + i,
+                    "observation": pol.history[0]["observation"],
+                    "predicted": pol.history[0]["trace"],
+                    "report": pol.history[0]["plan"].report,
+                    "ground_truth": gt.history[0]["trace"] if gt is not None and gt.history else None,
+                    "success": result.rows[-len(factories)]["per_episode"][i],
+                }
+            )
+    return examples
+
+
+def _verdict(rows: list[dict[str, Any]]) -> str:
+    """One honest paragraph computed from the table."""
+    by = {(r["task"], r["policy"]): r for r in rows}
+    tasks = sorted({r["task"] for r in rows})
+    model = [by[(t, "tracegen")]["rate"] for t in tasks]
+    mean_model = sum(model) / len(model)
+    parts = [f"TraceGen (tiny, trained here) succeeds on {mean_model:.0%} of unseen episodes on average"]
+    if all((t, "expert") in by for t in tasks):
+        mean_expert = sum(by[(t, "expert")]["rate"] for t in tasks) / len(tasks)
+        parts.append(f"against {mean_expert:.0%} for the scripted expert")
+    if all((t, "gt_trace") in by for t in tasks):
+        mean_gt = sum(by[(t, "gt_trace")]["rate"] for t in tasks) / len(tasks)
+        parts.append(f"and {mean_gt:.0%} for ground-truth traces executed by the same controller")
+    text = ", ".join(parts) + "."
+    failing = [t for t, m in zip(tasks, model, strict=True) if m < 0.5]
+    if len(failing) == len(tasks):
+        text += (
+            " The tiny demo model FAILS MOST TASKS: with a few dozen simulated episodes and minutes of CPU "
+            "training it does not predict usable traces; the gap to the ground-truth row is the model's, "
+            "not the controller's. Train longer / on more data (see docs/control.md) for real numbers."
+        )
+    elif failing:
+        text += f" It fails most episodes of: {', '.join(failing)}."
+    else:
+        text += " It solves every task in at least half of the episodes."
+    return text
+
+
+def _write_report(out: Path, cfg: DemoConfig, result: DemoResult, examples: list[dict[str, Any]]) -> Path:
+    from tracegen.viz import render_overlay
+    from tracegen.viz.overlay import save_png
+
+    pictures = out / "overlays"
+    pictures.mkdir(exist_ok=True)
+    lines = [
+        "# tracegen demo: simulate -> forge -> train -> predict -> execute",
+        "",
+        f"Tasks: {', '.join(cfg.tasks)}; {cfg.train_episodes} training episodes per task (seeds "
+        f"{cfg.train_seed}..), {cfg.eval_episodes} unseen evaluation episodes per task "
+        f"(seeds {cfg.eval_seed}..).",
+        f"Dataset: {result.dataset.get('samples', 0)} forged triplets from "
+        f"{result.dataset.get('episodes', 0)} episodes. "
+        f"Training: {result.training.get('steps')} steps of the tiny model "
+        f"(final train loss {_fmt(result.training.get('train_loss'))}).",
+        "",
+        "## Success (Wilson 95 % interval)",
+        "",
+        "| task | policy | success | rate | Wilson 95 % |",
+        "|---|---|---|---|---|",
+    ]
+    for r in result.rows:
+        lo, hi = r["wilson95"]
+        count = f"{r['successes']}/{r['episodes']}"
+        lines.append(f"| {r['task']} | {r['policy']} | {count} | {r['rate']:.2f} | [{lo:.2f}, {hi:.2f}] |")
+    lines += [
+        "",
+        "Policies: `tracegen` = the model trained above, its trace executed by `tracegen.control`; "
+        "`expert` = the scripted expert (privileged); `gt_trace` = the exact ground-truth trace of the "
+        "expert's episode executed by the same controller (isolates control from prediction); "
+        "`no_motion` = does nothing.",
+        "",
+        f"**Verdict.** {result.verdict}",
+        "",
+        "## Stage timings",
+        "",
+        "| stage | seconds |",
+        "|---|---|",
+        *[f"| {k} | {v:.1f} |" for k, v in result.timings_s.items()],
+        "",
+        "## Predicted (left) and ground-truth (right) traces on unseen layouts",
+        "",
+    ]
+    for i, ex in enumerate(examples):
+        obs = ex["observation"]
+        name = f"{ex['task']}_{ex['seed']}"
+        save_png(pictures / f"{name}_pred.png", render_overlay(obs.rgb, ex["predicted"], title="predicted"))
+        cells = f"![predicted](overlays/{name}_pred.png)"
+        if ex["ground_truth"] is not None:
+            save_png(
+                pictures / f"{name}_gt.png", render_overlay(obs.rgb, ex["ground_truth"], title="ground truth")
+            )
+            cells += f" ![ground truth](overlays/{name}_gt.png)"
+        rep = ex["report"]
+        lines += [
+            f"### {ex['task']}, seed {ex['seed']}: {'success' if ex['success'] else 'failure'}",
+            "",
+            f"*{obs.instruction}*",
+            "",
+            cells,
+            "",
+            f"Execution: {rep['selection']} selection ({rep['selected_points']} points), path "
+            f"{rep['path_length_m']:.3f} m over {rep['duration_s']:.1f} s, "
+            f"{rep['unreachable_samples']} unreachable sample(s), gripper events: "
+            f"{', '.join(e['action'] for e in rep['gripper_events']) or 'none'}.",
+            "",
+        ]
+        if i + 1 >= len(examples):
+            break
+    path = out / "report.md"
+    atomic_write_text(path, "\n".join(lines) + "\n")
+    return path
+
+
+def _fmt(value: Any) -> str:
+    return "n/a" if value is None else f"{value:.4g}"
+
+
+def _jsonable(result: DemoResult) -> dict[str, Any]:
+    def clean(v: Any) -> Any:
+        if isinstance(v, dict):
+            return {str(k): clean(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [clean(x) for x in v]
+        if isinstance(v, Path):
+            return str(v)
+        if hasattr(v, "item"):
+            return v.item()
+        return v
+
+    if isinstance(result, DemoResult):
+        return clean({**result.__dict__})
+    return clean(result)
+
+
+__all__ = ["DEMO_PRESETS", "DemoConfig", "DemoResult", "demo_config", "run_demo"]

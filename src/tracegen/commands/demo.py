@@ -1,4 +1,4 @@
-"""``tracegen demo``: the whole loop end to end on embedded defaults, offline."""
+"""``tracegen demo``: simulate -> forge -> train tiny -> predict on unseen layouts -> execute -> report."""
 
 from __future__ import annotations
 
@@ -7,14 +7,38 @@ import argparse
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="outputs/demo", help="output folder (default: outputs/demo)")
+    parser.add_argument(
+        "--preset", default="default", help="default (about 20 min on a 2-core CPU), smoke (seconds), or YAML"
+    )
+    parser.add_argument("--tasks", help="comma-separated tasks (default: block,ball,brush)")
+    parser.add_argument("--train-steps", type=int, help="training steps of the tiny model")
+    parser.add_argument("--train-episodes", type=int, help="simulated training episodes per task")
+    parser.add_argument("--eval-episodes", type=int, help="unseen evaluation episodes per task")
+    parser.add_argument("--workers", type=int, help="parallel processes for simulation and forging")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="any DemoConfig field, e.g. replan_every_frames=10 (repeatable)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
-    from tracegen.demo import run_demo
+    from tracegen.demo import demo_config, run_demo
 
-    summary = run_demo(args.out)
-    width = max(len(k) for k in summary)
-    for key, value in summary.items():
-        print(f"{key:<{width}}  {value}")
-    print(f"wrote {args.out}/report.md")
+    overrides = []
+    if args.tasks:
+        overrides.append(f"tasks=[{', '.join(repr(t) for t in args.tasks.split(','))}]")
+    for key, value in (
+        ("train_steps", args.train_steps),
+        ("train_episodes", args.train_episodes),
+        ("eval_episodes", args.eval_episodes),
+        ("workers", args.workers),
+    ):
+        if value is not None:
+            overrides.append(f"{key}={value}")
+    config = demo_config(args.preset, [*overrides, *args.overrides])
+    run_demo(args.out, config)
     return 0

@@ -170,7 +170,12 @@ class TracePolicy:
         self._ik: Any = None
         self._calls: dict[int, int] = {}
         self._done: set[int] = set()
-        self.plans: list[Any] = []
+        self.history: list[dict[str, Any]] = []
+
+    @property
+    def plans(self) -> list[Any]:
+        """The execution plans of this episode, in order."""
+        return [h["plan"] for h in self.history]
 
     def reset(self, env: Any) -> None:
         from dataclasses import replace
@@ -181,7 +186,7 @@ class TracePolicy:
         self._ik = MinkIK.from_robot(env.model, env.robot_spec, self.config.control.ik)
         self._calls = {}
         self._done = set()
-        self.plans = []
+        self.history = []
         control = self.config.control
         if env.task.name in self.config.keep_gripper_tasks:
             control = replace(control, gripper=replace(control.gripper, mode="keep"))
@@ -204,7 +209,7 @@ class TracePolicy:
         plan = plan_from_trace(
             trace, observation.T_base_cam, self._ik, state, self._control, sensor_depth=observation.depth
         )
-        self.plans.append(plan)
+        self.history.append({"observation": observation, "trace": trace, "plan": plan})
         fps = self._env.config.physics.fps
         sim_traj = plan.trajectory.to_sim(fps)
         every = self.config.replan_every_frames
