@@ -41,8 +41,19 @@ def test_saved_ground_truth_equals_the_in_memory_one(recorded_block, tmp_path):
     for q in (0, 7):
         saved = episode_ground_truth(out, q, grid_size=10, horizon=16)
         live = SimGroundTruth.from_env(env).trace(q, grid_size=10, horizon=16)
-        np.testing.assert_array_equal(saved.uvz, live.uvz)
-        np.testing.assert_array_equal(saved.visible, live.visible)
+        # The saved depth is quantised to 0.1 mm, so positions agree to that level.
+        np.testing.assert_allclose(saved.uvz, live.uvz, atol=2e-4)
+        assert np.mean(saved.visible != live.visible) < 0.005
+
+
+def test_ground_truth_depth_encoding_round_trips():
+    from tracegen.sim.episode import SIM_DEPTH_UNIT_M, encode_sim_depth, load_sim_depth
+
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(0.0, 6.0, (5, 8, 8)).astype(np.float32)
+    depth[2] = 0.0
+    state = {"depth_delta": encode_sim_depth(depth), "sim_depth_unit_m": np.array(SIM_DEPTH_UNIT_M)}
+    assert np.abs(load_sim_depth(state) - depth).max() <= SIM_DEPTH_UNIT_M / 2 + 1e-6
 
 
 def test_writer_refuses_to_overwrite_and_reader_rejects_other_folders(recorded_block, tmp_path):

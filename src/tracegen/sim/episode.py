@@ -5,8 +5,10 @@ truth lives apart under ``sim/`` so a pipeline cannot use it by accident:
 
 - ``sim/state.npz``: per frame ``qpos`` (T, nq), ``ctrl`` (T, nu), ``body_xpos`` (T, B, 3),
   ``body_xquat`` (T, B, 4 wxyz), ``flexvert_xpos`` (T, V, 3), ``opening`` (T,) gripper command,
-  ``attached`` (T, A) grasp-assist state, ``depth_m`` (T, H, W) float32 exact rendered depth,
-  ``labels`` (T, H, W) int32 segmentation (geom id, ngeom + flex id, -1 background),
+  ``attached`` (T, A) grasp-assist state, ``depth_delta`` (T, H, W) int32: the rendered depth in
+  units of ``sim_depth_unit_m`` (0.1 mm) stored as frame-to-frame differences (``np.cumsum(axis=0)``
+  restores it; :func:`load_sim_depth` does), ``labels`` (T, H, W) int16 segmentation (geom id,
+  ngeom + flex id, -1 background),
   ``T_world_base`` (4, 4), ``robot_q`` (T, n_arm), ``gripper_width`` (T,).
 - ``sim/scene.json``: body / geom / flex names, ``geom_bodyid``, flex topology, robot element names
   (joints, actuators, TCP site), grasp-assist bodies, the task layout and the success details.
@@ -33,6 +35,7 @@ from tracegen.io import atomic_write_text
 RGBD_FORMAT = "tracegen.rgbd"
 RGBD_VERSION = 1
 SIM_STATE_VERSION = 1
+SIM_DEPTH_UNIT_M = 1e-4  # ground-truth depth resolution; 16 bits reach 6.55 m (> RenderConfig.zfar_m)
 
 
 def _names(model, kind, count: int) -> list[str]:
@@ -52,6 +55,8 @@ def write_episode(env, out_dir: str | Path, result, extra: dict[str, Any] | None
     if not rec.frames or len(rec.frames) != rec.num_frames:
         raise InputError("write_episode: the env must be recorded with render=True")
     out = Path(out_dir)
+    if env.model.ngeom + env.model.nflex >= np.iinfo(np.int16).max:
+        raise InputError(f"write_episode: {env.model.ngeom} geoms do not fit the int16 segmentation labels")
     if out.exists():
         raise InputError(f"{out}: episode folder already exists")
     tmp = out.parent / f".{out.name}.partial"
@@ -81,8 +86,9 @@ def write_episode(env, out_dir: str | Path, result, extra: dict[str, Any] | None
         flexvert_xpos=np.stack(rec.flexvert_xpos),
         opening=np.asarray(rec.opening),
         attached=np.stack(rec.attached),
-        depth_m=np.stack([f.depth for f in rec.frames]),
-        labels=np.stack([f.labels for f in rec.frames]),
+        depth_delta=encode_sim_depth(np.stack([f.depth for f in rec.frames])),
+        sim_depth_unit_m=np.array(SIM_DEPTH_UNIT_M),
+        labels=np.stack([f.labels for f in rec.frames]).astype(np.int16),
         T_world_base=env.T_world_base(),
         robot_q=qpos[:, robot.arm_qpos],
         gripper_width=qpos[:, robot.finger_qpos].sum(axis=1)
@@ -147,6 +153,18 @@ def write_episode(env, out_dir: str | Path, result, extra: dict[str, Any] | None
     atomic_write_text(tmp / "meta.json", json.dumps(_jsonable(meta), indent=1))
     os.replace(tmp, out)
     return out
+
+
+def encode_sim_depth(depth_m: np.ndarray) -> np.ndarray:
+    """(T, H, W) float metres -> int32 frame-to-frame differences of 0.1 mm steps (compresses ~30x)."""
+    steps = np.rint(np.asarray(depth_m, np.float64) / SIM_DEPTH_UNIT_M).astype(np.int32)
+    return np.diff(steps, axis=0, prepend=np.zeros_like(steps[:1]))
+
+
+def load_sim_depth(state) -> np.ndarray:
+    """The (T, H, W) float32 ground-truth depth in metres from an opened ``sim/state.npz``."""
+    unit = float(state["sim_depth_unit_m"])
+    return (np.cumsum(state["depth_delta"], axis=0, dtype=np.int64) * unit).astype(np.float32)
 
 
 @dataclass

@@ -97,10 +97,12 @@ class SimGroundTruth:
                 raise InputError(f"{root}: not a simulated episode (missing {path.relative_to(root)})")
         scene = json.loads(scene_path.read_text())
         meta = json.loads((root / "meta.json").read_text())
+        from tracegen.sim.episode import load_sim_depth
+
         with np.load(state_path, allow_pickle=False) as s, np.load(cams, allow_pickle=False) as c:
             return cls(
-                depth=s["depth_m"],
-                labels=s["labels"],
+                depth=load_sim_depth(s),
+                labels=s["labels"].astype(np.int32),
                 K=c["K"],
                 T_world_cam=c["T_world_cam"],
                 body_xpos=s["body_xpos"],
