@@ -313,3 +313,53 @@ def test_real_hand_held_human_video_gives_2d_traces(tmp_path):
     assert result.error is None and result.rows
     assert not any(r["has_depth"] for r in result.rows)
     assert json.loads(result.rows[0]["meta_json"])["extra"]["pose_source"] == "homography"
+
+
+KILL_SCRIPT = """
+import sys, time
+from dataclasses import replace
+from tracegen.forge.config import tiny_config
+from tracegen.forge.pipeline import EpisodeForger, run_forge
+from tracegen.forge.sources import discover
+original = EpisodeForger.forge
+def slow(self, ref):
+    result = original(self, ref)
+    time.sleep(1.0)
+    return result
+EpisodeForger.forge = slow
+config = replace(tiny_config(), writer=replace(tiny_config().writer, rows_per_shard=1))
+run_forge(discover(sys.argv[1]), sys.argv[2], config)
+"""
+
+
+def test_a_killed_process_resumes_without_duplicates(tmp_path, rgbd_root):
+    """SIGKILL a real forge process once its first shard is on disk, then resume."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    src = tmp_path / "src"
+    for i in range(4):
+        shutil.copytree(rgbd_root / ("fixed" if i % 2 else "handheld"), src / f"ep{i}")
+    out = tmp_path / "ds"
+    proc = subprocess.Popen([sys.executable, "-c", KILL_SCRIPT, str(src), str(out)])
+    deadline = time.time() + 60
+    while time.time() < deadline and proc.poll() is None:
+        if (out / "dataset.json").is_file() and read_card(out)["shards"]:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run finished before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done_before = read_card(out)["counts"]["episodes"]
+    assert 1 <= done_before < 4
+    config = replace(tiny_config(), writer=replace(tiny_config().writer, rows_per_shard=1))
+    summary = run_forge(discover(src), out, config)
+    assert summary.episodes_resumed == done_before
+    card = read_card(out)
+    episodes = [e for s in card["shards"] for e in s["episodes"]]
+    assert sorted(episodes) == [f"src.ep{i}" for i in range(4)]
+    ids = [r["sample_id"] for r in read_dataset_rows(out, ["sample_id"])]
+    assert len(ids) == len(set(ids)) == card["counts"]["samples"]
