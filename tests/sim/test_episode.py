@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 
 import numpy as np
@@ -24,7 +25,10 @@ def test_episode_files_round_trip(recorded_block, tmp_path):
     assert ep.meta["num_frames"] == rec.num_frames == len(ep.rgb)
     assert ep.meta["instructions"] == list(env.instructions) and ep.meta["success"] is True
     assert ep.meta["task"] == "block" and ep.meta["camera"] == "fixed" and ep.meta["embodiment"] == "fr3"
-    assert all(0 <= e["start"] < e["end"] <= rec.num_frames for e in ep.meta["events"])
+    events = ep.meta["events"]
+    assert all(0 <= e["start"] < e["end"] <= rec.num_frames for e in events)
+    assert events[0]["start"] == 0 and [e["label"] for e in events[:2]] == ["move", "lower"]
+    assert all(a["end"] == b["start"] for a, b in itertools.pairwise(events)), "events tile the video"
     np.testing.assert_array_equal(ep.rgb, np.stack([f.rgb for f in rec.frames]))
     depth = np.stack([f.depth for f in rec.frames])
     assert np.abs(ep.depth - depth).max() <= ep.meta["depth_unit_m"] / 2 + 1e-6
@@ -54,6 +58,21 @@ def test_ground_truth_depth_encoding_round_trips():
     depth[2] = 0.0
     state = {"depth_delta": encode_sim_depth(depth), "sim_depth_unit_m": np.array(SIM_DEPTH_UNIT_M)}
     assert np.abs(load_sim_depth(state) - depth).max() <= SIM_DEPTH_UNIT_M / 2 + 1e-6
+
+
+def test_generated_episode_reads_as_an_ordinary_rgbd_source(recorded_block, tmp_path):
+    rgbd = pytest.importorskip("tracegen.forge.sources.rgbd")
+    from tracegen.forge.episode import EpisodeRef
+
+    env, result = recorded_block
+    folder = write_episode(env, tmp_path / "ep", result)
+    episode = rgbd.open_rgbd(EpisodeRef("rgbd", str(folder), "simtest", "ep"))
+    assert episode.num_frames == env.recording.num_frames and episode.has_depth
+    frames = list(episode.reader())
+    np.testing.assert_array_equal(frames[3].rgb, env.recording.frames[3].rgb)
+    np.testing.assert_allclose(frames[3].K, env.recording.K[3])
+    np.testing.assert_allclose(frames[3].T_world_cam, env.recording.T_world_cam[3])
+    assert np.abs(frames[3].depth - env.recording.frames[3].depth).max() < 1e-3
 
 
 def test_writer_refuses_to_overwrite_and_reader_rejects_other_folders(recorded_block, tmp_path):

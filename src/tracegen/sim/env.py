@@ -265,7 +265,9 @@ class SimEnv:
                 f"trajectory: expected {self.robot.spec.n_arm} arm joints, got {trajectory.q.shape[1]}"
             )
         n_sub = self.config.physics.substeps
-        start_frame = self.recording.num_frames
+        # Row r of the trajectory produces frame self.frame + r + 1; an event [s, e) of rows covers the frames
+        # from the state it starts in to the last one before it completes: [frame + s, frame + e).
+        start_frame = self.frame
         for label, s, e in trajectory.events:
             self.recording.events.append((label, start_frame + s, start_frame + e))
         for row in range(trajectory.num_steps):

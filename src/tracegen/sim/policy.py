@@ -104,7 +104,7 @@ def rollout(env: SimEnv, policy: Policy, max_calls: int = 4, settle_s: float = 0
     flags = []
     for k in range(task.num_subtasks):
         env.subtask = k
-        start = env.recording.num_frames
+        start = env.frame
         task.before_subtask(env, k)
         for _ in range(max_calls):
             trajectory = policy.act(env.observe() if env.renderer is not None else _blind_observation(env))
@@ -114,7 +114,8 @@ def rollout(env: SimEnv, policy: Policy, max_calls: int = 4, settle_s: float = 0
         env.hold(settle_s)
         flags.append(task.subtask_success(env, k))
         if task.num_subtasks > 1 and env.record:
-            env.recording.events.append((f"subtask:{task.subtask_names[k]}", start, env.recording.num_frames))
+            end = env.frame + 1 if k == task.num_subtasks - 1 else env.frame
+            env.recording.events.append((f"subtask:{task.subtask_names[k]}", start, end))
     final = task.success(env)
     return RolloutResult(final.success, tuple(flags), final, env.recording.num_frames, final.detail)
 
