@@ -42,13 +42,27 @@ EXPECTED_TYPES = {
 }
 
 
+BAD_INPUTS = ("badsize", "badunit", "broken", "cut", "empty")
+
+
 @pytest.fixture(scope="module")
 def mixed_root(tmp_path_factory, rgbd_root, video_file):
-    """Two RGB-D episodes, one RGB-only video and one corrupt video side by side."""
+    """Two RGB-D episodes and one RGB-only video beside five bad inputs: a corrupt, an empty and a
+    truncated video, depth in the wrong unit and depth of the wrong size."""
     root = tmp_path_factory.mktemp("mixed", numbered=False)
     shutil.copytree(rgbd_root, root / "rgbd")
     shutil.copy(video_file, root / "clip.mp4")
     (root / "broken.mp4").write_bytes(b"\x00\x01garbage" * 50)
+    (root / "empty.mp4").write_bytes(b"")
+    data = video_file.read_bytes()
+    (root / "cut.mp4").write_bytes(data[: len(data) // 2])
+    shutil.copytree(rgbd_root / "fixed", root / "badunit")
+    meta = json.loads((root / "badunit" / "meta.json").read_text())
+    (root / "badunit" / "meta.json").write_text(json.dumps({**meta, "depth_unit_m": 1.0}))
+    shutil.copytree(rgbd_root / "fixed", root / "badsize")
+    import cv2
+
+    cv2.imwrite(str(root / "badsize" / "depth" / "000005.png"), np.full((8, 8), 900, np.uint16))
     return root
 
 
@@ -94,14 +108,17 @@ def test_rgb_only_video_gives_2d_traces_and_rgbd_gives_3d(forged):
     assert s.trace.visible.shape == (64, 9) and s.trace.visible.any()
 
 
-def test_corrupt_video_fails_alone_with_one_line_and_no_rows(forged):
+def test_each_bad_input_fails_alone_with_one_line_and_no_rows(forged):
     out, summary = forged
     failed = dict(summary.failed)
-    assert list(failed) == ["mixed.broken"]
-    assert "\n" not in failed["mixed.broken"] and "broken.mp4" in failed["mixed.broken"]
+    assert sorted(failed) == [f"mixed.{name}" for name in BAD_INPUTS]
+    assert all("\n" not in text for text in failed.values())
+    assert "broken.mp4" in failed["mixed.broken"] and "empty" in failed["mixed.empty"]
+    assert "depth unit" in failed["mixed.badunit"] and "8x8" in failed["mixed.badsize"]
     card = read_card(out)
-    assert [f["episode"] for f in card["failed"]] == ["mixed.broken"]
-    assert "mixed.broken" not in {r["episode_id"] for r in read_dataset_rows(out, ["episode_id"])}
+    assert sorted(f["episode"] for f in card["failed"]) == sorted(failed)
+    written = {r["episode_id"] for r in read_dataset_rows(out, ["episode_id"])}
+    assert not written & set(failed)  # no partial rows of an episode that failed midway (badsize)
     assert summary.episodes_written == 3
     assert any("failed mixed.broken" in line for line in summary.lines())
 
@@ -134,7 +151,11 @@ def test_hand_held_compensation_keeps_static_background_constant(rgbd_root, scen
 
 
 def test_resume_after_an_interruption_writes_each_episode_once(tmp_path, mixed_root, forged, monkeypatch):
-    refs = discover(mixed_root)
+    src = tmp_path / "mixed"
+    shutil.copytree(mixed_root / "rgbd", src / "rgbd")
+    shutil.copy(mixed_root / "clip.mp4", src / "clip.mp4")
+    shutil.copy(mixed_root / "broken.mp4", src / "broken.mp4")
+    refs = discover(src)
     config = replace(tiny_config(), writer=replace(tiny_config().writer, rows_per_shard=1))
     out = tmp_path / "ds"
     original = EpisodeForger.forge
@@ -161,6 +182,7 @@ def test_resume_after_an_interruption_writes_each_episode_once(tmp_path, mixed_r
     rows = read_dataset_rows(out, ["sample_id", "episode_id"])
     reference = read_dataset_rows(forged[0], ["sample_id"])
     assert sorted(r["sample_id"] for r in rows) == sorted(r["sample_id"] for r in reference)
+    assert len(rows) == len({r["sample_id"] for r in rows})
     episodes = [e for s in read_card(out)["shards"] for e in s["episodes"]]
     assert len(episodes) == len(set(episodes)) == 3
     again = run_forge(refs, out, config)  # a third run has nothing left but the failed episode
