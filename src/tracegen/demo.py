@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -145,10 +146,14 @@ def _stage(timings: dict[str, float], name: str, start: float, log: Callable[[st
     log(f"[demo] {name}: {timings[name]:.1f} s")
 
 
+def _print(line: str) -> None:
+    print(line, flush=True)
+
+
 def run_demo(
     out_dir: str | Path = "outputs/demo",
     config: DemoConfig | None = None,
-    log: Callable[[str], None] = print,
+    log: Callable[[str], None] = _print,
 ) -> DemoResult:
     """Run the whole loop into ``out_dir`` (see the module docstring); resumes finished stages."""
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -171,11 +176,16 @@ def run_demo(
 
     episodes_dir = out / "episodes"
     failed = 0
+    bars = sys.stderr.isatty()
     for task in cfg.tasks:
         gen = generate(
-            task, cfg.train_episodes, cfg.train_seed, episodes_dir, sim_cfg, cfg.workers, progress=False
+            task, cfg.train_episodes, cfg.train_seed, episodes_dir, sim_cfg, cfg.workers, progress=bars
         )
         failed += gen.failed_expert
+        log(
+            f"[demo] {task}: {gen.written} episode(s) written, {gen.skipped} already there, "
+            f"{gen.failed_expert} expert failure(s)"
+        )
     log(f"[demo] simulated {cfg.train_episodes} expert episode(s) per task for {', '.join(cfg.tasks)}")
     _stage(timings, "simulate", start, log)
 
@@ -188,7 +198,7 @@ def run_demo(
     dataset_dir = out / "dataset"
     forge_cfg = resolve_config(cfg.forge, list(cfg.forge_overrides))
     refs = discover(episodes_dir, source="demo_sim")
-    summary = run_forge(refs, dataset_dir, forge_cfg, workers=cfg.workers, progress=False)
+    summary = run_forge(refs, dataset_dir, forge_cfg, workers=cfg.workers, progress=bars)
     for line in summary.lines():
         log(f"[demo] {line}")
     result.dataset = {
@@ -293,7 +303,9 @@ def _evaluate(cfg: DemoConfig, model: Any, sim_cfg: Any, result: DemoResult, log
         for name in cfg.baselines:
             factories.append((name, gt_policy if name == "gt_trace" else name))
         for name, factory in factories:
-            ev = evaluate(task, factory, cfg.eval_episodes, cfg.eval_seed, sim_cfg, progress=False)
+            ev = evaluate(
+                task, factory, cfg.eval_episodes, cfg.eval_seed, sim_cfg, progress=sys.stderr.isatty()
+            )
             lo, hi = ev.interval
             result.rows.append(
                 {
