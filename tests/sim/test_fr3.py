@@ -111,3 +111,27 @@ def test_mink_solves_ik_on_the_exposed_fr3_model():
         config.integrate_inplace(vel, 0.05)
     reached = config.get_transform_frame_to_world(rs.tcp_site, "site").as_matrix()
     np.testing.assert_allclose(reached[:3, 3], target[:3, 3], atol=1e-3)
+
+
+def test_bare_urdf_gets_servos_and_a_tcp_site(tmp_path):
+    inertia = '<inertia ixx="0.01" iyy="0.01" izz="0.01" ixy="0" ixz="0" iyz="0"/>'
+    inertial = f'<inertial><mass value="1"/>{inertia}</inertial>'
+    links, joints, parent = [f'<link name="base">{inertial}</link>'], [], "base"
+    for i in range(1, 8):
+        links.append(f'<link name="link{i}">{inertial}</link>')
+        joints.append(
+            f'<joint name="joint{i}" type="revolute"><parent link="{parent}"/><child link="link{i}"/>'
+            f'<origin xyz="0 0 0.1" rpy="{(-1) ** i * 1.5708} 0 0"/><axis xyz="0 0 1"/>'
+            '<limit lower="-2.5" upper="2.5" effort="80" velocity="2"/></joint>'
+        )
+        parent = f"link{i}"
+    path = tmp_path / "arm.urdf"
+    path.write_text('<robot name="arm">' + "".join(links + joints) + "</robot>")
+    names = MjcfRobotNames(tcp_site="tcp", hand_body="link7", tcp_offset=(0.0, 0.0, 0.05))
+    _, model, data, robot, rs = _build(MjcfRobotBuilder(path, names), prefix="arm/")
+    assert rs.tcp_site == "arm/tcp" and model.nu == 7
+    q = np.array([0.3, -0.4, 0.2, -0.5, 0.1, 0.6, 0.2])
+    robot.set_q(data, q)
+    for _ in range(500):
+        mujoco.mj_step(model, data)
+    assert np.abs(robot.q(data) - q).max() < 0.02, "added servos hold the commanded pose"

@@ -1,8 +1,10 @@
 """A robot from a user-supplied MJCF or URDF file (e.g. the real FR3 meshes), attached into the scene.
 
 The file's element names are given by :class:`MjcfRobotNames` (defaults match MuJoCo Menagerie's
-``franka_fr3``: ``joint1..7``, ``actuator1..7``, site ``attachment_site``). The model must have position
-actuators on its arm joints; without a gripper the grasp assist still works from the TCP site.
+``franka_fr3``: ``joint1..7``, ``actuator1..7``, site ``attachment_site``). Missing pieces are added, so
+a bare URDF works: position servos on arm joints that have no actuator (gain ``servo_kp``, gravity
+compensation on every body), and the TCP site on ``hand_body`` at ``tcp_offset`` when the file has no
+such site. Without a gripper the grasp assist still works from the TCP site.
 """
 
 from __future__ import annotations
@@ -32,6 +34,9 @@ class MjcfRobotNames:
     q_max: tuple[float, ...] = FR3_Q_MAX
     gripper_open: float = 0.04
     gripper_closed: float = 0.0
+    tcp_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    servo_kp: float = 2000.0
+    servo_damping: float = 100.0
 
 
 class MjcfRobotBuilder(RobotBuilder):
@@ -59,18 +64,14 @@ class MjcfRobotBuilder(RobotBuilder):
         frame = spec.worldbody.add_frame(
             pos=list(base_pos), quat=[np.cos(base_yaw / 2), 0, 0, np.sin(base_yaw / 2)]
         )
-        spec.attach(child, prefix=prefix, frame=frame)
         n = self.names
+        self._complete(child)
+        tcp_body = n.hand_body or child.site(n.tcp_site).parent.name
+        spec.attach(child, prefix=prefix, frame=frame)
 
         def p(x: str) -> str:
             return f"{prefix}{x}" if x else ""
 
-        tcp_body = n.hand_body or ""
-        if not tcp_body:
-            site = child.site(n.tcp_site)
-            if site is None:
-                raise InputError(f"{self.path}: no site named {n.tcp_site!r} (set MjcfRobotNames.tcp_site)")
-            tcp_body = site.parent.name
         return RobotSpec(
             name=self.name,
             base_body=p(n.base_body),
@@ -87,3 +88,30 @@ class MjcfRobotBuilder(RobotBuilder):
             gripper_open=n.gripper_open,
             gripper_closed=n.gripper_closed,
         )
+
+    def _complete(self, child) -> None:
+        """Add the TCP site and arm servos the file lacks (see the module docstring)."""
+        import mujoco
+
+        n = self.names
+        if child.site(n.tcp_site) is None:
+            hand = child.body(n.hand_body) if n.hand_body else None
+            if hand is None:
+                raise InputError(
+                    f"{self.path}: no site named {n.tcp_site!r} "
+                    "(set MjcfRobotNames.tcp_site, or hand_body and tcp_offset to add one)"
+                )
+            hand.add_site(name=n.tcp_site, pos=list(n.tcp_offset), size=[0.005, 0, 0], group=4)
+        added = False
+        for joint, actuator in zip(n.arm_joints, n.arm_actuators, strict=True):
+            if child.joint(joint) is None:
+                raise InputError(f"{self.path}: no joint named {joint!r} (set MjcfRobotNames.arm_joints)")
+            if child.actuator(actuator) is None:
+                act = child.add_actuator(name=actuator, target=joint, trntype=mujoco.mjtTrn.mjTRN_JOINT)
+                act.set_to_position(kp=n.servo_kp)
+                child.joint(joint).damping = [n.servo_damping, 0.0, 0.0]
+                added = True
+        if added:
+            for body in child.bodies:
+                if body.name != "world":
+                    body.gravcomp = 1.0
