@@ -74,14 +74,24 @@ def make_episode(
     """Rows (forged schema) of one episode: ``queries_per_episode`` query frames along one block push."""
     s = cfg.image_size
     names = ["red", "blue"] if cfg.variant == 0 else ["yellow", "blue"]
-    margin = cfg.block_size
-    pos = {n: rng.uniform(margin, s - margin, 2) for n in names}
-    while np.linalg.norm(pos[names[0]] - pos[names[1]]) < cfg.block_size * 1.6:
-        pos[names[1]] = rng.uniform(margin, s - margin, 2)
+    margin = cfg.block_size / 2 + 1
+    if s - 2 * margin < cfg.block_size * 1.5:
+        raise InputError(f"synthetic: image_size {s} is too small for block_size {cfg.block_size}")
+
+    def draw(far_from: np.ndarray, distance: float) -> np.ndarray:
+        best = rng.uniform(margin, s - margin, 2)
+        for _ in range(100):  # rejection sampling; keep the farthest candidate if none qualifies
+            candidate = rng.uniform(margin, s - margin, 2)
+            if np.linalg.norm(candidate - far_from) > np.linalg.norm(best - far_from):
+                best = candidate
+            if np.linalg.norm(best - far_from) >= distance:
+                break
+        return best
+
+    first = rng.uniform(margin, s - margin, 2)
+    pos = {names[0]: first, names[1]: draw(first, cfg.block_size * 1.6)}
     mover = names[int(rng.integers(2))]
-    target = rng.uniform(margin, s - margin, 2)
-    while np.linalg.norm(target - pos[mover]) < 0.4 * s:
-        target = rng.uniform(margin, s - margin, 2)
+    target = draw(pos[mover], 0.4 * s)
     static = rng.random() < cfg.static_fraction
     if static:
         target = pos[mover].copy()

@@ -76,10 +76,14 @@ class TrainResult:
 
 
 def longest_block_list(model: nn.Module) -> tuple[str, int]:
-    """Qualified name and length of the model's longest ``nn.ModuleList`` (its transformer blocks)."""
+    """Name and length of the longest ``nn.ModuleList`` with trainable weights (the decoder's blocks;
+    frozen encoders' layer lists are skipped)."""
+    trainable = {id(p) for p in model.trainable_parameters()}
     best = ("", 0)
     for name, module in model.named_modules():
-        if isinstance(module, nn.ModuleList) and len(module) >= best[1] and name:
+        if not name or not isinstance(module, nn.ModuleList) or len(module) < best[1]:
+            continue
+        if any(id(p) in trainable for p in module.parameters()):
             best = (name, len(module))
     return best
 
