@@ -62,6 +62,8 @@ class AppearanceConfig:
     table_rgb_high: tuple[float, float, float] = (0.82, 0.8, 0.76)
     floor_rgb_low: tuple[float, float, float] = (0.15, 0.15, 0.15)
     floor_rgb_high: tuple[float, float, float] = (0.45, 0.45, 0.5)
+    backdrop_rgb_low: tuple[float, float, float] = (0.55, 0.58, 0.6)
+    backdrop_rgb_high: tuple[float, float, float] = (0.88, 0.86, 0.82)
     light_diffuse: tuple[float, float] = (0.5, 0.85)
     light_offset_m: float = 0.5
 

@@ -26,36 +26,30 @@ class SceneAppearance:
 
     table_rgb: tuple[float, float, float]
     floor_rgb: tuple[float, float, float]
+    backdrop_rgb: tuple[float, float, float]
     light_diffuse: float
     light_pos: tuple[float, float, float]
 
     @classmethod
     def sample(cls, config: SimConfig, rng: np.random.Generator) -> SceneAppearance:
+        """Colours on each surface's low-high line (one blend factor per surface: no random hues)."""
         a = config.appearance
+        ranges = (
+            (a.table_rgb_low, a.table_rgb_high),
+            (a.floor_rgb_low, a.floor_rgb_high),
+            (a.backdrop_rgb_low, a.backdrop_rgb_high),
+        )
         if not config.randomize_appearance:
-            low, high = np.asarray(a.table_rgb_low), np.asarray(a.table_rgb_high)
-            flo, fhi = np.asarray(a.floor_rgb_low), np.asarray(a.floor_rgb_high)
-            return cls(
-                tuple((low + high) / 2),
-                tuple((flo + fhi) / 2),
-                float(np.mean(a.light_diffuse)),
-                (0.4, 0.0, 1.6),
-            )
-        offset = rng.uniform(-a.light_offset_m, a.light_offset_m, 2)
-        # One shared blend factor per surface keeps colours on the low-high line (no random hues).
-        t_table, t_floor = rng.uniform(0.0, 1.0, 2)
-        table = np.asarray(a.table_rgb_low) + t_table * (
-            np.asarray(a.table_rgb_high) - np.asarray(a.table_rgb_low)
+            blend, diffuse, offset = np.full(3, 0.5), float(np.mean(a.light_diffuse)), np.zeros(2)
+        else:
+            offset = rng.uniform(-a.light_offset_m, a.light_offset_m, 2)
+            blend = rng.uniform(0.0, 1.0, 3)
+            diffuse = float(rng.uniform(*a.light_diffuse))
+        table, floor, backdrop = (
+            tuple(float(x) for x in np.asarray(lo) + t * (np.asarray(hi) - np.asarray(lo)))
+            for (lo, hi), t in zip(ranges, blend, strict=True)
         )
-        floor = np.asarray(a.floor_rgb_low) + t_floor * (
-            np.asarray(a.floor_rgb_high) - np.asarray(a.floor_rgb_low)
-        )
-        return cls(
-            table_rgb=tuple(float(x) for x in table),
-            floor_rgb=tuple(float(x) for x in floor),
-            light_diffuse=float(rng.uniform(*a.light_diffuse)),
-            light_pos=(0.4 + offset[0], offset[1], 1.6),
-        )
+        return cls(table, floor, backdrop, diffuse, (0.4 + float(offset[0]), float(offset[1]), 1.6))
 
 
 def new_spec(config: SimConfig):
@@ -106,7 +100,7 @@ def build_scene(
         type=geom_t.mjGEOM_BOX,
         size=[0.02, 4.0, 2.0],
         pos=[-1.6, 0, FLOOR_Z + 2.0],
-        rgba=[0.75, 0.78, 0.8, 1.0],
+        rgba=[*appearance.backdrop_rgb, 1.0],
         contype=0,
         conaffinity=0,
     )
