@@ -66,3 +66,32 @@ def test_ground_truth_trace_execution_succeeds_and_no_motion_fails(sim_config):
     assert [e["action"] for e in plan.report["gripper_events"]] == ["open"]
     with SimEnv(make_task("block"), SEED, sim_config, record=False) as env:
         assert not rollout(env, NoMotionPolicy()).success
+
+
+def test_replanning_executes_k_frames_per_prediction_then_the_rest(sim_config):
+    from tracegen.control.policy import ExpertTracePredictor, PolicyConfig, TracePolicy
+    from tracegen.sim.env import SimEnv
+    from tracegen.sim.tasks import make_task
+
+    class CountingPredictor(ExpertTracePredictor):
+        calls = 0
+
+        def predict(self, observation):
+            CountingPredictor.calls += 1
+            return super().predict(observation)
+
+    policy = TracePolicy(CountingPredictor(), PolicyConfig(replan_every_frames=4, max_replans=2))
+    with SimEnv(make_task("block"), SEED, sim_config, record=False) as env:
+        policy.reset(env)
+        lengths = []
+        for _ in range(5):
+            traj = policy.act(env.observe())
+            if traj is None:
+                break
+            lengths.append(traj.num_steps)
+            env.execute(traj)
+    assert lengths[:2] == [4, 4] and lengths[2] > 4  # two re-plans of 4 frames, then the whole last plan
+    assert len(lengths) == 3 and CountingPredictor.calls == 3  # then done: act returns None
+    # Each re-plan starts from where the robot is now, not where the first plan started.
+    first, third = (policy.plans[i].ee_path.poses[0][:3, 3] for i in (0, 2))
+    assert np.linalg.norm(third - first) > 0.01
