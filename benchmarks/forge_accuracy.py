@@ -58,7 +58,14 @@ def episode_errors(ep_dir: Path, backend: str, compensate: bool, window: int, st
     ee_world = np.stack([(T_world_base @ fr3_tcp_pose(q))[:3, 3] for q in state["robot_q"]])
     names = json.loads((ep_dir / "sim" / "scene.json").read_text())["body_names"]
     gripper = [i for i, name in enumerate(names) if name in ("fr3/hand", "fr3/finger1", "fr3/finger2")]
-    out = {"err3d_cm": [], "err2d_px": [], "fde2d_px": [], "ee_vs_fk_cm": [], "ee_vs_track_cm": []}
+    out = {
+        "err3d_cm": [],
+        "err2d_px": [],
+        "fde2d_px": [],
+        "ee_vs_fk_cm": [],
+        "ee_disp_vs_fk_cm": [],
+        "ee_vs_track_cm": [],
+    }
     for q in range(0, len(frames) - 8, stride):
         win = frames[q : q + window]
         trace, reason, _ = forger.process_window(episode, win, backend, StageTimer())
@@ -97,6 +104,10 @@ def episode_errors(ep_dir: Path, backend: str, compensate: bool, window: int, st
             t_end = times[last]
             ee_end = interpolate(ee_cam[None], np.array([t_end]))[0, 0]
             out["ee_vs_fk_cm"].append(100 * np.abs(p_xyz[n, last] - ee_end))
+            # Displacement from the query frame (removes the fixed offset between surface point and TCP).
+            out["ee_disp_vs_fk_cm"].append(
+                100 * np.abs((p_xyz[n, last] - p_xyz[n, 0]) - (ee_end - ee_cam[0]))
+            )
             out["ee_vs_track_cm"].append(100 * np.abs(p_xyz[n, last] - g_xyz[n, last]))
     return out
 
@@ -121,6 +132,8 @@ def summarise(rows: list[dict]) -> dict:
         "ee_fk_mean": cat["ee_vs_fk_cm"].mean(axis=0).tolist(),
         "ee_fk_std": cat["ee_vs_fk_cm"].std(axis=0).tolist(),
         "ee_track_mean": cat["ee_vs_track_cm"].mean(axis=0).tolist(),
+        "ee_disp_mean": cat["ee_disp_vs_fk_cm"].mean(axis=0).tolist(),
+        "ee_disp_std": cat["ee_disp_vs_fk_cm"].std(axis=0).tolist(),
         "rejected": sum(len(r.get("rejected", [])) for r in rows),
         "episodes": len(rows),
     }
@@ -150,9 +163,10 @@ def main() -> None:
     table = []
     print(
         "| camera | backend | compensation | episodes | mean 3D err (cm) | 2D err median / mean (px) | "
-        "2D FDE (px) | EE endpoint vs FK x/y/z mean (std) cm | vs GT track of that point x/y/z cm |"
+        "2D FDE (px) | EE endpoint vs FK x/y/z mean (std) cm | EE displacement vs FK x/y/z mean (std) cm | "
+        "endpoint vs GT track of that point x/y/z cm |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for camera in args.cameras.split(","):
         eps = sorted(p for p in (root / camera).iterdir() if (p / "meta.json").is_file())[: args.max_episodes]
         for backend in ("sensor", "rgbd-odometry"):
@@ -164,11 +178,14 @@ def main() -> None:
                     f"{m:.2f} ({d:.2f})" for m, d in zip(s["ee_fk_mean"], s["ee_fk_std"], strict=True)
                 )
                 tr = " / ".join(f"{m:.2f}" for m in s["ee_track_mean"])
+                disp = " / ".join(
+                    f"{m:.2f} ({d:.2f})" for m, d in zip(s["ee_disp_mean"], s["ee_disp_std"], strict=True)
+                )
                 print(
                     f"| {camera} | {backend} | {'on' if compensate else 'off'} | {s['episodes']} | "
                     f"{s['mean3d_cm']:.2f} | {s['median2d_px']:.2f} / {s['mean2d_px']:.2f} | "
                     f"{s['fde2d_px']:.2f} | "
-                    f"{fk} | {tr} |",
+                    f"{fk} | {disp} | {tr} |",
                     flush=True,
                 )
     print(
