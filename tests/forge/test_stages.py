@@ -169,3 +169,14 @@ def test_frame_motion_ignores_camera_motion_but_sees_object_motion():
     moved = gray[1].copy()
     moved[30:70, 30:70] = np.roll(gray[0][30:70, 30:70], 6, axis=1)  # a patch moves on its own
     assert frame_motion(gray[0], moved, cfg) > 0.01
+
+
+def test_implausible_homographies_are_refused():
+    from tracegen.forge.pipeline import plausible_homography
+
+    assert plausible_homography(np.eye(3), (100, 80))
+    shift = np.array([[1.0, 0, 5], [0, 1, -3], [0, 0, 1]])
+    assert plausible_homography(shift, (100, 80))
+    assert not plausible_homography(np.diag([0.2, 0.2, 1.0]), (100, 80))  # collapses the image
+    flip = np.array([[1.0, 0, 0], [0, 1, 0], [0.02, 0, 1]])  # horizon through the image
+    assert not plausible_homography(flip, (100, 80))

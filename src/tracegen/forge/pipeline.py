@@ -57,6 +57,27 @@ class EpisodeResult:
     backend: str = ""
 
 
+MAX_HOMOGRAPHY_AREA_RATIO = 2.0
+"""A camera-motion homography may scale the image area by at most this factor (or its inverse)."""
+
+
+def plausible_homography(H: np.ndarray, size: tuple[int, int]) -> bool:
+    """True if ``H`` maps the image to a convex quadrilateral of similar area, in front of the camera."""
+    w, h = size
+    corners = np.array([[0, 0, 1], [w - 1, 0, 1], [w - 1, h - 1, 1], [0, h - 1, 1]], float)
+    mapped = corners @ H.T
+    if not np.isfinite(mapped).all() or (mapped[:, 2] <= 0).any():
+        return False
+    quad = mapped[:, :2] / mapped[:, 2:3]
+    edges = np.roll(quad, -1, axis=0) - quad
+    turns = edges[:, 0] * np.roll(edges, -1, axis=0)[:, 1] - edges[:, 1] * np.roll(edges, -1, axis=0)[:, 0]
+    if not ((turns > 0).all() or (turns < 0).all()):
+        return False
+    area = 0.5 * abs(np.sum(quad[:, 0] * np.roll(quad[:, 1], -1) - np.roll(quad[:, 0], -1) * quad[:, 1]))
+    ratio = area / float((w - 1) * (h - 1))
+    return 1.0 / MAX_HOMOGRAPHY_AREA_RATIO <= ratio <= MAX_HOMOGRAPHY_AREA_RATIO
+
+
 class StageTimer:
     """Seconds spent per stage (see ``STAGES``)."""
 
@@ -159,19 +180,25 @@ class EpisodeForger:
         pts = cv2.goodFeaturesToTrack(gray, maxCorners=cfg.num_features, qualityLevel=0.01, minDistance=5)
         return np.zeros((0, 2)) if pts is None else pts.reshape(-1, 2).astype(np.float64)
 
-    def _homographies(self, track: TrackResult) -> np.ndarray:
+    def _homographies(self, track: TrackResult, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+        """Per-frame homographies (T, 3, 3) to the query frame and a (T,) mask of frames where the fit
+        failed or was implausible (those keep the previous frame's homography)."""
         import cv2
 
         t_len = track.uv.shape[1]
         out = np.repeat(np.eye(3)[None], t_len, axis=0)
+        failed = np.zeros(t_len, bool)
         for t in range(1, t_len):
             sel = track.visible[:, 0] & track.visible[:, t]
-            if sel.sum() < MIN_HOMOGRAPHY_POINTS:
+            H = None
+            if sel.sum() >= MIN_HOMOGRAPHY_POINTS:
+                H, _ = cv2.findHomography(track.uv[sel, t], track.uv[sel, 0], cv2.RANSAC, 2.0)
+            if H is None or not plausible_homography(H, size):
+                failed[t] = True
                 out[t] = out[t - 1]
-                continue
-            H, _ = cv2.findHomography(track.uv[sel, t], track.uv[sel, 0], cv2.RANSAC, 2.0)
-            out[t] = out[t - 1] if H is None else H
-        return out
+            else:
+                out[t] = H
+        return out, failed
 
     def _depth_model(self):
         if self._monocular is None:
@@ -233,7 +260,12 @@ class EpisodeForger:
         start = time.perf_counter()
         query_depth = None
         if backend == "none":
-            homographies = self._homographies(track) if cfg.depth_pose.compensate_2d else None
+            homographies = None
+            if cfg.depth_pose.compensate_2d:
+                homographies, failed = self._homographies(track, (w, h))
+                if failed.mean() > cfg.depth_pose.odometry.max_failed_fraction:
+                    timer.add("depth_pose", start)
+                    return None, "pose_failed", None
             meta.extra["pose_source"] = "homography" if homographies is not None else "none"
             timer.add("depth_pose", start)
             start = time.perf_counter()
