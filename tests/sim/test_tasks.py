@@ -10,7 +10,7 @@ from tracegen.sim.env import SimEnv
 from tracegen.sim.policy import ExpertPolicy, NoMotionPolicy, make_policy, rollout
 from tracegen.sim.tasks import make_task
 
-SEEDS = {"block": (0, 1), "ball": (0, 1), "brush": (0, 1), "clothes": (0,), "sorting": (0,)}
+SEEDS = {"block": (0, 1, 2), "ball": (0, 1, 2), "brush": (0, 1, 2), "clothes": (0,), "sorting": (0, 1)}
 
 
 @pytest.mark.parametrize("task", list(SEEDS))

@@ -198,6 +198,11 @@ class SimEnv:
     def tcp_pose(self) -> np.ndarray:
         return self.robot.tcp_pose(self.data)
 
+    @property
+    def grasp_bodies(self) -> list[str]:
+        """Bodies the grasp assist can hold, in the column order of ``Recording.attached``."""
+        return list(self._eq_ids)
+
     def attached(self) -> list[str]:
         """Names of bodies the grasp assist currently holds."""
         return [b for b, (eq, _, _) in self._eq_ids.items() if self.data.eq_active[eq]]

@@ -118,7 +118,7 @@ def write_episode(env, out_dir: str | Path, result, extra: dict[str, Any] | None
             "hand_body": rs.hand_body,
             "arm_qpos_index": robot.arm_qpos.tolist(),
         },
-        "grasp_bodies": list(env._eq_ids),
+        "grasp_bodies": env.grasp_bodies,
         "layout": env.layout,
         "success_detail": result.detail,
         "timestep_s": float(m.opt.timestep),
