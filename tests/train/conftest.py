@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
 
@@ -27,3 +28,12 @@ def other_dataset(tmp_path_factory) -> Path:
     """6 episodes of the warm-up look (variant 1)."""
     cfg = SyntheticConfig(image_size=32, block_size=10, queries_per_episode=2, variant=1)
     return make_dataset(tmp_path_factory.mktemp("data") / "other", 6, SPEC, cfg, seed=1, prefix="warm")
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """One intra-op thread: the tiny ops here only lose time to thread hand-offs on a busy 2-core machine."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

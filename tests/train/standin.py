@@ -41,6 +41,7 @@ class Standin(nn.Module):
         self.fusion = nn.Linear(32 + 16 + 1, w)
         self.blocks = nn.ModuleList([nn.Linear(w + n * steps * 3, w) for _ in range(c.blocks)])
         self.head = nn.Linear(w, n * steps * 3)
+        self.gain = nn.Parameter(torch.zeros(2))  # v = a x_t / t + b x_t: exact for points that do not move
 
     def trainable_parameters(self) -> list[nn.Parameter]:
         return [p for p in self.parameters() if p.requires_grad]
@@ -71,7 +72,8 @@ class Standin(nn.Module):
         flat = xt.reshape(xt.shape[0], -1)
         for block in self.blocks:
             h = h + torch.tanh(block(torch.cat([h, flat], 1)))
-        return self.head(h).reshape(xt.shape)
+        tt = t.reshape(-1, 1, 1, 1)
+        return self.head(h).reshape(xt.shape) + self.gain[0] * xt / (tt + 0.05) + self.gain[1] * xt
 
     def _targets(self, batch):
         spec = self.config.trace
