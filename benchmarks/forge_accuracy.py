@@ -126,6 +126,8 @@ def summarise(rows: list[dict]) -> dict:
     }
     return {
         "mean3d_cm": float(cat["err3d_cm"].mean()),
+        "median3d_cm": float(np.median(cat["err3d_cm"])),
+        "p90_3d_cm": float(np.percentile(cat["err3d_cm"], 90)),
         "median2d_px": float(np.median(cat["err2d_px"])),
         "mean2d_px": float(cat["err2d_px"].mean()),
         "fde2d_px": float(cat["fde2d_px"].mean()),
@@ -162,7 +164,8 @@ def main() -> None:
             generate(args.task, args.generate, 1000 * i, root / camera, camera=camera, progress=False)
     table = []
     print(
-        "| camera | backend | compensation | episodes | mean 3D err (cm) | 2D err median / mean (px) | "
+        "| camera | backend | compensation | episodes | 3D err median / p90 / mean (cm) | "
+        "2D err median / mean (px) | "
         "2D FDE (px) | EE endpoint vs FK x/y/z mean (std) cm | EE displacement vs FK x/y/z mean (std) cm | "
         "endpoint vs GT track of that point x/y/z cm |"
     )
@@ -183,7 +186,8 @@ def main() -> None:
                 )
                 print(
                     f"| {camera} | {backend} | {'on' if compensate else 'off'} | {s['episodes']} | "
-                    f"{s['mean3d_cm']:.2f} | {s['median2d_px']:.2f} / {s['mean2d_px']:.2f} | "
+                    f"{s['median3d_cm']:.2f} / {s['p90_3d_cm']:.2f} / {s['mean3d_cm']:.2f} | "
+                    f"{s['median2d_px']:.2f} / {s['mean2d_px']:.2f} | "
                     f"{s['fde2d_px']:.2f} | "
                     f"{fk} | {disp} | {tr} |",
                     flush=True,

@@ -169,11 +169,16 @@ class LiftConfig:
     min_valid_steps: windows whose retargeted trace has fewer valid steps are rejected (static);
         the authors' loader drops <= 3.
     min_visible_fraction: windows where fewer points stay visible over half the window are rejected.
+    max_depth_jump_m / max_depth_jump_rel: a step whose sampled depth differs from the point's last
+        good depth by more than max(m, rel * depth) is treated as a depth/track failure (invisible,
+        holds its last 3D position): it catches points that slip across an object's edge.
     """
 
     compensate_camera: bool = True
     min_valid_steps: int = 4
     min_visible_fraction: float = 0.1
+    max_depth_jump_m: float = 0.05
+    max_depth_jump_rel: float = 0.1
 
 
 @dataclass(frozen=True)

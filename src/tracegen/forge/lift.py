@@ -46,6 +46,18 @@ def fill_depth_nearest(depth: np.ndarray) -> np.ndarray:
     return depth[rows, cols]
 
 
+def depth_consistent(depth: np.ndarray, good: np.ndarray, jump_m: float, jump_rel: float) -> np.ndarray:
+    """``good`` (N, T) minus steps whose depth (N, T) jumps from the point's last good depth by more
+    than max(jump_m, jump_rel * last); step 0 is the reference."""
+    ok = good.copy()
+    last = depth[:, 0].copy()
+    for t in range(1, depth.shape[1]):
+        jump = np.abs(depth[:, t] - last) > np.maximum(jump_m, jump_rel * last)
+        ok[:, t] &= ~jump
+        last = np.where(ok[:, t], depth[:, t], last)
+    return ok
+
+
 def lift_with_depth(
     track: TrackResult,
     depths: np.ndarray,
@@ -53,10 +65,12 @@ def lift_with_depth(
     T_world_cam: np.ndarray,
     meta: TraceMeta,
     compensate: bool = True,
+    max_depth_jump: tuple[float, float] | None = (0.05, 0.1),
 ) -> Trace:
     """A 3D trace (N, T, 3) from tracks (N, T, 2), depths (T, H, W) m, K (T, 3, 3), poses (T, 4, 4).
 
     ``compensate`` False keeps every step in its own frame's camera (no camera-motion compensation).
+    ``max_depth_jump`` (metres, relative) rejects depth jumps (see :func:`depth_consistent`); None: off.
     """
     uv = track.uv
     n, t_len, _ = uv.shape
@@ -65,6 +79,8 @@ def lift_with_depth(
     good = track.visible & has_d
     # Step 0 always needs a depth: holes in the query depth take the nearest valid value (invisible).
     d[:, 0] = np.where(has_d[:, 0], d[:, 0], sample_depth_at(fill_depth_nearest(depths[0]), uv[:, 0]))
+    if max_depth_jump is not None:
+        good = depth_consistent(d, good, *max_depth_jump)
     if not compensate:
         z = forward_fill(np.where(good, d, 1.0)[..., None], good | (np.arange(t_len) == 0)[None])[..., 0]
         z[:, 0] = d[:, 0]

@@ -302,7 +302,15 @@ class EpisodeForger:
             meta.T_world_cam = poses
             timer.add("depth_pose", start)
             start = time.perf_counter()
-            trace = lift_with_depth(grid_track, depths, K, poses, meta, compensate=cfg.lift.compensate_camera)
+            trace = lift_with_depth(
+                grid_track,
+                depths,
+                K,
+                poses,
+                meta,
+                compensate=cfg.lift.compensate_camera,
+                max_depth_jump=(cfg.lift.max_depth_jump_m, cfg.lift.max_depth_jump_rel),
+            )
             query_depth = depths[0]
         half = max(1, trace.num_steps // 2)
         if (trace.visible[:, :half].all(axis=1)).mean() < cfg.lift.min_visible_fraction:
