@@ -185,7 +185,8 @@ def test_implausible_homographies_are_refused():
 def test_depth_jumps_mark_points_that_slip_across_an_edge():
     from tracegen.forge.lift import depth_consistent
 
-    depth = np.array([[2.0, 2.0, 1.2, 1.2, 2.0], [1.0, 1.03, 1.06, 1.09, 1.12]])  # slips onto a nearer surface
+    # point 0 slips onto a nearer surface and back; point 1 approaches the camera smoothly
+    depth = np.array([[2.0, 2.0, 1.2, 1.2, 2.0], [1.0, 1.03, 1.06, 1.09, 1.12]])
     ok = depth_consistent(depth, np.ones_like(depth, bool), 0.05, 0.1)
     np.testing.assert_array_equal(ok[0], [True, True, False, False, True])
     assert ok[1].all()  # smooth motion towards the camera is kept
