@@ -100,7 +100,7 @@ def _smoke() -> DemoConfig:
             "fusion.width=64",
             "decoder.num_layers=1",
             "decoder.num_heads=2",
-            "decoder.head_dim=32",
+            "decoder.head_dim=64",
             "decoder.time_embed_dim=64",
         ),
         samples=2,
