@@ -220,3 +220,17 @@ def test_execute_malformed_inputs_fail_clearly(tmp_path, capsys):
         from tracegen.control.inputs import parse_vector
 
         parse_vector("1,2,3", 7, "q0")
+
+
+def test_execute_without_robot_state_follows_the_dominant_moving_cluster(tmp_path):
+    pytest.importorskip("mink")
+    from tracegen.control.execute import execute_files
+
+    _gripper_trace(tmp_path)
+    plan = execute_files(tmp_path / "trace.npz", tmp_path / "T.json", tmp_path / "plan")
+    assert plan.report["selection"] == "moving-cluster"
+    assert any("approach" in n for n in plan.report["notes"])
+    assert plan.report["unreachable_samples"] == 0
+    # The path ends 10 cm (+y) from the moving points' start: the approach reaches them, then follows.
+    path = plan.ee_path.positions
+    assert path[-1, 1] - path[0, 1] == pytest.approx(0.1, abs=0.01)
