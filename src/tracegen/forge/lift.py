@@ -3,8 +3,10 @@
 With depth: each tracked pixel is lifted with its own frame's depth and camera (K, ``T_world_cam``)
 to world coordinates, then every step is expressed in the query camera with
 :func:`tracegen.geometry.world_to_reference_uvz` (camera-motion compensation: a static point keeps a
-constant (u, v, z) however the camera moved). Steps where a point is lost, has no depth or falls
-behind the query camera keep the point's last good 3D position and are marked invisible.
+constant (u, v, z) however the camera moved). Steps where a point is lost or falls behind the query
+camera keep the point's last good 3D position; tracked steps without trustworthy depth (a hole, or a
+jump that means the pixel slipped across an object's edge) keep the tracked pixel with the point's
+last good depth. All of these are marked invisible.
 Without depth the trace is 2D-only (``has_depth`` False), optionally with the camera motion removed
 by per-frame homographies.
 """
@@ -74,26 +76,30 @@ def lift_with_depth(
     """
     uv = track.uv
     n, t_len, _ = uv.shape
+    first = (np.arange(t_len) == 0)[None]
     d = np.stack([sample_depth_at(depths[t], uv[:, t]) for t in range(t_len)], axis=1).astype(np.float64)
     has_d = np.isfinite(d) & (d > 0)
-    good = track.visible & has_d
     # Step 0 always needs a depth: holes in the query depth take the nearest valid value (invisible).
     d[:, 0] = np.where(has_d[:, 0], d[:, 0], sample_depth_at(fill_depth_nearest(depths[0]), uv[:, 0]))
+    tracked = track.visible.copy()
+    depth_ok = tracked & has_d
     if max_depth_jump is not None:
-        good = depth_consistent(d, good, *max_depth_jump)
+        depth_ok = depth_consistent(d, depth_ok, *max_depth_jump)
+    # A tracked step without a trustworthy depth keeps its pixel and the point's last good depth.
+    d[:, 0] = np.where(np.isfinite(d[:, 0]) & (d[:, 0] > 0), d[:, 0], 1.0)  # (a query frame without depth)
+    d = forward_fill(d[..., None], depth_ok | first)[..., 0]
+    good = tracked & depth_ok
     if not compensate:
-        z = forward_fill(np.where(good, d, 1.0)[..., None], good | (np.arange(t_len) == 0)[None])[..., 0]
-        z[:, 0] = d[:, 0]
-        uv_filled = forward_fill(uv, good | (np.arange(t_len) == 0)[None])
+        uv_filled = forward_fill(uv, tracked | first)
+        z = forward_fill(d[..., None], tracked | first)[..., 0]
         return Trace.from_pixels(uv_filled, z, meta, visible=good)
-    safe_d = np.where(good, d, 1.0)
-    safe_d[:, 0] = d[:, 0]
-    cam = geometry.unproject(uv, safe_d, np.broadcast_to(K[None], (n, t_len, 3, 3)))
+    cam = geometry.unproject(uv, d, np.broadcast_to(K[None], (n, t_len, 3, 3)))
     world = geometry.transform_points(T_world_cam[None], cam)
     ref = geometry.transform_points(geometry.invert_transform(T_world_cam[0]), world)
-    good &= ref[..., 2] > MIN_REFERENCE_DEPTH_M
-    anchor = good | (np.arange(t_len) == 0)[None]
-    world = forward_fill(world, anchor)
+    in_front = ref[..., 2] > MIN_REFERENCE_DEPTH_M
+    good &= in_front
+    # A lost point (or one behind the query camera) keeps its last good 3D position.
+    world = forward_fill(world, (tracked & in_front) | first)
     uvz = geometry.world_to_reference_uvz(world, T_world_cam[0], K[0])
     return Trace.from_pixels(uvz[..., :2], uvz[..., 2], meta, visible=good)
 
