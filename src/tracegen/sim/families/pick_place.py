@@ -88,7 +88,7 @@ class PlaceOnRegionTask(_PickFamily):
         n = 1 + int(rng.integers(1, 3))
         # Small reaches fit fewer regions: drop distractors until the regions fit.
         area = (self.reach.x[1] - self.reach.x[0]) * (self.reach.y[1] - self.reach.y[0])
-        n = max(1, min(n, int(area / self.region_spacing**2) - 1))
+        n = max(1, min(n, int(area / (2.2 * self.region_spacing**2))))
         pts = self.reach.sample_xy(rng, n + 1, self.region_spacing, margin=0.02)
         colors = list(rng.choice(TARGET_COLORS, n, replace=False))
         obj = sample_object(rng, exclude_colors=colors)
