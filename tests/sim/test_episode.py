@@ -143,3 +143,14 @@ def test_cli_eval_accepts_a_policy_factory(capsys):
         ]
     )
     assert code == 0 and "0/1" in capsys.readouterr().out
+
+
+def test_success_results_serialise_to_json():
+    from tracegen.sim.tasks.base import SuccessResult
+
+    result = SuccessResult(np.bool_(True), (np.bool_(False),), {"err": np.float64(0.1), "pos": np.zeros(2)})
+    assert json.loads(json.dumps([result.success, result.subtasks, result.detail])) == [
+        True,
+        [False],
+        {"err": 0.1, "pos": [0.0, 0.0]},
+    ]

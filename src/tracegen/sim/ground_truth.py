@@ -254,12 +254,15 @@ def episode_ground_truth(
     horizon: int = 32,
     retarget: bool = True,
     end_frame: int | None = None,
+    uv_pixels: np.ndarray | None = None,
 ) -> Trace:
     """The exact ground-truth :class:`Trace` of a saved simulated episode for ``query_frame``.
 
-    See :meth:`SimGroundTruth.trace`. ``end_frame`` (exclusive) limits the future, e.g. to an event's end.
+    See :meth:`SimGroundTruth.trace`. ``end_frame`` (exclusive) limits the future, e.g. to an event's end;
+    ``uv_pixels`` (N, 2) replaces the query grid with any pixels of the query frame.
     """
-    return SimGroundTruth.load(episode_dir).trace(query_frame, grid_size, horizon, retarget, end_frame)
+    gt = SimGroundTruth.load(episode_dir)
+    return gt.trace(query_frame, grid_size, horizon, retarget, end_frame, uv_pixels)
 
 
 def flex_topology(model) -> dict[str, list]:

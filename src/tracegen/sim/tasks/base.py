@@ -19,6 +19,20 @@ class SuccessResult:
     subtasks: tuple[bool, ...]
     detail: dict[str, Any] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        # Checks compute with numpy; keep plain Python types so results serialise to JSON.
+        object.__setattr__(self, "success", bool(self.success))
+        object.__setattr__(self, "subtasks", tuple(bool(x) for x in self.subtasks))
+        object.__setattr__(self, "detail", {k: _plain(v) for k, v in self.detail.items()})
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return value
+
 
 class Task(ABC):
     """One manipulation task. Subclasses set ``name``, ``starts_grasped`` and implement the abstract methods.
