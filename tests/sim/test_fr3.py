@@ -135,3 +135,22 @@ def test_bare_urdf_gets_servos_and_a_tcp_site(tmp_path):
     for _ in range(500):
         mujoco.mj_step(model, data)
     assert np.abs(robot.q(data) - q).max() < 0.02, "added servos hold the commanded pose"
+
+
+def test_torque_actuated_models_need_and_get_replaced_servos(tmp_path):
+    spec = new_spec(SimConfig())
+    rs = FR3Builder().build(spec, prefix="")
+    for name in rs.arm_actuators:
+        spec.actuator(name).set_to_motor()
+    path = tmp_path / "fr3_motors.xml"
+    path.write_text(spec.to_xml())
+    names = MjcfRobotNames(base_body="base", tcp_site="tcp", hand_body="hand")
+    with pytest.raises(InputError, match="not a position servo"):
+        _build(MjcfRobotBuilder(path, names))
+    from dataclasses import replace
+
+    _, model, data, robot, _ = _build(MjcfRobotBuilder(path, replace(names, replace_actuators=True)))
+    robot.set_q(data, np.asarray(FR3_HOME_Q))
+    for _ in range(500):
+        mujoco.mj_step(model, data)
+    assert np.abs(robot.q(data) - FR3_HOME_Q).max() < 0.02

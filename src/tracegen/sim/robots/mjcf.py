@@ -4,7 +4,9 @@ The file's element names are given by :class:`MjcfRobotNames` (defaults match Mu
 ``franka_fr3``: ``joint1..7``, ``actuator1..7``, site ``attachment_site``). Missing pieces are added, so
 a bare URDF works: position servos on arm joints that have no actuator (gain ``servo_kp``, gravity
 compensation on every body), and the TCP site on ``hand_body`` at ``tcp_offset`` when the file has no
-such site. Without a gripper the grasp assist still works from the TCP site.
+such site. ``replace_actuators=True`` swaps the file's arm actuators for position servos (needed for
+Menagerie's ``franka_fr3``, whose actuators are torque motors). Without a gripper the grasp assist
+still works from the TCP site.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ class MjcfRobotNames:
     tcp_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     servo_kp: float = 2000.0
     servo_damping: float = 100.0
+    replace_actuators: bool = False
 
 
 class MjcfRobotBuilder(RobotBuilder):
@@ -106,7 +109,16 @@ class MjcfRobotBuilder(RobotBuilder):
         for joint, actuator in zip(n.arm_joints, n.arm_actuators, strict=True):
             if child.joint(joint) is None:
                 raise InputError(f"{self.path}: no joint named {joint!r} (set MjcfRobotNames.arm_joints)")
-            if child.actuator(actuator) is None:
+            existing = child.actuator(actuator)
+            if existing is not None and n.replace_actuators:
+                child.delete(existing)
+                existing = None
+            elif existing is not None and existing.biastype != mujoco.mjtBias.mjBIAS_AFFINE:
+                raise InputError(
+                    f"{self.path}: actuator {actuator!r} is not a position servo "
+                    "(set MjcfRobotNames.replace_actuators=True)"
+                )
+            if existing is None:
                 act = child.add_actuator(name=actuator, target=joint, trntype=mujoco.mjtTrn.mjTRN_JOINT)
                 act.set_to_position(kp=n.servo_kp)
                 child.joint(joint).damping = [n.servo_damping, 0.0, 0.0]
