@@ -34,7 +34,9 @@ def interpolate(values: np.ndarray, times: np.ndarray) -> np.ndarray:
     return values[:, i0] * (1 - a) + values[:, i1] * a
 
 
-def episode_errors(ep_dir: Path, backend: str, compensate: bool, window: int, stride: int) -> dict:
+def episode_errors(
+    ep_dir: Path, backend: str, compensate: bool, window: int, stride: int, jump_check: bool = False
+) -> dict:
     from tracegen import geometry
     from tracegen.forge.config import default_config
     from tracegen.forge.pipeline import EpisodeForger, StageTimer, with_overrides
@@ -45,7 +47,7 @@ def episode_errors(ep_dir: Path, backend: str, compensate: bool, window: int, st
     config = with_overrides(
         default_config(),
         depth_pose={"backend": backend},
-        lift={"compensate_camera": compensate, "min_valid_steps": 1},
+        lift={"compensate_camera": compensate, "min_valid_steps": 1, "depth_jump_check": jump_check},
         chunking={"use_events": False, "by_motion": False},
         sampling={"max_side": 1024, "target_fps": None},
     )
@@ -172,26 +174,33 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|")
     for camera in args.cameras.split(","):
         eps = sorted(p for p in (root / camera).iterdir() if (p / "meta.json").is_file())[: args.max_episodes]
-        for backend in ("sensor", "rgbd-odometry"):
-            for compensate in (True, False):
-                rows = [episode_errors(ep, backend, compensate, args.window, args.stride) for ep in eps]
-                s = summarise(rows)
-                table.append({"camera": camera, "backend": backend, "compensate": compensate, **s})
-                fk = " / ".join(
-                    f"{m:.2f} ({d:.2f})" for m, d in zip(s["ee_fk_mean"], s["ee_fk_std"], strict=True)
-                )
-                tr = " / ".join(f"{m:.2f}" for m in s["ee_track_mean"])
-                disp = " / ".join(
-                    f"{m:.2f} ({d:.2f})" for m, d in zip(s["ee_disp_mean"], s["ee_disp_std"], strict=True)
-                )
-                print(
-                    f"| {camera} | {backend} | {'on' if compensate else 'off'} | {s['episodes']} | "
-                    f"{s['median3d_cm']:.2f} / {s['p90_3d_cm']:.2f} / {s['mean3d_cm']:.2f} | "
-                    f"{s['median2d_px']:.2f} / {s['mean2d_px']:.2f} | "
-                    f"{s['fde2d_px']:.2f} | "
-                    f"{fk} | {disp} | {tr} |",
-                    flush=True,
-                )
+        variants = [
+            ("sensor", True, False),
+            ("sensor", False, False),
+            ("rgbd-odometry", True, False),
+            ("rgbd-odometry", False, False),
+            ("sensor", True, True),
+        ]
+        for backend, compensate, jump in variants:
+            rows = [episode_errors(ep, backend, compensate, args.window, args.stride, jump) for ep in eps]
+            s = summarise(rows)
+            table.append({"camera": camera, "backend": backend, "compensate": compensate, "jump": jump, **s})
+            fk = " / ".join(
+                f"{m:.2f} ({d:.2f})" for m, d in zip(s["ee_fk_mean"], s["ee_fk_std"], strict=True)
+            )
+            tr = " / ".join(f"{m:.2f}" for m in s["ee_track_mean"])
+            disp = " / ".join(
+                f"{m:.2f} ({d:.2f})" for m, d in zip(s["ee_disp_mean"], s["ee_disp_std"], strict=True)
+            )
+            print(
+                f"| {camera} | {backend}{' + depth-jump check' if jump else ''} | "
+                f"{'on' if compensate else 'off'} | {s['episodes']} | "
+                f"{s['median3d_cm']:.2f} / {s['p90_3d_cm']:.2f} / {s['mean3d_cm']:.2f} | "
+                f"{s['median2d_px']:.2f} / {s['mean2d_px']:.2f} | "
+                f"{s['fde2d_px']:.2f} | "
+                f"{fk} | {disp} | {tr} |",
+                flush=True,
+            )
     print(
         "\npaper (appendix, 9 real teleoperated episodes, VGGT + TAPIP3D): EE endpoint x/y/z "
         "mean 1.66 / 1.79 / 2.26 cm, std 0.82 / 1.82 / 2.69 cm"

@@ -169,14 +169,17 @@ class LiftConfig:
     min_valid_steps: windows whose retargeted trace has fewer valid steps are rejected (static);
         the authors' loader drops <= 3.
     min_visible_fraction: windows where fewer points stay visible over half the window are rejected.
-    max_depth_jump_m / max_depth_jump_rel: a step whose sampled depth differs from the point's last
-        good depth by more than max(m, rel * depth) is treated as a depth/track failure (invisible,
-        holds its last 3D position): it catches points that slip across an object's edge.
+    depth_jump_check: with it, a step whose sampled depth differs from the point's last good depth
+        by more than max(max_depth_jump_m, max_depth_jump_rel * depth) keeps the last good depth and
+        is marked invisible. It removes points that slip across an object's edge (sim: mean 3D error
+        1.7 -> 0.6 cm) but also freezes the depth of some fast-moving gripper points (EE error
+        0.3 -> 3 cm), so it is off by default (benchmarks/forge_accuracy.py reports both).
     """
 
     compensate_camera: bool = True
     min_valid_steps: int = 4
     min_visible_fraction: float = 0.1
+    depth_jump_check: bool = False
     max_depth_jump_m: float = 0.05
     max_depth_jump_rel: float = 0.1
 

@@ -67,7 +67,7 @@ def lift_with_depth(
     T_world_cam: np.ndarray,
     meta: TraceMeta,
     compensate: bool = True,
-    max_depth_jump: tuple[float, float] | None = (0.05, 0.1),
+    max_depth_jump: tuple[float, float] | None = None,
 ) -> Trace:
     """A 3D trace (N, T, 3) from tracks (N, T, 2), depths (T, H, W) m, K (T, 3, 3), poses (T, 4, 4).
 

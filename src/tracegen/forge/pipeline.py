@@ -309,7 +309,9 @@ class EpisodeForger:
                 poses,
                 meta,
                 compensate=cfg.lift.compensate_camera,
-                max_depth_jump=(cfg.lift.max_depth_jump_m, cfg.lift.max_depth_jump_rel),
+                max_depth_jump=(cfg.lift.max_depth_jump_m, cfg.lift.max_depth_jump_rel)
+                if cfg.lift.depth_jump_check
+                else None,
             )
             query_depth = depths[0]
         half = max(1, trace.num_steps // 2)
