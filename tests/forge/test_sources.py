@@ -62,11 +62,10 @@ def test_lerobot_v3_splits_the_shared_mp4_by_timestamps(lerobot_root):
     assert np.abs(first0 - first1).mean() > 5
 
 
-def test_released_layout_becomes_traces(tmp_path):
-    from tracegen.forge.sources.released import read_instructions, read_released_samples
-    from tracegen.trace import TraceSpec, query_grid
+def write_released_episode(ep):
+    """An authors'-layout episode: one 4x4-grid sample moving 1 px per step for 6 of 10 steps."""
+    from tracegen.trace import query_grid
 
-    ep = tmp_path / "vid"
     (ep / "images").mkdir(parents=True)
     (ep / "samples").mkdir()
     cv2.imwrite(str(ep / "images" / "vid_0.png"), np.zeros((40, 50, 3), np.uint8))
@@ -86,6 +85,38 @@ def test_released_layout_becomes_traces(tmp_path):
     (ep / "three_instructions.json").write_text(
         json.dumps({"instruction_1": "Push it.", "instruction_2": "a", "instruction_3": "b"})
     )
+    return grid
+
+
+def test_released_episode_is_forged_without_tracking(tmp_path):
+    from dataclasses import replace
+
+    from tracegen.forge.config import tiny_config
+    from tracegen.forge.pipeline import EpisodeForger
+    from tracegen.trace import TraceSpec
+
+    write_released_episode(tmp_path / "vid")
+    config = replace(tiny_config(), trace=TraceSpec(grid_size=4, horizon=8))
+    result = EpisodeForger(config).forge(discover(tmp_path)[0])
+    assert result.error is None and len(result.rows) == 1
+    assert result.rows[0]["instructions"][0] == "Push it." and result.rows[0]["has_depth"]
+    other = EpisodeForger(tiny_config()).forge(discover(tmp_path)[0])  # an 8x8 dataset cannot take 4x4 traces
+    assert not other.rows and other.rejected == {"grid_mismatch": 1}
+
+
+def test_sim_episode_folder_is_detected_as_sim(tmp_path, rgbd_root):
+    shutil.copytree(rgbd_root / "fixed", tmp_path / "ep")
+    (tmp_path / "ep" / "sim").mkdir()
+    (ref,) = discover(tmp_path / "ep")
+    assert ref.kind == "sim" and open_episode(ref).kind == "sim"
+
+
+def test_released_layout_becomes_traces(tmp_path):
+    from tracegen.forge.sources.released import read_instructions, read_released_samples
+    from tracegen.trace import TraceSpec
+
+    ep = tmp_path / "vid"
+    grid = write_released_episode(ep)
     assert discover(tmp_path)[0].kind == "released"
     (sample,) = read_released_samples(ep, TraceSpec(grid_size=4, horizon=8), "src", "vid")
     assert sample.trace.num_valid == 6 and sample.trace.has_depth
