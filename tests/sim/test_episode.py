@@ -154,3 +154,11 @@ def test_success_results_serialise_to_json():
         [False],
         {"err": 0.1, "pos": [0.0, 0.0]},
     ]
+
+
+def test_parallel_eval_matches_serial_eval(tiny_config):
+    from tracegen.sim.eval import evaluate
+
+    serial = evaluate("ball", "expert", 2, 7, tiny_config, render=False, progress=False)
+    parallel = evaluate("ball", "expert", 2, 7, tiny_config, render=False, progress=False, workers=2)
+    assert serial.successes == parallel.successes == [True, True] and serial.frames == parallel.frames

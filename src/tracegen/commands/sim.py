@@ -44,6 +44,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="skip image observations (only for state-based policies such as expert / no_motion)",
     )
     e.add_argument("--json", default="", help="also write the results to this JSON file")
+    e.add_argument("--workers", type=int, default=1, help="parallel worker processes")
     _common(e)
 
     s = sub.add_parser("show", help="frames of an episode and a ground-truth trace overlay, as one PNG sheet")
@@ -106,7 +107,8 @@ def _eval(args, config) -> int:
     if unknown:
         raise InputError(f"--task: unknown task(s) {unknown} (known: {', '.join(TASKS)})")
     results = [
-        evaluate(n, args.policy, args.episodes, args.seed, config, render=not args.no_render) for n in names
+        evaluate(n, args.policy, args.episodes, args.seed, config, not args.no_render, workers=args.workers)
+        for n in names
     ]
     print(format_table(results))
     if args.json:

@@ -49,6 +49,20 @@ class TaskEvaluation:
         return [sum(s[k] for s in self.subtask_successes) / n for k in range(len(self.subtask_successes[0]))]
 
 
+def evaluate_episode(
+    task_name: str, policy: str | Callable[[], Policy], seed: int, config: SimConfig | None, render: bool
+) -> tuple[str, bool, tuple[bool, ...], int]:
+    """One seeded episode: (policy name, success, per-subtask success, frames)."""
+    pol = make_policy(policy) if isinstance(policy, str) else policy()
+    with SimEnv(make_task(task_name), seed, config, render=render, record=False) as env:
+        r = rollout(env, pol)
+    return pol.name, r.success, r.subtasks, env.frame + 1
+
+
+def _evaluate_job(args: tuple) -> tuple[str, bool, tuple[bool, ...], int]:
+    return evaluate_episode(*args)
+
+
 def evaluate(
     task_name: str,
     policy: str | Callable[[], Policy],
@@ -57,21 +71,41 @@ def evaluate(
     config: SimConfig | None = None,
     render: bool = True,
     progress: bool = True,
+    workers: int = 1,
 ) -> TaskEvaluation:
-    """Run ``episodes`` seeded episodes (seeds seed, seed+1, ...) of a task with a policy."""
+    """Run ``episodes`` seeded episodes (seeds seed, seed+1, ...) of a task with a policy.
+
+    ``policy`` is a name for :func:`make_policy` or a zero-argument factory; ``workers`` > 1 runs
+    episodes in spawned processes (names only, since factories may not pickle).
+    """
+    import multiprocessing as mp
+
     from tqdm import tqdm
 
-    factory = (lambda: make_policy(policy)) if isinstance(policy, str) else policy
+    from tracegen.errors import InputError
+
+    make_task(task_name)
+    if workers > 1 and not isinstance(policy, str):
+        raise InputError("evaluate: workers > 1 needs the policy as a name ('expert', 'module:factory')")
     seeds = list(range(seed, seed + episodes))
-    first = factory()
-    result = TaskEvaluation(task_name, first.name, seeds)
-    for i in tqdm(seeds, desc=f"eval {task_name}/{first.name}", disable=not progress, leave=False):
-        pol = first if i == seeds[0] else factory()
-        with SimEnv(make_task(task_name), i, config, render=render, record=False) as env:
-            r = rollout(env, pol)
-        result.successes.append(r.success)
-        result.subtask_successes.append(r.subtasks)
-        result.frames.append(env.frame + 1)
+    jobs = [(task_name, policy, s, config, render) for s in seeds]
+    bar = tqdm(total=len(seeds), desc=f"eval {task_name}", disable=not progress, leave=False)
+    outcomes = []
+    if workers > 1 and len(jobs) > 1:
+        with mp.get_context("spawn").Pool(workers) as pool:
+            for out in pool.imap(_evaluate_job, jobs):
+                outcomes.append(out)
+                bar.update()
+    else:
+        for job in jobs:
+            outcomes.append(_evaluate_job(job))
+            bar.update()
+    bar.close()
+    result = TaskEvaluation(task_name, outcomes[0][0] if outcomes else str(policy), seeds)
+    for _, ok, subtasks, frames in outcomes:
+        result.successes.append(ok)
+        result.subtask_successes.append(subtasks)
+        result.frames.append(frames)
     return result
 
 
