@@ -385,3 +385,18 @@ def test_a_killed_process_resumes_without_duplicates(tmp_path, rgbd_root):
     assert sorted(episodes) == [f"src.ep{i}" for i in range(4)]
     ids = [r["sample_id"] for r in read_dataset_rows(out, ["sample_id"])]
     assert len(ids) == len(set(ids)) == card["counts"]["samples"]
+
+
+def test_training_reader_accepts_the_forged_dataset(forged):
+    """Interoperability with the trainer's reader (issue 7), which is written against data-format §3."""
+    sources = pytest.importorskip("tracegen.train.sources")
+    from tracegen.train.config import FilterConfig
+    from tracegen.trace import TraceSpec
+
+    out, summary = forged
+    source = sources.open_source(out, TraceSpec(grid_size=8, horizon=8), FilterConfig(min_point_motion=0.0))
+    report = sources.FilterReport()
+    refs = source.index(0, report)
+    assert report.rows == summary.samples and not report.corrupt
+    sample = source.load(refs[0])
+    assert sample.uvz.shape == (64, 9, 3)
