@@ -28,6 +28,11 @@ from tracegen.sim.trajectory import JointTrajectory, tcp_down_rotation
 
 CUP, BOWL = "cup", "bowl"
 WALLS = 10
+# Collision bits: the robot, table and floor use bit 1. The cup and beads use bit 2 only, so the held cup
+# never fights the gripper's pads or palm (the grasp assist holds it); the bowl uses both bits, and an
+# unrendered plate on the table top (bit 2, geom group 3) catches spilled beads.
+BEAD_BITS, BOWL_BITS = 2, 3
+HIDDEN_GROUP = 3
 
 
 def _axis_rotation(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -94,6 +99,8 @@ class PourTask(FamilyTask):
             size=[half + t, half + t, 0.002],
             pos=[0, 0, 0.002],
             rgba=rgba(b["color"]),
+            contype=BOWL_BITS,
+            conaffinity=BOWL_BITS,
         )
         for k, (sx, sy) in enumerate(((1, 0), (-1, 0), (0, 1), (0, -1))):
             size = [t / 2, half + t, h / 2] if sx else [half + t, t / 2, h / 2]
@@ -103,6 +110,8 @@ class PourTask(FamilyTask):
                 size=size,
                 pos=[sx * (half + t / 2), sy * (half + t / 2), h / 2],
                 rgba=rgba(b["color"]),
+                contype=BOWL_BITS,
+                conaffinity=BOWL_BITS,
             )
         c = layout["cup"]
         r, hh = c["radius"], c["half_height"]
@@ -115,6 +124,8 @@ class PourTask(FamilyTask):
             pos=[0, 0, -hh + 0.003],
             rgba=rgba(c["color"]),
             mass=0.03,
+            contype=BEAD_BITS,
+            conaffinity=BEAD_BITS,
         )
         wall_half = r * np.tan(np.pi / WALLS) + 0.002
         for k in range(WALLS):
@@ -127,7 +138,19 @@ class PourTask(FamilyTask):
                 quat=[float(np.cos(a / 2)), 0.0, 0.0, float(np.sin(a / 2))],
                 rgba=rgba(c["color"]),
                 mass=0.005,
+                contype=BEAD_BITS,
+                conaffinity=BEAD_BITS,
             )
+        spec.worldbody.add_geom(
+            name="pour/bead_catcher",
+            type=box,
+            size=[0.6, 0.6, 0.005],
+            pos=[0.4, 0.0, -0.005],
+            group=HIDDEN_GROUP,
+            rgba=[1, 1, 1, 0],
+            contype=BEAD_BITS,
+            conaffinity=BEAD_BITS,
+        )
         for k in range(self.beads):
             bead = spec.worldbody.add_body(name=f"bead{k}", pos=[0.3, 0.3 + 0.03 * k, 0.2])
             bead.add_freejoint(name=f"bead{k}/free")
@@ -137,6 +160,8 @@ class PourTask(FamilyTask):
                 size=[self.bead_radius, 0, 0],
                 rgba=rgba(layout["bead_color"]),
                 mass=0.004,
+                contype=BEAD_BITS,
+                conaffinity=BEAD_BITS,
                 friction=[0.3, 0.005, 0.0001],
             )
         return [GraspGroup("cup", (CUP,))]
