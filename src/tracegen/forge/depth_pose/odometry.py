@@ -47,9 +47,9 @@ def ransac_kabsch(
     if m < MIN_POINTS_FOR_FIT:
         return np.eye(3), np.zeros(3), np.zeros(m, bool)
     thr = np.maximum(config.inlier_abs_m, config.inlier_rel * np.abs(dst[:, 2]))
-    samples = np.stack(
-        [rng.choice(m, MIN_POINTS_FOR_FIT, replace=False) for _ in range(config.ransac_iterations)]
-    )
+    samples = rng.integers(0, m, (config.ransac_iterations, MIN_POINTS_FOR_FIT))
+    a, b, c = samples.T
+    samples = samples[(a != b) & (a != c) & (b != c)]  # 3 distinct points per hypothesis
     R, t = kabsch(src[samples], dst[samples])
     pred = np.einsum("kij,mj->kmi", R, src) + t[:, None, :]
     inliers = np.linalg.norm(pred - dst[None], axis=-1) < thr[None]
