@@ -400,3 +400,24 @@ def test_training_reader_accepts_the_forged_dataset(forged):
     assert report.rows == summary.samples and not report.corrupt
     sample = source.load(refs[0])
     assert sample.uvz.shape == (64, 9, 3)
+
+
+def test_vlm_instructions_reach_the_rows(tmp_path, rgbd_root):
+    from .test_instructions import GOOD, ScriptedServer, chat
+
+    ep = tmp_path / "ep"
+    shutil.copytree(rgbd_root / "fixed", ep)
+    meta = json.loads((ep / "meta.json").read_text())
+    (ep / "meta.json").write_text(json.dumps({**meta, "instructions": []}))
+    with ScriptedServer([chat(json.dumps(GOOD))] * 4) as server:
+        config = with_overrides(
+            tiny_config(),
+            instructions={"backend": "vlm", "base_url": server.url},
+            chunking={"by_motion": False},
+        )
+        result = EpisodeForger(config, cache_dir=tmp_path / "cache").forge(discover(ep)[0])
+        assert len(server.requests) == 1  # one chunk, one request
+        images = [p for p in server.requests[0][1]["messages"][0]["content"] if p["type"] == "image_url"]
+        assert len(images) == 3
+    assert result.rows and all(r["instructions"] == list(GOOD.values()) for r in result.rows)
+    assert result.instruction_sources == {"vlm": 1}

@@ -454,6 +454,8 @@ class EpisodeForger:
         for frame in self._frames(episode, timer):
             result.frames += 1
             while current is not None and frame.index >= current.end:
+                if keep_thumbs and buffer:
+                    thumbs.append(buffer[-1][1].rgb)  # the chunk's last frame
                 finish_chunk(current)
                 current = next(chunk_iter, None)
                 position = 0
