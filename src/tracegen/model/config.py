@@ -208,6 +208,13 @@ class TraceGenConfig:
             raise ConfigError(
                 f"decoder.patch_size {d.patch_size} must divide trace.grid_size {spec.grid_size}"
             )
+        patch_values = 3 * d.steps_per_frame * d.patch_size**2
+        if patch_values > d.width:
+            # The velocity target contains the noise of every patch value; a narrower token cannot carry it.
+            raise ConfigError(
+                f"decoder: a trace token holds {patch_values} values (3 x steps_per_frame x patch_size^2) "
+                f"but the width is {d.width}; widen the decoder or use smaller patches"
+            )
         if self.rgb_primary.modality != "rgb" or (
             self.rgb_secondary and self.rgb_secondary.modality != "rgb"
         ):
