@@ -148,3 +148,28 @@ def test_split_scene_is_restyled_and_layout_matches_env(tiny_config):
     assert (
         sum(1 for i in range(styled.model.ngeom) if styled.model.geom(i).name.startswith("style/prop")) == 4
     )
+
+
+def test_build_split_writes_hand_videos_and_fr3_warmup(tmp_path):
+    from tracegen.sim.corpus.split import build_split
+    from tracegen.sim.episode import read_episode
+
+    config = SplitConfig(
+        tasks=("block",),
+        human_videos=1,
+        robot_demos=1,
+        eval_seed_count=50,
+        sim_preset="tiny",
+        resolution=(64, 48),
+    )
+    card = build_split(tmp_path, config, progress=False)
+    human = read_episode(tmp_path / "human" / card["human"]["block"][0]["episode"])
+    robot = read_episode(tmp_path / "robot_warmup" / card["robot_warmup"]["block"][0]["episode"])
+    assert human.meta["embodiment"] == "hand" and human.meta["camera"] == "handheld" and human.meta["success"]
+    assert human.rgb.shape[1:3] == (48, 64)
+    assert np.linalg.norm(human.T_world_cam[-1, :3, 3] - human.T_world_cam[0, :3, 3]) > 0.005, (
+        "hand-held camera moves"
+    )
+    assert robot.meta["embodiment"] == "fr3" and robot.meta["camera"] == "fixed" and robot.meta["success"]
+    assert robot.meta["split"]["min_distance_to_eval_m"] >= config.min_layout_distance_m
+    assert json.loads((tmp_path / "split.json").read_text())["name"] == "human_to_robot"
