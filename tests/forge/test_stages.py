@@ -190,3 +190,15 @@ def test_depth_jumps_mark_points_that_slip_across_an_edge():
     ok = depth_consistent(depth, np.ones_like(depth, bool), 0.05, 0.1)
     np.testing.assert_array_equal(ok[0], [True, True, False, False, True])
     assert ok[1].all()  # smooth motion towards the camera is kept
+
+
+def test_homography_smoothing_removes_jitter_but_keeps_a_steady_pan():
+    from tracegen.forge.pipeline import smooth_homographies
+
+    t = np.arange(12)
+    pan = np.stack([np.array([[1.0, 0, -2.0 * k], [0, 1, 0], [0, 0, 1]]) for k in t])
+    jitter = pan.copy()
+    jitter[1:, 0, 2] += np.where(t[1:] % 2, 1.5, -1.5)
+    smooth = smooth_homographies(jitter, (100, 80), 5)
+    np.testing.assert_allclose(smooth_homographies(pan, (100, 80), 5)[3:-3], pan[3:-3], atol=1e-6)
+    assert np.abs(smooth[3:-3, 0, 2] - pan[3:-3, 0, 2]).max() < 0.5  # jitter of 1.5 px cut to < 0.5

@@ -78,6 +78,25 @@ def plausible_homography(H: np.ndarray, size: tuple[int, int]) -> bool:
     return 1.0 / MAX_HOMOGRAPHY_AREA_RATIO <= ratio <= MAX_HOMOGRAPHY_AREA_RATIO
 
 
+def smooth_homographies(H: np.ndarray, size: tuple[int, int], window: int) -> np.ndarray:
+    """Homographies (T, 3, 3) with the image corners' mapped positions averaged over ``window`` frames
+    (step 0, the identity, is kept)."""
+    import cv2
+
+    if window <= 1 or len(H) < 3:
+        return H
+    w, h = size
+    corners = np.array([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]], np.float64)
+    mapped = np.stack([cv2.perspectiveTransform(corners[None], Ht)[0] for Ht in H])  # (T, 4, 2)
+    half = window // 2
+    out = H.copy()
+    for t in range(1, len(H)):
+        lo, hi = max(1, t - half), min(len(H), t + half + 1)
+        target = mapped[lo:hi].mean(axis=0).astype(np.float32)
+        out[t] = cv2.getPerspectiveTransform(corners.astype(np.float32), target)
+    return out
+
+
 class StageTimer:
     """Seconds spent per stage (see ``STAGES``)."""
 
@@ -198,7 +217,7 @@ class EpisodeForger:
                 out[t] = out[t - 1]
             else:
                 out[t] = H
-        return out, failed
+        return smooth_homographies(out, size, self.config.depth_pose.homography_smoothing), failed
 
     def _depth_model(self):
         if self._monocular is None:
