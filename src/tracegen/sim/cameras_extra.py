@@ -66,6 +66,15 @@ def _shake(rng: np.random.Generator, n: int, std: float, window: int) -> np.ndar
     return np.stack([np.convolve(raw[:, a], kernel, "valid")[:n] for a in range(3)], axis=1)
 
 
+# Third-person cameras of the corpus: a much wider range of static poses than the evaluation camera.
+CORPUS_FIXED_CAMERA = CameraConfig(
+    azimuth_deg=(-45.0, 45.0),
+    elevation_deg=(20.0, 60.0),
+    distance_m=(0.9, 1.5),
+    fovy_deg=(40.0, 70.0),
+    roll_deg=(-4.0, 4.0),
+    look_at_jitter_m=0.06,
+)
 HANDHELD_CAMERA = CameraConfig(
     azimuth_deg=(-35.0, 35.0),
     elevation_deg=(25.0, 50.0),

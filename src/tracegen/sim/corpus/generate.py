@@ -79,13 +79,19 @@ def plan_corpus(config: CorpusConfig, episodes: int) -> list[EpisodePlan]:
     return out
 
 
-def make_camera(kind: str, follow_body: str, sim_config):
-    """A camera rig by kind (``fixed``, ``handheld``, ``egocentric``); egocentric follows ``follow_body``."""
+def make_camera(kind: str, follow_body: str, sim_config=None):
+    """A corpus camera rig by kind (``fixed``: wide random static poses, ``handheld``, ``egocentric``, which
+    follows ``follow_body``). ``sim_config`` is unused (kept for call compatibility)."""
     from tracegen.sim.camera import FixedCameraRig
-    from tracegen.sim.cameras_extra import EgocentricCameraRig, GazeConfig, HandheldCameraRig
+    from tracegen.sim.cameras_extra import (
+        CORPUS_FIXED_CAMERA,
+        EgocentricCameraRig,
+        GazeConfig,
+        HandheldCameraRig,
+    )
 
     if kind == "fixed":
-        return FixedCameraRig(sim_config.camera)
+        return FixedCameraRig(CORPUS_FIXED_CAMERA)
     if kind == "handheld":
         return HandheldCameraRig()
     if kind == "egocentric":
