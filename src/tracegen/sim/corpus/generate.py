@@ -191,9 +191,9 @@ def generate_corpus(
     config = config or CorpusConfig()
     if episodes < 1 or workers < 1:
         raise InputError(f"episodes and workers must be >= 1, got {episodes} and {workers}")
+    plans = plan_corpus(config, episodes)  # validates the names before anything is written
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    plans = plan_corpus(config, episodes)
     todo = [p for p in plans if not episode_done(out / p.name)]
     skipped = len(plans) - len(todo)
     rows = []
