@@ -148,8 +148,9 @@ class DepthPoseConfig:
         (that is the usual sign of a wrong depth unit).
     min_valid_depth_fraction: query frames with less valid depth than this are rejected.
     compensate_2d: for 2D-only traces, remove camera motion with a RANSAC homography.
-    homography_smoothing: moving-average window (frames) over the homographies' corner motion, which
-        removes frame-to-frame jitter of independent fits (1 = off).
+    homography_smoothing: moving-average window (frames) over the homographies' corner motion
+        (1 = off, the default: on the hand-held teddy video the frame-to-frame variation is mostly real
+        camera shake, and smoothing it leaves the shake in the compensated tracks).
     """
 
     backend: DepthBackendName = "auto"
@@ -158,7 +159,7 @@ class DepthPoseConfig:
     depth_range_m: tuple[float, float] = (0.05, 20.0)
     min_valid_depth_fraction: float = 0.3
     compensate_2d: bool = True
-    homography_smoothing: int = 5
+    homography_smoothing: int = 1
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     monocular: MonocularConfig = field(default_factory=MonocularConfig)
 
