@@ -610,3 +610,29 @@ def train(
         model_loader=model_loader,
     )
     return trainer.run(stop_at_step=stop_at_step)
+
+
+def evaluate_checkpoint(
+    checkpoint: str | Path,
+    data: tuple[str, ...],
+    config: TrainConfig | None = None,
+    model_factory: Callable[[TrainConfig, str | None], nn.Module] | None = None,
+) -> dict[str, float]:
+    """Validation loss and ADE/FDE of a saved checkpoint on ``data`` (every usable sample, no split)."""
+    import tempfile
+
+    from tracegen.train.config import load_train_config
+
+    cfg = config or load_train_config("tiny")
+    cfg = dataclasses.replace(
+        cfg,
+        init_from=str(checkpoint),
+        data=dataclasses.replace(cfg.data, paths=tuple(data), val_paths=tuple(data), val_fraction=0.0),
+        ema_decay=0.0,
+        feature_cache=None,
+        tensorboard=False,
+        wandb=False,
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        trainer = Trainer(cfg, tmp, model_factory=model_factory)
+        return trainer.validate()
