@@ -55,7 +55,7 @@ class DemoConfig:
         "chunking.by_motion=false",
         "tracking.query_stride=4",
     )
-    train_steps: int = 1200
+    train_steps: int = 500
     batch_size: int = 8
     train_overrides: tuple[str, ...] = ("val.every=0", "val.max_batches=2", "save_every=100000")
     model_overrides: tuple[str, ...] = ()
@@ -158,6 +158,9 @@ def run_demo(
     """Run the whole loop into ``out_dir`` (see the module docstring); resumes finished stages."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    # OpenMP threads that sleep instead of spinning when they wait: on a shared 2-core machine a training
+    # step measured 5.4 s instead of 38 s with it (no effect once torch is already imported).
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     cfg = config or DemoConfig()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
