@@ -104,15 +104,19 @@ def test_half_folded_cloth_fails(tiny_config):
 
 
 def test_same_seed_gives_the_same_episode(tiny_config):
-    states = []
+    runs = []
     for _ in range(2):
-        with SimEnv(make_task("ball"), 3, tiny_config, render=False) as env:
+        with SimEnv(make_task("ball"), 3, tiny_config) as env:
             rollout(env, ExpertPolicy())
-            states.append((np.stack(env.recording.qpos), env.instructions, env.layout))
-    np.testing.assert_array_equal(states[0][0], states[1][0])
-    assert states[0][1:] == states[1][1:]
+            rec = env.recording
+            runs.append(
+                (np.stack(rec.qpos), np.stack([f.rgb for f in rec.frames]), env.instructions, env.layout)
+            )
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+    assert runs[0][2:] == runs[1][2:]
     with SimEnv(make_task("ball"), 4, tiny_config, render=False) as env:
-        assert env.layout != states[0][2], "different seeds must give different layouts"
+        assert env.layout != runs[0][3], "different seeds must give different layouts"
 
 
 def test_instructions_follow_the_three_styles(tiny_config):
