@@ -129,6 +129,7 @@ class DemoResult:
     dataset: dict[str, Any] = field(default_factory=dict)
     verdict: str = ""
     report: Path | None = None
+    resumed: list[str] = field(default_factory=list)
 
     def table(self) -> str:
         """The success table as plain text."""
@@ -185,6 +186,8 @@ def run_demo(
             task, cfg.train_episodes, cfg.train_seed, episodes_dir, sim_cfg, cfg.workers, progress=bars
         )
         failed += gen.failed_expert
+        if gen.written == 0:
+            result.resumed.append(f"simulate/{task}")
         log(
             f"[demo] {task}: {gen.written} episode(s) written, {gen.skipped} already there, "
             f"{gen.failed_expert} expert failure(s)"
@@ -204,6 +207,8 @@ def run_demo(
     summary = run_forge(refs, dataset_dir, forge_cfg, workers=cfg.workers, progress=bars)
     for line in summary.lines():
         log(f"[demo] {line}")
+    if summary.episodes_resumed and not summary.episodes_written:
+        result.resumed.append("forge")
     result.dataset = {
         "episodes": len(refs),
         "samples": summary.samples + _existing_samples(dataset_dir, summary),
@@ -257,6 +262,7 @@ def _train(cfg: DemoConfig, dataset_dir: Path, run_dir: Path, result: DemoResult
     final = run_dir / "final"
     if (final / "model.safetensors").is_file() and (run_dir / "demo_done.json").is_file():
         result.training = json.loads((run_dir / "demo_done.json").read_text())
+        result.resumed.append("train")
         log(f"[demo] reusing the trained checkpoint {final}")
         return final
     overrides = [
@@ -410,6 +416,11 @@ def _write_report(out: Path, cfg: DemoConfig, result: DemoResult, examples: list
         "|---|---|",
         *[f"| {k} | {v:.1f} |" for k, v in result.timings_s.items()],
         "",
+        *(
+            [f"Reused from an earlier run in this folder (not timed here): {', '.join(result.resumed)}.", ""]
+            if result.resumed
+            else []
+        ),
         "## Predicted (left) and ground-truth (right) traces on unseen layouts",
         "",
     ]
