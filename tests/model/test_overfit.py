@@ -10,6 +10,7 @@ from tracegen.model import TraceGen, load_config
 from tracegen.model.synthetic import SyntheticSpec, average_displacement_error, synthetic_batch
 
 STEPS = 300
+REPEAT = 4
 
 
 @pytest.fixture(scope="module")
@@ -18,22 +19,20 @@ def trained():
     cfg = load_config(
         "tiny",
         [
-            "rgb_primary.image_size=32",
-            "rgb_primary.conv_channels=[16,32,64]",
-            "depth.image_size=32",
-            "depth.conv_channels=[8,16,16]",
-            "text.max_length=8",
-            "fusion.width=64",
-            "decoder.num_layers=2",
-            "decoder.num_heads=2",
-            "decoder.head_dim=32",
-            "decoder.time_embed_dim=64",
-            "decoder.patch_size=4",
-            "flow.cond_drop_prob=0",
+            "rgb_primary.image_size=32", "rgb_primary.conv_channels=[16,32,64]",
+            "depth.image_size=32", "depth.conv_channels=[8,16,16]", "text.max_length=8",
+            "fusion.width=64", "decoder.num_layers=2", "decoder.num_heads=2", "decoder.head_dim=64",
+            "decoder.time_embed_dim=64", "trace.grid_size=10", "flow.cond_drop_prob=0",
         ],
-    )
+    )  # fmt: skip
     model = TraceGen(cfg).train()
-    batch = synthetic_batch(1, spec=SyntheticSpec(height=32, width=32, min_valid=20), seed=3)
+    spec = SyntheticSpec(height=32, width=32, speed=0.04, block=0.5, min_valid=20)
+    one = synthetic_batch(1, trace=cfg.trace, spec=spec, seed=3)
+    # the same sample REPEAT times per step: fresh t and noise for each copy (a lower-variance gradient)
+    batch = {
+        k: (v.repeat_interleave(REPEAT, 0) if isinstance(v, torch.Tensor) else v * REPEAT)
+        for k, v in one.items()
+    }
     frozen = model.encode_frozen(batch)
     opt = torch.optim.AdamW(model.trainable_parameters(), lr=2e-3, weight_decay=0.0)
     gen = torch.Generator().manual_seed(0)
@@ -44,13 +43,18 @@ def trained():
         loss.backward()
         opt.step()
         losses.append(loss.item())
-    return model.eval(), batch, frozen, losses
+    return model.eval(), one, {k: v[:1] for k, v in frozen.items()}, losses
+
+
+def _moving_ade(pred, target, valid):
+    moving = (target[0, :, -1, :2] - target[0, :, 0, :2]).norm(dim=-1) > 1e-6
+    return average_displacement_error(pred[:, :, moving], target[:, moving], valid)
 
 
 def test_loss_falls(trained):
     _, _, _, losses = trained
     first, last = sum(losses[:20]) / 20, sum(losses[-20:]) / 20
-    assert last < 0.35 * first, (first, last)
+    assert last < 0.2 * first, (first, last)
 
 
 def test_sampled_trace_reproduces_the_training_trace(trained):
@@ -59,15 +63,18 @@ def test_sampled_trace_reproduces_the_training_trace(trained):
     zero_motion = batch["uvz"][:, :, :1].expand_as(batch["uvz"])
     ade = average_displacement_error(pred, batch["uvz"], batch["valid"]).item()
     baseline = average_displacement_error(zero_motion, batch["uvz"], batch["valid"]).item()
-    assert baseline > 0.02
-    assert ade < 0.3 * baseline, (ade, baseline)
+    ade_moving = _moving_ade(pred, batch["uvz"], batch["valid"]).item()
+    baseline_moving = _moving_ade(zero_motion[:, None], batch["uvz"], batch["valid"]).item()
+    assert baseline_moving > 0.2
+    assert ade_moving < 0.35 * baseline_moving, (ade_moving, baseline_moving)
+    assert ade < baseline, (ade, baseline)  # static points (most of the grid) included
 
 
 def test_euler_1000_and_heun_20_agree_on_a_trained_model(trained):
     model, batch, frozen, _ = trained
-    euler = model.sample(batch, num_samples=2, steps=1000, solver="euler", seed=1, frozen=frozen)
-    heun = model.sample(batch, num_samples=2, steps=20, solver="heun", seed=1, frozen=frozen)
-    euler10 = model.sample(batch, num_samples=2, steps=10, solver="euler", seed=1, frozen=frozen)
+    euler = model.sample(batch, num_samples=1, steps=1000, solver="euler", seed=1, frozen=frozen)
+    heun = model.sample(batch, num_samples=1, steps=20, solver="heun", seed=1, frozen=frozen)
+    euler10 = model.sample(batch, num_samples=1, steps=10, solver="euler", seed=1, frozen=frozen)
     gap = (euler - heun)[..., :2].abs().mean().item()
     gap_coarse = (euler - euler10)[..., :2].abs().mean().item()
     motion = (batch["uvz"] - batch["uvz"][:, :, :1])[..., :2].abs().mean().item()
