@@ -189,6 +189,7 @@ def test_resume_after_an_interruption_writes_each_episode_once(tmp_path, mixed_r
     assert again.episodes_resumed == 3 and again.samples == 0
 
 
+@pytest.mark.slow
 def test_two_worker_processes_give_the_same_samples(tmp_path, rgbd_root, forged):
     summary = run_forge(discover(rgbd_root), tmp_path / "mp", tiny_config(), workers=2)
     assert summary.workers == 2 and not summary.failed
@@ -247,6 +248,7 @@ def test_events_split_chunks_and_label_instructions(tmp_path, rgbd_root):
         assert row["instructions"][0] == ("Reach." if extra["chunk"] == "reach" else "Slide card.")
 
 
+@pytest.mark.slow
 def test_monocular_depth_backend_with_a_tiny_random_depth_anything(tmp_path, video_file):
     from transformers import DepthAnythingConfig, DepthAnythingForDepthEstimation, Dinov2Config
 
@@ -354,6 +356,7 @@ run_forge(discover(sys.argv[1]), sys.argv[2], config)
 """
 
 
+@pytest.mark.slow
 def test_a_killed_process_resumes_without_duplicates(tmp_path, rgbd_root):
     """SIGKILL a real forge process once its first shard is on disk, then resume."""
     import os
