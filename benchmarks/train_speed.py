@@ -82,7 +82,7 @@ def measure(
     from tracegen.train.trainer import Trainer
 
     ctx = init_from_env("cpu")
-    torch.set_num_threads(max(1, (os.cpu_count() or 2) // ctx.world_size))
+    torch.set_num_threads(int(os.environ.get("TRACEGEN_BENCH_THREADS", "1")))
     torch.manual_seed(0)
     model = build(model_name)
     run = work / f"{model_name}-{precision}-{'cache' if cache else 'nocache'}-{ctx.world_size}"
@@ -126,6 +126,7 @@ def main() -> None:
     parser.add_argument("--procs", nargs="+", type=int, default=[1, 2])
     parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"])
     parser.add_argument("--work", type=Path, default=None)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads per process")
     parser.add_argument(
         "--worker", nargs=4, metavar=("MODEL", "PRECISION", "CACHE", "JSON"), help=argparse.SUPPRESS
     )
@@ -177,7 +178,8 @@ def main() -> None:
                             str(procs),
                             *cmd[1:],
                         ]
-                    env = {**os.environ, "OMP_NUM_THREADS": str(max(1, (os.cpu_count() or 2) // procs))}
+                    threads = str(args.threads)
+                    env = {**os.environ, "OMP_NUM_THREADS": threads, "TRACEGEN_BENCH_THREADS": threads}
                     proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
                     if proc.returncode != 0:
                         print(proc.stderr[-2000:], file=sys.stderr)
@@ -195,7 +197,7 @@ def main() -> None:
                     )
                     state = "on" if cache else "off"
                     print(f"{name} procs={procs} {precision} cache={state}: {rate:.2f} samples/s", flush=True)
-    print(f"\nbatch {args.batch_size} per process, {args.steps} steps, {os.cpu_count()} CPU cores")
+    print(f"\nbatch {args.batch_size} per process, {args.steps} steps, {args.threads} thread(s) per process")
     print("| model | procs | precision | no cache | cache | cache speed-up |")
     print("|---|---|---|---|---|---|")
     for r in results:

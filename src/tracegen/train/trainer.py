@@ -216,7 +216,6 @@ class Trainer:
             wandb_project=config.wandb_project,
             config=to_dict(self.config),
         )
-        self.trained = select_trainable(model, config.train_only, config.train_last_blocks, config.freeze)
         model.to(self.ctx.device)
         spec = model.config.trace
         self.bundle = bundle or open_datasets(self.config.data, spec)
@@ -232,6 +231,8 @@ class Trainer:
                 self.log.info(
                     "feature cache: colour jitter disabled (the frozen image encoders would see it)"
                 )
+        # after the cache's encoder id, which fingerprints the model's own frozen part only
+        self.trained = select_trainable(model, config.train_only, config.train_last_blocks, config.freeze)
         self.optimizer = torch.optim.AdamW(
             param_groups(self.trained, config.optim.weight_decay),
             lr=config.optim.lr,
