@@ -338,3 +338,22 @@ def test_model_copy_is_independent(small_model):
     with torch.no_grad():
         clone.null_condition.add_(1.0)
     assert not torch.allclose(clone.null_condition, small_model.null_condition)
+
+
+def test_encoders_run_once_and_cfg_branches_share_one_decoder_call(small_model, batch):
+    m = small_model
+    calls = {"encoder": 0, "text": 0, "decoder": []}
+    hooks = [
+        m.streams["rgb_primary"].backbone.register_forward_hook(
+            lambda *a: calls.__setitem__("encoder", calls["encoder"] + 1)
+        ),
+        m.text.backbone.register_forward_hook(lambda *a: calls.__setitem__("text", calls["text"] + 1)),
+        m.decoder.register_forward_hook(lambda mod, args, out: calls["decoder"].append(args[0].shape[0])),
+    ]
+    try:
+        m.sample(batch, num_samples=2, steps=3, solver="heun", guidance_scale=2.0, seed=0)
+    finally:
+        for h in hooks:
+            h.remove()
+    assert calls["encoder"] == 1 and calls["text"] == 1
+    assert calls["decoder"] == [2 * 3 * 2] * 6  # 3 Heun steps x 2 evaluations, cond + null batched together
