@@ -45,7 +45,7 @@ def _fr3(rng: np.random.Generator) -> EmbodimentDraw:
     from tracegen.sim.env import SimEnv
     from tracegen.sim.robots.fr3 import FR3Builder
 
-    return EmbodimentDraw("fr3", FR3Builder(), SimEnv, Reach(), f"{PREFIX}hand")
+    return EmbodimentDraw("fr3", FR3Builder(), SimEnv, Reach(pour_toward_base=False), f"{PREFIX}hand")
 
 
 def _ur5e(rng: np.random.Generator) -> EmbodimentDraw:

@@ -50,6 +50,7 @@ TARGET_COLORS = (
 )
 OBJECT_COLORS = tuple(FAMILY_COLORS)
 OBJECT_TYPES = ("cube", "cuboid", "cylinder")
+IK_SUBSTEPS = 4  # IK solves per frame when planning full-pose (tilting) motions
 OBJECT_NOUNS = {"cube": ("cube", "block"), "cuboid": ("brick", "box"), "cylinder": ("can", "cylinder")}
 
 
@@ -60,7 +61,8 @@ class Reach:
     x / y: layout ranges of object centres.  max_z: highest TCP height the family may ask for.
     push_dz: TCP height above an object's centre when pushing it (negative for a hand: palm contact).
     pusher_half: half extent of the pushing part along the push direction.
-    base_xy: robot base position (pouring tilts away from it, which every arm can do).
+    base_xy: robot base position.  pour_toward_base: the pour family tilts the cup towards the base
+    (else away from it).
     """
 
     x: tuple[float, float] = (0.38, 0.62)
@@ -69,6 +71,7 @@ class Reach:
     push_dz: float = 0.0
     pusher_half: float = 0.012
     base_xy: tuple[float, float] = (0.0, 0.0)
+    pour_toward_base: bool = True
 
     def sample_xy(
         self, rng: np.random.Generator, count: int, min_dist: float, margin: float = 0.0
@@ -261,6 +264,18 @@ def plan_poses(env, targets: list[PoseTarget]) -> JointTrajectory:
         rv = mat_to_rotvec(R_t @ R.T)
         start = len(rows_q)
         for k in range(1, steps + 1):
+            # Track the pose through IK sub-steps so large rotations stay on one IK branch (no flips).
+            for sub in range(1, IK_SUBSTEPS):
+                s = float(min_jerk(np.array((k - 1 + sub / IK_SUBSTEPS) / steps)))
+                q, _ = solve_ik(
+                    env.model,
+                    scratch,
+                    env.robot,
+                    pos + s * (target - pos),
+                    rotvec_to_mat(s * rv) @ R,
+                    q,
+                    env.ik_config,
+                )
             s = float(min_jerk(np.array(k / steps)))
             q, _ = solve_ik(
                 env.model,

@@ -1,9 +1,10 @@
 """``pour``: tilt a cup of beads over a bowl so the beads fall in (the cup starts in the hand).
 
 The cup is a thin-walled cylinder (a polygon of wall boxes) holding a few small beads. The expert carries
-it beside the bowl, tilts it by ``tilt`` about the horizontal axis perpendicular to the direction from the
-robot base to the bowl (every arm here, the 5-DoF one included, can tilt that way), holds, and turns it
-back upright. Success: at least ``min_fraction`` of the beads lie inside the bowl.
+it beside the bowl, tilts it by ``tilt`` about the horizontal axis perpendicular to the base-bowl
+direction, so it pours towards the base or away from it (``Reach.pour_toward_base``, whichever the
+embodiment's wrist does best; both keep the tool in the arm's radial plane, which the 5-DoF arm needs),
+holds, and turns it back upright. Success: at least ``min_fraction`` of the beads lie inside the bowl.
 """
 
 from __future__ import annotations
@@ -197,7 +198,9 @@ class PourTask(FamilyTask):
         lay = env.layout
         bowl = np.asarray(lay["bowl"]["center"], float)
         base = np.asarray(self.reach.base_xy, float)
-        d = bowl - base
+        # Pour towards the base (the wrist swings the tool forward and up) or away from it, per embodiment:
+        # the spherical-wrist arms run out of wrist pitch tilting back, the FR3 flips its wrist forward.
+        d = base - bowl if self.reach.pour_toward_base else bowl - base
         d = np.array([*(d / max(np.linalg.norm(d), 1e-9)), 0.0])
         hh = lay["cup"]["half_height"]
         rim = self.bowl_wall + 0.03
