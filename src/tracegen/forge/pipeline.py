@@ -597,7 +597,12 @@ def _iter_results(
         return
     import multiprocessing
 
-    context = multiprocessing.get_context("spawn")
+    # forkserver: workers fork from a clean single-threaded server that imported the pipeline once, so
+    # they start fast (no per-worker torch/OpenCV import) without forking a multi-threaded parent.
+    method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+    context = multiprocessing.get_context(method)
+    if method == "forkserver":
+        context.set_forkserver_preload(["tracegen.forge.pipeline"])
     with context.Pool(processes=workers) as pool:
         yield from pool.imap_unordered(_forge_task, tasks, chunksize=1)
 
