@@ -110,10 +110,13 @@ def measure(
     trainer.run()
     shutdown()
     if not ctx.is_main:
-        return float("nan")
-    rows = list(csv.DictReader(open(run / "train.csv")))
-    rates = [float(r["samples_per_s"]) for r in rows if int(r["step"]) >= 2]
-    return statistics.median(rates) if rates else float("nan")
+        return float("nan"), float("nan")
+    rows = [r for r in csv.DictReader(open(run / "train.csv")) if int(r["step"]) >= 2]
+    if not rows:
+        return float("nan"), float("nan")
+    rate = statistics.median(float(r["samples_per_s"]) for r in rows)
+    cpu = statistics.median(float(r["cpu_s_per_step"]) for r in rows) / batch
+    return rate, cpu
 
 
 def main() -> None:
@@ -135,9 +138,9 @@ def main() -> None:
     data = work / "data"
     if args.worker:
         name, precision, cache, out = args.worker
-        rate = measure(name, precision, cache == "1", args.steps, args.batch_size, data, work)
+        rate, cpu = measure(name, precision, cache == "1", args.steps, args.batch_size, data, work)
         if int(os.environ.get("RANK", "0")) == 0:
-            Path(out).write_text(json.dumps({"samples_per_s": rate}))
+            Path(out).write_text(json.dumps({"samples_per_s": rate, "cpu_s_per_sample": cpu}))
         return
     if not (data / "dataset.json").is_file():
         size = 384 if any(m.startswith("paper") for m in args.models) else 128
@@ -196,10 +199,19 @@ def main() -> None:
                         }
                     )
                     state = "on" if cache else "off"
-                    print(f"{name} procs={procs} {precision} cache={state}: {rate:.2f} samples/s", flush=True)
+                    print(
+                        f"{name} procs={procs} {precision} cache={state}: {rate:.2f} samples/s, "
+                        f"{cpu:.2f} CPU s/sample",
+                        flush=True,
+                    )
     print(f"\nbatch {args.batch_size} per process, {args.steps} steps, {args.threads} thread(s) per process")
-    print("| model | procs | precision | no cache | cache | cache speed-up |")
-    print("|---|---|---|---|---|---|")
+    print(
+        "wall: samples/s of the whole job; CPU: CPU s per sample in one process (robust on a busy machine)"
+    )
+    print(
+        "| model | procs | precision | wall no cache | wall cache | CPU s no cache | CPU s cache | speed-up |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
     for r in results:
         if r["cache"]:
             continue

@@ -461,6 +461,7 @@ class Trainer:
 
             progress = tqdm(total=end, initial=self.state.step, desc="train", unit="step", dynamic_ncols=True)
         window_loss, window_n, window_start, window_samples = 0.0, 0, time.perf_counter(), 0
+        window_cpu, window_steps = time.process_time(), 0
         total_start, total_samples = time.perf_counter(), 0
         last_loss: float | None = None
         last_val: dict[str, float] = {}
@@ -511,6 +512,7 @@ class Trainer:
                     self.state.position += cfg.batch_size * cfg.grad_accum
                     self.state.samples_seen += per_step
                     window_samples += per_step
+                    window_steps += 1
                     total_samples += per_step
                     if progress is not None:
                         progress.update(1)
@@ -524,6 +526,7 @@ class Trainer:
                             "lr": self.scheduler.get_last_lr()[0],
                             "grad_norm": float(grad_norm),
                             "samples_per_s": window_samples / max(elapsed, 1e-9),
+                            "cpu_s_per_step": (time.process_time() - window_cpu) / max(window_steps, 1),
                             "epoch": self.state.epoch,
                         }
                         if self.cache is not None:
@@ -532,12 +535,13 @@ class Trainer:
                         if progress is not None:
                             progress.set_postfix(loss=f"{last_loss:.4f}", lr=f"{row['lr']:.2e}")
                         window_loss, window_n, window_samples, window_start = 0.0, 0, 0, time.perf_counter()
+                        window_cpu, window_steps = time.process_time(), 0
                     if cfg.val.every and self.state.step % cfg.val.every == 0 and self.state.step < end:
                         last_val = self._validate_and_log()
-                        window_start = time.perf_counter()
+                        window_start, window_cpu = time.perf_counter(), time.process_time()
                     if cfg.save_every and self.state.step % cfg.save_every == 0 and self.state.step < end:
                         self._checkpoint()
-                        window_start = time.perf_counter()
+                        window_start, window_cpu = time.perf_counter(), time.process_time()
                 else:
                     self.state.epoch += 1
                     self.state.position = 0
