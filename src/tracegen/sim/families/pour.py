@@ -189,7 +189,7 @@ class PourTask(FamilyTask):
         cup, bowl = layout["cup"]["color"], layout["bowl"]["color"]
         noun = choose(rng, ("cup", "mug", "beaker"))
         return (
-            f"Pour the beads from the {cup} {noun} into the {bowl} bowl.",
+            f"Pour the {cup} {noun}'s beads into the {bowl} bowl.",
             f"Move the {cup} {noun} beside the {bowl} bowl, tilt it until the beads fall in, then level it.",
             f"Could you tip the {cup} {noun}'s beads into the {bowl} bowl?",
         )
