@@ -162,3 +162,27 @@ def test_parallel_eval_matches_serial_eval(tiny_config):
     serial = evaluate("ball", "expert", 2, 7, tiny_config, render=False, progress=False)
     parallel = evaluate("ball", "expert", 2, 7, tiny_config, render=False, progress=False, workers=2)
     assert serial.successes == parallel.successes == [True, True] and serial.frames == parallel.frames
+
+
+def test_cli_eval_saves_rollouts_as_episodes(tmp_path, capsys):
+    code = main(
+        [
+            "sim",
+            "eval",
+            "--task",
+            "block",
+            "--episodes",
+            "1",
+            "--policy",
+            "no_motion",
+            "--config",
+            "tiny",
+            "--save",
+            str(tmp_path),
+        ]
+    )
+    assert code == 0 and "0/1" in capsys.readouterr().out
+    folder = tmp_path / "block_no_motion_000000"
+    ep = read_episode(folder)
+    assert ep.meta["policy"] == "no_motion" and ep.meta["success"] is False
+    assert episode_ground_truth(folder, 0, grid_size=4, horizon=4).uvz.shape == (16, 5, 3)

@@ -45,6 +45,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     e.add_argument("--json", default="", help="also write the results to this JSON file")
     e.add_argument("--workers", type=int, default=1, help="parallel worker processes")
+    e.add_argument("--save", default="", metavar="DIR", help="also write every rollout as an episode folder")
     _common(e)
 
     s = sub.add_parser("show", help="frames of an episode and a ground-truth trace overlay, as one PNG sheet")
@@ -107,7 +108,16 @@ def _eval(args, config) -> int:
     if unknown:
         raise InputError(f"--task: unknown task(s) {unknown} (known: {', '.join(TASKS)})")
     results = [
-        evaluate(n, args.policy, args.episodes, args.seed, config, not args.no_render, workers=args.workers)
+        evaluate(
+            n,
+            args.policy,
+            args.episodes,
+            args.seed,
+            config,
+            not args.no_render,
+            workers=args.workers,
+            save_dir=args.save,
+        )
         for n in names
     ]
     print(format_table(results))

@@ -50,12 +50,28 @@ class TaskEvaluation:
 
 
 def evaluate_episode(
-    task_name: str, policy: str | Callable[[], Policy], seed: int, config: SimConfig | None, render: bool
+    task_name: str,
+    policy: str | Callable[[], Policy],
+    seed: int,
+    config: SimConfig | None,
+    render: bool,
+    save_dir: str = "",
 ) -> tuple[str, bool, tuple[bool, ...], int]:
-    """One seeded episode: (policy name, success, per-subtask success, frames)."""
+    """One seeded episode: (policy name, success, per-subtask success, frames).
+
+    ``save_dir``: also record the rollout and write it as an episode folder ``<task>_<policy>_<seed>``.
+    """
     pol = make_policy(policy) if isinstance(policy, str) else policy()
-    with SimEnv(make_task(task_name), seed, config, render=render, record=False) as env:
+    save = bool(save_dir)
+    with SimEnv(make_task(task_name), seed, config, render=render or save, record=save) as env:
         r = rollout(env, pol)
+        if save:
+            from pathlib import Path
+
+            from tracegen.sim.episode import write_episode
+
+            name = f"{task_name}_{pol.name}_{seed:06d}".replace("/", "_").replace(":", "_")
+            write_episode(env, Path(save_dir) / name, r, extra={"policy": pol.name})
     return pol.name, r.success, r.subtasks, env.frame + 1
 
 
@@ -72,11 +88,13 @@ def evaluate(
     render: bool = True,
     progress: bool = True,
     workers: int = 1,
+    save_dir: str = "",
 ) -> TaskEvaluation:
     """Run ``episodes`` seeded episodes (seeds seed, seed+1, ...) of a task with a policy.
 
     ``policy`` is a name for :func:`make_policy` or a zero-argument factory; ``workers`` > 1 runs
-    episodes in spawned processes (names only, since factories may not pickle).
+    episodes in spawned processes (names only, since factories may not pickle); ``save_dir`` writes every
+    rollout as an episode folder (with ground truth) for inspection.
     """
     import multiprocessing as mp
 
@@ -88,7 +106,7 @@ def evaluate(
     if workers > 1 and not isinstance(policy, str):
         raise InputError("evaluate: workers > 1 needs the policy as a name ('expert', 'module:factory')")
     seeds = list(range(seed, seed + episodes))
-    jobs = [(task_name, policy, s, config, render) for s in seeds]
+    jobs = [(task_name, policy, s, config, render, str(save_dir)) for s in seeds]
     bar = tqdm(total=len(seeds), desc=f"eval {task_name}", disable=not progress, leave=False)
     outcomes = []
     if workers > 1 and len(jobs) > 1:
