@@ -424,3 +424,29 @@ def test_vlm_instructions_reach_the_rows(tmp_path, rgbd_root):
         assert len(images) == 3
     assert result.rows and all(r["instructions"] == list(GOOD.values()) for r in result.rows)
     assert result.instruction_sources == {"vlm": 1}
+
+
+def test_long_videos_are_streamed_with_a_bounded_frame_buffer(monkeypatch, scenes):
+    """At most about one window of frames is alive at any time, however long the episode."""
+    import weakref
+
+    from tracegen.forge import pipeline
+    from tracegen.forge.episode import Episode, EpisodeRef, Frame
+
+    rgb = [scenes["handheld"].render(t)[0] for t in range(scenes["handheld"].num_frames)]
+    alive: list[weakref.ref] = []
+    peak = {"frames": 0}
+
+    def reader():
+        for i in range(120):
+            frame = Frame(index=i, rgb=rgb[(i // 8) % len(rgb)].copy())
+            alive.append(weakref.ref(frame.rgb))  # the pipeline keeps this array (no resize at 96 px)
+            peak["frames"] = max(peak["frames"], sum(r() is not None for r in alive))
+            yield frame
+
+    episode = Episode("long.video", "long", "video", 10.0, (96, 72), None, False, reader)
+    monkeypatch.setattr(pipeline, "open_episode", lambda ref: episode)
+    config = with_overrides(tiny_config(), chunking={"by_motion": False})
+    result = EpisodeForger(config).forge(EpisodeRef("video", "long.mp4", "long", "video"))
+    assert result.error is None and result.frames == 120 and result.windows > 20
+    assert config.tracking.window_frames <= peak["frames"] <= config.tracking.window_frames + 2
