@@ -186,9 +186,10 @@ def main() -> None:
                     proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
                     if proc.returncode != 0:
                         print(proc.stderr[-2000:], file=sys.stderr)
-                        rate = float("nan")
+                        rate = cpu = float("nan")
                     else:
-                        rate = json.loads(out.read_text())["samples_per_s"]
+                        got = json.loads(out.read_text())
+                        rate, cpu = got["samples_per_s"], got["cpu_s_per_sample"]
                     results.append(
                         {
                             "model": name,
@@ -196,6 +197,7 @@ def main() -> None:
                             "precision": precision,
                             "cache": cache,
                             "samples_per_s": rate,
+                            "cpu_s_per_sample": cpu,
                         }
                     )
                     state = "on" if cache else "off"
@@ -205,9 +207,7 @@ def main() -> None:
                         flush=True,
                     )
     print(f"\nbatch {args.batch_size} per process, {args.steps} steps, {args.threads} thread(s) per process")
-    print(
-        "wall: samples/s of the whole job; CPU: CPU s per sample in one process (robust on a busy machine)"
-    )
+    print("wall: samples/s of the whole job; CPU: CPU s per sample in one process (robust on a busy machine)")
     print(
         "| model | procs | precision | wall no cache | wall cache | CPU s no cache | CPU s cache | speed-up |"
     )
