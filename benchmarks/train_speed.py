@@ -218,10 +218,13 @@ def main() -> None:
         hit = next(
             x for x in results if x["cache"] and all(x[k] == r[k] for k in ("model", "procs", "precision"))
         )
-        ratio = hit["samples_per_s"] / r["samples_per_s"] if r["samples_per_s"] > 0 else float("nan")
+        ratio = (
+            r["cpu_s_per_sample"] / hit["cpu_s_per_sample"] if hit["cpu_s_per_sample"] > 0 else float("nan")
+        )
         print(
             f"| {r['model']} | {r['procs']} | {r['precision']} | {r['samples_per_s']:.2f} | "
-            f"{hit['samples_per_s']:.2f} | {ratio:.2f}x |"
+            f"{hit['samples_per_s']:.2f} | {r['cpu_s_per_sample']:.2f} | {hit['cpu_s_per_sample']:.2f} | "
+            f"{ratio:.2f}x |"
         )
     (work / "train_speed.json").write_text(json.dumps(results, indent=2))
 
