@@ -52,6 +52,9 @@ def main() -> None:
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--sample-steps", type=int, default=10)
     parser.add_argument("--image-size", type=int, default=64)
+    parser.add_argument(
+        "--speed", type=float, default=0.03, help="per-step motion of the block (image fraction)"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--override", action="append", default=[])
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
@@ -63,7 +66,9 @@ def main() -> None:
     overrides = ([*SMALL] if args.small else []) + ["flow.cond_drop_prob=0.1", *args.override]
     cfg = load_config(args.preset, overrides)
     model = TraceGen(cfg).train()
-    spec = SyntheticSpec(height=args.image_size, width=args.image_size, block=0.4, min_valid=16)
+    spec = SyntheticSpec(
+        height=args.image_size, width=args.image_size, speed=args.speed, block=0.5, min_valid=16
+    )
     data = synthetic_batch(args.samples, trace=cfg.trace, spec=spec, seed=args.seed)
     reps = range(args.repeat)
     train = {}

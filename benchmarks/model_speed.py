@@ -3,8 +3,13 @@
 Random weights (speed does not depend on them): the ``paper`` encoders are built from the public architecture
 sizes (DINOv3 ViT-L/16, SigLIP-B/16-384, T5-base) and handed to ``TraceGen`` instead of being downloaded; the
 MiniLM tokenizer stands in for T5's. A prediction = encoders once + NFE decoder evaluations (100 Euler: 100;
-10 Heun: 20); both parts are timed separately (median of ``--repeats`` after a warm-up) and summed.
+10 Heun: 20); both parts are timed separately (median of ``--repeats`` after a warm-up), then summed.
 For ``tiny`` a whole ``model.sample`` call is timed as well, to check the sum.
+
+The speed-up column divides the fp32 100-Euler prediction (the authors' recipe: same decoder architecture,
+fp32, 100 Euler steps) by the row's 10-Heun one, both measured in the same run, so machine load cancels out.
+The authors' code took 133.5 s per ``paper`` prediction on this CPU when idle (anchor-official-speed.md).
+The first line prints matmul throughput, to show how loaded the machine was.
 
     nice .venv/bin/python benchmarks/model_speed.py                       # all presets, batch 1 and 8
     nice .venv/bin/python benchmarks/model_speed.py --presets tiny --batch 1
@@ -24,7 +29,6 @@ from tracegen.model import TraceGen, load_config
 from tracegen.model.encoders import load_tokenizer
 from tracegen.model.synthetic import SyntheticSpec, synthetic_batch
 
-AUTHORS_S_PER_PREDICTION = 133.5  # /work/shared/research/anchor-official-speed.md: eval.yaml, fp32, 100 Euler
 SOLVERS = {"100 Euler": 100, "10 Heun": 20}  # name -> decoder evaluations
 
 
@@ -58,6 +62,18 @@ def median_time(fn: Callable[[], object], repeats: int) -> float:
         fn()
         times.append(time.perf_counter() - t0)
     return statistics.median(times)
+
+
+def calibrate(size: int = 2048, repeats: int = 3) -> str:
+    """Machine state: fp32 and bf16 matmul throughput (dependencies.md §1 measured ~150-310 GFLOP/s fp32 and
+    ~2000 GFLOP/s bf16 with 2 threads on an idle machine); a loaded machine shows much lower figures."""
+    a = torch.randn(size, size)
+    out = []
+    for dtype in (torch.float32, torch.bfloat16):
+        x = a.to(dtype)
+        sec = median_time(lambda x=x: x @ x, repeats)
+        out.append(f"{dtype}: {2 * size**3 / sec / 1e9:.0f} GFLOP/s")
+    return ", ".join(out)
 
 
 def build(preset: str) -> TraceGen:
@@ -104,9 +120,11 @@ def time_preset(preset: str, model: TraceGen, batches: list[int], repeats: int) 
 
                 dec = median_time(step, repeats)
             preds = {name: enc + nfe * dec for name, nfe in SOLVERS.items()}
-            ratio = AUTHORS_S_PER_PREDICTION / preds["10 Heun"]
+            if not bf16:  # the authors' recipe (fp32, 100 Euler) on the same machine state
+                authors_recipe = preds["100 Euler"]
+            ratio = authors_recipe / preds["10 Heun"]
             print(f"| {b} | {'bf16' if bf16 else 'fp32'} | {enc:.3f} | {dec:.3f} | {preds['100 Euler']:.2f} "
-                  f"| {preds['10 Heun']:.2f} | {ratio:.1f}x faster (10 Heun) |", flush=True)  # fmt: skip
+                  f"| {preds['10 Heun']:.2f} | {ratio:.1f}x |", flush=True)  # fmt: skip
             if preset == "tiny":
                 whole = median_time(
                     lambda data=data: model.sample(data, steps=10, solver="heun", seed=0),
@@ -130,7 +148,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; matmul {calibrate()}")
     for preset in args.presets:
         model = build(preset)
         print_counts(preset, model)
