@@ -98,7 +98,7 @@ def print_counts(preset: str, model: TraceGen) -> None:
 def time_preset(preset: str, model: TraceGen, batches: list[int], repeats: int) -> None:
     print(f"\n## {preset}: latency (s; median of {repeats})")
     print(
-        "| batch | precision | encoders | one decoder eval | 100 Euler pred. | 10 Heun pred. | vs authors |"
+        "| batch | precision | encoders | one decoder eval | 100 Euler pred. | 10 Heun pred. | speed-up |"
     )
     print("|---|---|---|---|---|---|---|")
     base_cfg = model.config
@@ -136,6 +136,29 @@ def time_preset(preset: str, model: TraceGen, batches: list[int], repeats: int) 
     model.config = base_cfg
 
 
+def time_training(preset: str, model: TraceGen, batch: int, repeats: int) -> None:
+    """One AdamW step (forward + backward + update) on cached frozen features, fp32 and bf16 autocast."""
+    print(f"\n## {preset}: training step, batch {batch} (s; median of {repeats}, frozen features cached)")
+    print("| precision | s/step |\n|---|---|")
+    base_cfg = model.config
+    data = synthetic_batch(batch, trace=base_cfg.trace, spec=SyntheticSpec(height=240, width=320), seed=0)
+    frozen = model.encode_frozen(data)
+    opt = torch.optim.AdamW(model.trainable_parameters(), lr=1e-4)
+    model.train()
+    for bf16 in (False, True):
+        model.config = dataclasses.replace(base_cfg, autocast_bf16=bf16)
+
+        def step() -> None:
+            loss = model.loss(data, frozen=frozen)["loss"]
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+
+        print(f"| {'bf16' if bf16 else 'fp32'} | {median_time(step, repeats):.3f} |", flush=True)
+    model.config = base_cfg
+    model.eval()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -144,6 +167,8 @@ def main() -> None:
     parser.add_argument("--batch", type=int, nargs="+", default=[1, 8])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--counts-only", action="store_true")
+    parser.add_argument("--train-presets", nargs="*", default=["tiny"], help="also time a training step")
+    parser.add_argument("--train-batch", type=int, default=8)
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     args = parser.parse_args()
     if args.threads:
@@ -153,6 +178,8 @@ def main() -> None:
         model = build(preset)
         print_counts(preset, model)
         if not args.counts_only:
+            if preset in args.train_presets:
+                time_training(preset, model, args.train_batch, args.repeats)
             time_preset(preset, model, args.batch, args.repeats)
         del model
 
