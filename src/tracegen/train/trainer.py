@@ -208,6 +208,11 @@ class Trainer:
             model = self.factory(config, config.init_from)
         self.model = model
         self.config = resolve_image_size(config, model)
+        self.saved_model_config = getattr(model, "config", None)
+        if config.precision == "fp32" and getattr(self.saved_model_config, "autocast_bf16", False):
+            # --precision fp32 means fp32 everywhere: also switch off the model's own bf16 autocast while
+            # training (checkpoints keep the model's setting)
+            model.config = dataclasses.replace(self.saved_model_config, autocast_bf16=False)
         self.log = RunLogger(
             self.run_dir,
             enabled=self.ctx.is_main,
@@ -289,17 +294,24 @@ class Trainer:
     def save(self, directory: Path, extra: dict[str, Any] | None = None) -> Path:
         if self.ema is not None:
             self.state.ema_updates = self.ema.updates
-        return ckpt.save_checkpoint(
-            directory,
-            self.model,
-            self.trained,
-            self.optimizer,
-            self.scheduler,
-            self.ema,
-            self.state,
-            to_dict(self.config),
-            extra,
-        )
+        running = getattr(self.model, "config", None)
+        if self.saved_model_config is not None:
+            self.model.config = self.saved_model_config
+        try:
+            return ckpt.save_checkpoint(
+                directory,
+                self.model,
+                self.trained,
+                self.optimizer,
+                self.scheduler,
+                self.ema,
+                self.state,
+                to_dict(self.config),
+                extra,
+            )
+        finally:
+            if running is not None:
+                self.model.config = running
 
     # ------------------------------------------------------------------ data
 
