@@ -450,3 +450,51 @@ def test_long_videos_are_streamed_with_a_bounded_frame_buffer(monkeypatch, scene
     result = EpisodeForger(config).forge(EpisodeRef("video", "long.mp4", "long", "video"))
     assert result.error is None and result.frames == 120 and result.windows > 20
     assert config.tracking.window_frames <= peak["frames"] <= config.tracking.window_frames + 2
+
+
+class FakeRay:
+    """Just enough of Ray's task API (init, remote, wait, get), run synchronously, to exercise the
+    Ray engine's scheduling and result handling where Ray itself is not installed."""
+
+    def __init__(self):
+        self.initialized = None
+        self.submitted = 0
+
+    def is_initialized(self):
+        return self.initialized is not None
+
+    def init(self, **kwargs):
+        self.initialized = kwargs
+
+    def remote(self, **options):
+        fake = self
+
+        def wrap(fn):
+            class Remote:
+                @staticmethod
+                def remote(*args):
+                    fake.submitted += 1
+                    return ("ref", fn(*args))
+
+            return Remote
+
+        return wrap
+
+    def wait(self, pending, num_returns=1):
+        return pending[:num_returns], pending[num_returns:]
+
+    def get(self, ref):
+        return ref[1]
+
+
+def test_ray_engine_schedules_every_episode_through_ray_tasks(tmp_path, rgbd_root, monkeypatch):
+    import sys
+
+    fake = FakeRay()
+    monkeypatch.setitem(sys.modules, "ray", fake)
+    summary = run_forge(discover(rgbd_root), tmp_path / "ray", tiny_config(), engine="ray", workers=2)
+    assert fake.initialized == {"num_cpus": 2, "include_dashboard": False} and fake.submitted == 2
+    assert summary.episodes_written == 2 and summary.engine == "ray"
+    run_forge(discover(rgbd_root), tmp_path / "seq", tiny_config())
+    got = sorted(r["sample_id"] for r in read_dataset_rows(tmp_path / "ray", ["sample_id"]))
+    assert got == sorted(r["sample_id"] for r in read_dataset_rows(tmp_path / "seq", ["sample_id"]))
