@@ -46,7 +46,7 @@ def read_rgb(path: str | Path) -> np.ndarray:
         raise InputError(f"{path}: RGB image not found")
     try:
         with Image.open(path) as img:
-            rgb = np.asarray(img.convert("RGB"))
+            rgb = np.array(img.convert("RGB"))
     except (UnidentifiedImageError, OSError) as err:
         raise InputError(f"{path}: not a readable image ({err})") from None
     return np.ascontiguousarray(rgb, dtype=np.uint8)
