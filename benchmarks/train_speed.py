@@ -130,6 +130,7 @@ def main() -> None:
     parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"])
     parser.add_argument("--work", type=Path, default=None)
     parser.add_argument("--threads", type=int, default=1, help="torch threads per process")
+    parser.add_argument("--episodes", type=int, default=8, help="episodes (x 2 samples) in the dataset")
     parser.add_argument(
         "--worker", nargs=4, metavar=("MODEL", "PRECISION", "CACHE", "JSON"), help=argparse.SUPPRESS
     )
