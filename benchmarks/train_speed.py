@@ -147,7 +147,7 @@ def main() -> None:
         size = 384 if any(m.startswith("paper") for m in args.models) else 128
         make_dataset(
             data,
-            8,
+            args.episodes,
             TraceSpec(),
             SyntheticConfig(image_size=size, block_size=size // 5, queries_per_episode=2),
         )
