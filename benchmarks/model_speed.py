@@ -97,9 +97,7 @@ def print_counts(preset: str, model: TraceGen) -> None:
 
 def time_preset(preset: str, model: TraceGen, batches: list[int], repeats: int) -> None:
     print(f"\n## {preset}: latency (s; median of {repeats})")
-    print(
-        "| batch | precision | encoders | one decoder eval | 100 Euler pred. | 10 Heun pred. | speed-up |"
-    )
+    print("| batch | precision | encoders | one decoder eval | 100 Euler pred. | 10 Heun pred. | speed-up |")
     print("|---|---|---|---|---|---|---|")
     base_cfg = model.config
     for b in batches:

@@ -13,7 +13,15 @@ from tracegen.model.config import TraceGenConfig
 from tracegen.model.encoders import load_tokenizer
 from tracegen.model.synthetic import SyntheticSpec, synthetic_batch
 
-torch.set_num_threads(1)  # pytest -n 2 runs two workers on two cores: one thread each
+
+@pytest.fixture(autouse=True, scope="package")
+def one_thread():
+    """pytest -n 2 runs two workers on two cores: one torch thread each (spinning OpenMP threads on a shared
+    CPU are many times slower). Restored afterwards so other packages' tests keep their setting."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="session")
