@@ -357,3 +357,24 @@ def test_encoders_run_once_and_cfg_branches_share_one_decoder_call(small_model, 
             h.remove()
     assert calls["encoder"] == 1 and calls["text"] == 1
     assert calls["decoder"] == [2 * 3 * 2] * 6  # 3 Heun steps x 2 evaluations, cond + null batched together
+
+
+def test_mask_invisible_drops_occluded_points_from_the_loss(make_small_config, batch):
+    import dataclasses
+
+    cfg = make_small_config()
+    torch.manual_seed(0)
+    plain = TraceGen(cfg).eval()
+    masked = TraceGen(
+        dataclasses.replace(cfg, flow=dataclasses.replace(cfg.flow, mask_invisible=True))
+    ).eval()
+    masked.load_state_dict(plain.state_dict())
+    occluded = _clone(batch)
+    occluded["visible"][:, 5, 3:] = False
+    moved = _clone(occluded)
+    moved["uvz"][:, 5, 4:, :2] += 0.2  # the occluded point's (unreliable) track changes
+    same = masked.loss(occluded, generator=_gen())["loss"], masked.loss(moved, generator=_gen())["loss"]
+    assert torch.allclose(*same)
+    assert not torch.allclose(
+        plain.loss(occluded, generator=_gen())["loss"], plain.loss(moved, generator=_gen())["loss"]
+    )
