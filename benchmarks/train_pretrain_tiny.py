@@ -107,10 +107,8 @@ def main() -> None:
         timings[f"{name} min"] = (time.time() - t2) / 60
         results[name] = run.last_val
     zero = results["pretrained, no warm-up"]
-    rows = {
-        "zero motion": {"ade_px": zero["zero_motion_ade_px"], "fde_px": zero["zero_motion_fde_px"]},
-        **results,
-    }
+    baseline = {c: zero[f"zero_motion_{c}"] for c in COLUMNS if f"zero_motion_{c}" in zero}
+    rows = {"zero motion": baseline, **results}
     print(
         f"\nheld-out: {args.eval_episodes} episodes of the new look; pretrain {args.episodes} episodes x "
         f"{look0.queries_per_episode}, {pre.step} steps x {args.batch_size}; warm-up {args.demos} demos, "

@@ -420,8 +420,8 @@ class Trainer:
             metrics[key] = values.get(key, math.nan)
             metrics[f"{key}_min"] = values.get(f"{key}_min", math.nan)
         zero = base.compute()
-        metrics["zero_motion_ade_px"] = zero.get("ade_px", math.nan)
-        metrics["zero_motion_fde_px"] = zero.get("fde_px", math.nan)
+        for key in ("ade_px", "fde_px", "ade_px_moving", "fde_px_moving", "ade_cm", "fde_cm"):
+            metrics[f"zero_motion_{key}"] = zero.get(key, math.nan)
         return metrics
 
     def _maybe_best(self, metrics: dict[str, float]) -> None:
