@@ -152,3 +152,17 @@ def test_ema_average():
     assert torch.allclose(p, torch.full((3,), 0.9))
     ema.swap()
     assert torch.allclose(p, torch.ones(3))
+
+
+def test_warmup_freezing_keeps_the_pretraining_cache(small_dataset: Path, tmp_path: Path):
+    """Freezing parts for a warm-up keeps the encoder id, so the pretraining cache is reused."""
+    from tracegen.train.trainer import Trainer
+
+    ids = []
+    for train_only in ((), ("fusion.*",)):
+        cfg = _config(small_dataset, feature_cache=str(tmp_path / "cache"), train_only=train_only)
+        trainer = Trainer(
+            cfg, tmp_path / f"run{len(ids)}", model_factory=factory, model_loader=Standin.from_pretrained
+        )
+        ids.append(trainer.cache.encoder)
+    assert ids[0] == ids[1]
