@@ -1,6 +1,6 @@
 """Episodes per minute of cross-embodiment corpus generation here, and hours for 10k / 100k episodes.
 
-    MUJOCO_GL=egl nice -n 10 .venv/bin/python benchmarks/corpus_speed.py --episodes 24 --workers 2 --preset default
+    MUJOCO_GL=egl nice -n 10 .venv/bin/python benchmarks/corpus_speed.py --episodes 24 --workers 2
 
 Writes a throwaway corpus to a temporary folder (deleted afterwards), prints the summary table, the
 per-embodiment median seconds per episode, the measured episodes/min, and the estimates: this machine
@@ -51,7 +51,10 @@ def main() -> None:
         for n in (10_000, 100_000):
             here = n / max(epm, 1e-9) / 60
             big = n / max(per_core * args.cores_big, 1e-9) / 60
-            print(f"{n:>7d} episodes: {here:.1f} h here ({args.workers} workers); {big:.1f} h on {args.cores_big} cores")
+            cores = args.cores_big
+            print(
+                f"{n:>7d} episodes: {here:.1f} h here ({args.workers} workers); {big:.1f} h on {cores} cores"
+            )
     finally:
         if not args.keep:
             shutil.rmtree(out, ignore_errors=True)
