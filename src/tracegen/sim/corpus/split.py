@@ -1,8 +1,9 @@
 """The named human -> robot split of the paper's §5 experiment, for the four evaluation tasks.
 
-``OUT/human/``: per task ``human_videos`` videos of the hand stand-in doing the evaluation task (its
-scripted expert, moved with human-like irregularity) seen by a hand-held camera in a *restyled* scene
-(other backdrop, floor and table colours and a few background props: the "different background").
+``OUT/human/``: per task ``human_videos`` successful videos of the hand stand-in doing the evaluation task
+(its scripted expert, moved with human-like irregularity; failed takes are redrawn) seen by a
+hand-held camera in a *restyled* scene (other backdrop, floor and table colours and a few background
+props: the "different background").
 ``OUT/robot_warmup/``: per task ``robot_demos`` FR3 expert demonstrations with the fixed camera whose
 layouts differ from every evaluation layout (seeds ``[0, eval_seed_count)`` of ``tracegen sim eval``)
 by at least ``min_layout_distance_m`` (:func:`layout_distance`). ``split.json`` lists both.
@@ -196,9 +197,11 @@ def human_episode(task_name: str, seed: int, out: Path, config: SplitConfig) -> 
     task = RestyledTask(make_task(task_name), seed)
     with HandEnv(task, seed, _sim(config), camera=HandheldCameraRig(), robot=builder) as env:
         result = rollout(env, ExpertPolicy())
+        if not result.success:  # a botched human video is redrawn, not kept
+            return {"episode": folder.name, "success": False, "written": False}
         extra = {"split": {"name": SPLIT_NAME, "part": "human", "style": task.style}}
         write_episode(env, folder, result, extra)
-    return {"episode": folder.name, "success": bool(result.success)}
+    return {"episode": folder.name, "success": True}
 
 
 def robot_episode(
@@ -240,11 +243,16 @@ def build_split(out: str | Path, config: SplitConfig | None = None, progress: bo
             rows.append(robot_episode(task_name, s, out / "robot_warmup", config, distance))
             bar.update()
         card["robot_warmup"][task_name] = rows
-        human_seeds = [config.seed_offset + 500_000 + k for k in range(config.human_videos)]
+        # Seeds in order; a seed whose (human-like, noisy) demonstration fails is skipped, up to 3x the count.
         card["human"][task_name] = []
-        for s in human_seeds:
-            card["human"][task_name].append(human_episode(task_name, s, out / "human", config))
-            bar.update()
+        kept, s = 0, config.seed_offset + 500_000
+        while kept < config.human_videos and s < config.seed_offset + 500_000 + 3 * config.human_videos:
+            row = human_episode(task_name, s, out / "human", config)
+            if row.get("written", True):
+                card["human"][task_name].append(row)
+                kept += 1
+                bar.update()
+            s += 1
     bar.close()
     atomic_write_text(out / "split.json", json.dumps(card, indent=1))
     return card
