@@ -35,7 +35,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
     e = sub.add_parser("eval", help="success rate of a policy over seeded episodes (Wilson 95%% interval)")
     e.add_argument("--task", default="all", help="a task name, comma-separated names, or 'all'")
     e.add_argument(
-        "--policy", default="expert", help="expert, no_motion, or package.module:factory returning a Policy"
+        "--policy",
+        default="",
+        help="expert, no_motion, ground_truth, tracegen (needs --checkpoint), or package.module:factory; "
+        "default: tracegen with --checkpoint, else expert",
+    )
+    e.add_argument("--checkpoint", default="", help="TraceGen checkpoint folder for --policy tracegen")
+    e.add_argument(
+        "--replan-every", type=int, default=0, help="re-plan every k frames (tracegen policy; 0: never)"
     )
     e.add_argument("--episodes", type=int, default=20)
     e.add_argument(
@@ -59,6 +66,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
     sub.add_parser("tasks", help="list the tasks with an example instruction set")
 
+    from tracegen.sim.corpus import cli as corpus_cli  # light: imports nothing heavy at module level
+
+    corpus_cli.configure(sub.add_parser("corpus", help=corpus_cli.HELP, description=corpus_cli.HELP))
+
 
 def run(args: argparse.Namespace) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -66,6 +77,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.sim_command == "tasks":
         return _tasks()
+    if args.sim_command == "corpus":
+        from tracegen.sim.corpus import cli as corpus_cli
+
+        return corpus_cli.run(args)
     config = sim_config(args.config, args.overrides)
     if args.sim_command == "generate":
         from tracegen.sim.generate import generate
@@ -103,6 +118,14 @@ def _eval(args, config) -> int:
     from tracegen.errors import InputError
     from tracegen.sim.eval import evaluate, format_table
 
+    if not args.policy:
+        args.policy = "tracegen" if args.checkpoint else "expert"
+    if args.checkpoint or args.replan_every:
+        if args.policy != "tracegen":
+            raise InputError("--checkpoint/--replan-every: only for --policy tracegen")
+        # Worker processes build the policy by name, so the settings travel in the environment.
+        os.environ["TRACEGEN_CHECKPOINT"] = args.checkpoint
+        os.environ["TRACEGEN_REPLAN_EVERY"] = str(args.replan_every)
     names = list(TASKS) if args.task == "all" else [t.strip() for t in args.task.split(",") if t.strip()]
     unknown = [n for n in names if n not in TASKS]
     if unknown:

@@ -99,7 +99,7 @@ class SimEnv:
         self.config = config or SimConfig()
         self.task = task
         self.seed = int(seed)
-        rng = np.random.default_rng(np.random.SeedSequence([self.seed, _stable_hash(task.name)]))
+        rng = task_rng(task.name, self.seed)
         self.rng = rng
         self.layout = task.sample_layout(rng)
         self.appearance = SceneAppearance.sample(self.config, rng)
@@ -427,6 +427,14 @@ class SimEnv:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def task_rng(task_name: str, seed: int) -> np.random.Generator:
+    """The generator an episode of ``task_name`` with ``seed`` draws its layout and appearance from.
+
+    Process-independent, so a layout can be reproduced without building a scene.
+    """
+    return np.random.default_rng(np.random.SeedSequence([int(seed), _stable_hash(task_name)]))
 
 
 def _stable_hash(text: str) -> int:

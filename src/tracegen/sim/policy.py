@@ -65,12 +65,18 @@ class NoMotionPolicy:
 
 
 BUILTIN_POLICIES = {"expert": ExpertPolicy, "no_motion": NoMotionPolicy}
+POLICY_ALIASES = {
+    "ground_truth": "tracegen.control.policy:ground_truth_policy",
+    "tracegen": "tracegen.control.policy:tracegen_policy",
+}
+"""Short names for policies that live outside the simulator package."""
 
 
 def make_policy(name: str) -> Policy:
-    """A built-in policy (``expert``, ``no_motion``) or ``package.module:factory`` returning a Policy."""
+    """A built-in policy, an alias (``ground_truth``, ``tracegen``) or ``package.module:factory``."""
     if name in BUILTIN_POLICIES:
         return BUILTIN_POLICIES[name]()
+    name = POLICY_ALIASES.get(name, name)
     if ":" not in name:
         raise InputError(f"policy {name!r}: not one of {sorted(BUILTIN_POLICIES)} nor 'module:factory'")
     module_name, attr = name.split(":", 1)

@@ -1,8 +1,4 @@
-"""``tracegen sim corpus``, ready to mount under ``tracegen sim`` (now: ``python -m tracegen.sim.corpus``).
-
-Mount with ``configure(sub.add_parser("corpus", help=HELP))`` in ``tracegen/commands/sim.py`` and call
-``run(args)`` for ``args.sim_command == "corpus"``. Heavy imports happen inside :func:`run`.
-"""
+"""``tracegen sim corpus`` (also ``python -m tracegen.sim.corpus``); heavy imports happen in :func:`run`."""
 
 from __future__ import annotations
 

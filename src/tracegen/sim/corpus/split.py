@@ -65,10 +65,9 @@ def layout_distance(a: dict[str, Any], b: dict[str, Any]) -> float:
 
 def task_layout(task: Task, seed: int) -> dict[str, Any]:
     """The layout ``SimEnv(task, seed)`` draws (the same generator derivation, without building a scene)."""
-    from tracegen.sim.env import _stable_hash
+    from tracegen.sim.env import task_rng
 
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), _stable_hash(task.name)]))
-    return task.sample_layout(rng)
+    return task.sample_layout(task_rng(task.name, seed))
 
 
 def evaluation_layouts(task_name: str, count: int) -> list[dict[str, Any]]:

@@ -4,9 +4,18 @@ from __future__ import annotations
 
 from tracegen.errors import InputError
 from tracegen.sim.robots.base import RobotBuilder, RobotHandle, RobotSpec
+from tracegen.sim.robots.bimanual import BimanualBuilder
 from tracegen.sim.robots.fr3 import FR3Builder
+from tracegen.sim.robots.small_arm import SmallArmBuilder
+from tracegen.sim.robots.ur5e import UR5eBuilder
 
-ROBOTS: dict[str, type[RobotBuilder]] = {"fr3": FR3Builder}
+# The human-hand stand-in is not here: it needs its own environment (tracegen.sim.robots.hand.HandEnv).
+ROBOTS: dict[str, type[RobotBuilder]] = {
+    "fr3": FR3Builder,
+    "ur5e": UR5eBuilder,
+    "small_arm": SmallArmBuilder,
+    "bimanual": BimanualBuilder,
+}
 
 
 def robot_builder(name: str = "fr3", path: str = "") -> RobotBuilder:
