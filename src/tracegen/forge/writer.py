@@ -21,37 +21,11 @@ import numpy as np
 
 import tracegen
 from tracegen import config as config_lib
+from tracegen.dataset_format import CARD_NAME, DEPTH_PNG_UNIT_M, SCHEMA_VERSION, SHARD_DIR
+from tracegen.dataset_format import FORMAT_NAME as DATASET_FORMAT
 from tracegen.errors import InputError
 from tracegen.io import atomic_path, atomic_write_text
 from tracegen.trace import Trace, TraceMeta, TraceSpec
-
-DATASET_FORMAT = "tracegen.forged"
-SCHEMA_VERSION = 1
-CARD_NAME = "dataset.json"
-SHARD_DIR = "shards"
-DEPTH_PNG_UNIT_M = 0.001
-"""Depth PNGs in the dataset are uint16 millimetres."""
-
-COLUMNS = (
-    "sample_id",
-    "episode_id",
-    "source",
-    "embodiment",
-    "query_frame",
-    "image_png",
-    "depth_png",
-    "width",
-    "height",
-    "K",
-    "num_points",
-    "num_steps",
-    "uvz",
-    "valid",
-    "visible",
-    "has_depth",
-    "instructions",
-    "meta_json",
-)
 
 
 def arrow_schema():

@@ -22,34 +22,15 @@ from typing import Any
 
 import numpy as np
 
+from tracegen.dataset_format import COLUMNS as FORGED_COLUMNS
+from tracegen.dataset_format import DEPTH_PNG_UNIT_M
+from tracegen.dataset_format import FORMAT_NAME as FORGED_FORMAT
+from tracegen.dataset_format import SCHEMA_VERSION as FORGED_SCHEMA_VERSION
 from tracegen.errors import InputError
 from tracegen.trace import TraceSpec
 from tracegen.train.config import FilterConfig
 
-FORGED_FORMAT = "tracegen.forged"
-FORGED_SCHEMA_VERSION = 1
-FORGED_COLUMNS = (
-    "sample_id",
-    "episode_id",
-    "source",
-    "embodiment",
-    "query_frame",
-    "image_png",
-    "depth_png",
-    "width",
-    "height",
-    "K",
-    "num_points",
-    "num_steps",
-    "uvz",
-    "valid",
-    "visible",
-    "has_depth",
-    "instructions",
-    "meta_json",
-)
 _INDEX_COLUMNS = ["sample_id", "episode_id", "source", "num_points", "num_steps", "uvz", "valid"]
-DEPTH_PNG_UNIT_M = 0.001  # forged depth PNGs hold millimetres (data-format.md §3)
 AUTHORS_DEPTH_PNG_UNIT_M = 1e-4  # the authors' depth PNGs hold 0.1 mm (official-code.md §6.3)
 
 

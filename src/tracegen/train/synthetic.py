@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from tracegen.config import to_dict
+from tracegen.dataset_format import FORMAT_NAME
 from tracegen.errors import InputError
 from tracegen.geometry import intrinsics_from_fov
 from tracegen.io import atomic_path, atomic_write_text
@@ -205,7 +206,7 @@ def write_forged(
             {"file": name, "rows": len(chunk), "episodes": sorted({r["episode_id"] for r in chunk})}
         )
     card = {
-        "format": "tracegen.forged",
+        "format": FORMAT_NAME,
         "schema_version": 1,
         "trace_spec": to_dict(spec),
         "sources": [{"name": "synthetic", "path": "", "kind": "sim"}],
