@@ -208,6 +208,7 @@ def test_ray_engine_without_ray_is_a_clear_error(tmp_path, rgbd_root):
         with pytest.raises(BackendUnavailableError, match="pip install"):
             run_forge(discover(rgbd_root), tmp_path / "ray", tiny_config(), engine="ray")
         assert not (tmp_path / "ray" / "shards").exists()
+        assert not (tmp_path / "ray" / "dataset.json").exists()  # no card: a rerun is not refused
     else:
         summary = run_forge(discover(rgbd_root), tmp_path / "ray", tiny_config(), engine="ray", workers=2)
         assert summary.episodes_written == 2

@@ -678,15 +678,24 @@ def run_forge(
         from tqdm import tqdm
 
         results = tqdm(results, total=len(todo), desc="forge", unit="episode")
+    received = 0
     try:
         for result in results:
+            received += 1
             summary.add(result)
             if result.error is not None:
                 writer.add_failure(result.episode_id, result.error)
             else:
                 writer.add(result.episode_id, result.rows, result.rejected)
-    finally:
+    except BaseException:
+        # Keep finished episodes for --resume (e.g. on Ctrl-C), but a run that failed before any
+        # episode finished (missing backend, bad config) leaves no dataset behind.
+        if received:
+            writer.close()
+        raise
+    else:
         writer.close()
+    finally:
         summary.seconds = time.perf_counter() - start
     return summary
 
