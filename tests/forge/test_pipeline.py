@@ -331,6 +331,15 @@ def test_cli_forges_and_reports_bad_input_in_one_line(tmp_path, rgbd_root, capsy
     assert main(["forge", str(rgbd_root), "-o", str(tmp_path / "y"), "--set", "tracking.nope=1"]) == 1
 
 
+def test_configured_depth_range_refuses_implausible_depth(tmp_path, rgbd_root, capsys):
+    far_only = ["--set", "depth_pose.depth_range_m=[10.0, 20.0]"]
+    assert (
+        main(["forge", str(rgbd_root), "-o", str(tmp_path / "z"), "--config", "tiny", "--quiet", *far_only])
+        == 1
+    )
+    assert "outside the plausible range [10.0, 20.0] m" in capsys.readouterr().out  # per-episode failure
+
+
 @pytest.mark.skipif(not (REAL / "human_teddy_handheld.mp4").is_file(), reason="real data folder absent")
 def test_real_hand_held_human_video_gives_2d_traces(tmp_path):
     config = replace(tiny_config(), sampling=replace(tiny_config().sampling, max_frames=30))

@@ -85,6 +85,7 @@ def run(args: argparse.Namespace) -> int:
         "fps": args.fps,
         "embodiment": args.embodiment,
         "camera": args.camera,
+        "depth_range_m": tuple(config.depth_pose.depth_range_m),
     }
     refs = []
     for source in args.sources:

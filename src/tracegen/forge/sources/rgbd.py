@@ -16,6 +16,7 @@ import numpy as np
 
 from tracegen import geometry
 from tracegen.errors import InputError
+from tracegen.forge.config import DepthPoseConfig
 from tracegen.forge.episode import Episode, EpisodeRef, Event, Frame
 from tracegen.forge.sources.common import (
     check_depth_plausible,
@@ -30,7 +31,6 @@ from tracegen.forge.sources.common import (
 RGBD_FORMAT = "tracegen.rgbd"
 RGBD_VERSION = 1
 DEFAULT_FPS = 10.0
-DEPTH_RANGE_M = (0.05, 20.0)
 
 
 def is_rgbd_folder(folder: Path) -> bool:
@@ -142,7 +142,9 @@ def open_rgbd(ref: EpisodeRef) -> Episode:
             K_all = np.repeat(K_side[None], num, axis=0)
     if depth_files:
         check_depth_plausible(
-            read_depth_png(depth_files[0], unit_m, size), DEPTH_RANGE_M, str(depth_files[0])
+            read_depth_png(depth_files[0], unit_m, size),
+            tuple(ref.option("depth_range_m") or DepthPoseConfig.depth_range_m),
+            str(depth_files[0]),
         )
 
     def reader() -> Iterator[Frame]:
