@@ -402,7 +402,7 @@ def test_a_killed_process_resumes_without_duplicates(tmp_path, rgbd_root):
 
 def test_training_reader_accepts_the_forged_dataset(forged):
     """Interoperability with the trainer's reader (issue 7), which is written against data-format §3."""
-    sources = pytest.importorskip("tracegen.train.sources")
+    import tracegen.train.sources as sources
     from tracegen.trace import TraceSpec
     from tracegen.train.config import FilterConfig
 

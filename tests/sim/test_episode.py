@@ -61,7 +61,7 @@ def test_ground_truth_depth_encoding_round_trips():
 
 
 def test_generated_episode_reads_as_an_ordinary_rgbd_source(recorded_block, tmp_path):
-    rgbd = pytest.importorskip("tracegen.forge.sources.rgbd")
+    import tracegen.forge.sources.rgbd as rgbd
     from tracegen.forge.episode import EpisodeRef
 
     env, result = recorded_block

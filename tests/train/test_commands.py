@@ -46,7 +46,6 @@ def datasets(tmp_path_factory) -> tuple[Path, Path]:
 
 
 def test_train_then_warmup(datasets, tmp_path: Path, capsys):
-    pytest.importorskip("tracegen.model")
     from tracegen.model import TraceGen
 
     pre, demos = datasets

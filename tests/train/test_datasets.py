@@ -226,7 +226,7 @@ def test_authors_layout(tmp_path: Path):
 
 def test_reads_the_forge_writer(tmp_path: Path):
     """Round trip with TraceForge's own writer (tracegen.forge.writer)."""
-    writer_mod = pytest.importorskip("tracegen.forge.writer")
+    import tracegen.forge.writer as writer_mod
     from tracegen.trace import Trace, TraceMeta
 
     writer = writer_mod.DatasetWriter(tmp_path / "forged", SPEC)

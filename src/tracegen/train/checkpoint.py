@@ -176,6 +176,7 @@ def latest_checkpoint(run_dir: str | Path) -> Path | None:
 
 def load_checkpoint(directory: str | Path) -> LoadedState:
     """Read ``trainer_state.json`` and ``training_state.safetensors`` (never unpickles)."""
+    from safetensors import SafetensorError
     from safetensors.torch import load_file
 
     directory = Path(directory)
@@ -184,11 +185,15 @@ def load_checkpoint(directory: str | Path) -> LoadedState:
     try:
         payload = json.loads((directory / TRAINER_FILE).read_text())
         tensors = load_file(str(directory / STATE_FILE))
-    except (OSError, ValueError) as err:
+    except (OSError, ValueError, SafetensorError) as err:
         raise InputError(f"{directory}: cannot read checkpoint ({err})") from None
-    if payload.get("format") != "tracegen.trainer":
+    if not isinstance(payload, dict) or payload.get("format") != "tracegen.trainer":
         raise InputError(f"{directory / TRAINER_FILE}: not a tracegen trainer state")
-    return LoadedState(TrainerState(**payload["state"]), tensors, payload)
+    try:
+        state = TrainerState(**payload["state"])
+    except (KeyError, TypeError) as err:
+        raise InputError(f"{directory / TRAINER_FILE}: malformed trainer state ({err})") from None
+    return LoadedState(state, tensors, payload)
 
 
 def prune_checkpoints(run_dir: Path, keep_last: int) -> None:
