@@ -74,6 +74,20 @@ def test_inconsistent_trajectories_are_refused(tmp_path):
         RobotTrajectory.load(bad)
 
 
+def test_truncated_trajectory_files_are_refused_in_one_line(tmp_path):
+    json_path, npz_path = _trajectory().save(tmp_path / "t")
+    data = json.loads(json_path.read_text())
+    del data["initial_opening"]
+    json_path.write_text(json.dumps(data))
+    with pytest.raises(InputError, match="lacks \\['initial_opening'\\]"):
+        RobotTrajectory.load(json_path)
+    with np.load(npz_path, allow_pickle=False) as f:
+        kept = {k: f[k] for k in f.files if k != "meta_json"}
+    np.savez(npz_path, **kept)
+    with pytest.raises(InputError, match="not a tracegen joint trajectory"):
+        RobotTrajectory.load(npz_path)
+
+
 def test_gripper_plan_releases_at_the_last_low_point_and_cuts_the_retreat():
     from tracegen.control.config import GripperConfig
     from tracegen.control.gripper import gripper_plan

@@ -180,9 +180,18 @@ class RobotTrajectory:
                 data = json.loads(path.read_text())
             except json.JSONDecodeError as err:
                 raise InputError(f"{path}: not valid JSON ({err.msg})") from None
-            if data.get("format") != TRAJECTORY_FORMAT:
-                raise InputError(f"{path}: not a tracegen joint trajectory (format {data.get('format')!r})")
-            events = [GripperEvent(e["time_s"], e["action"], e["opening"]) for e in data["gripper_events"]]
+            if not isinstance(data, dict) or data.get("format") != TRAJECTORY_FORMAT:
+                found = data.get("format") if isinstance(data, dict) else type(data).__name__
+                raise InputError(f"{path}: not a tracegen joint trajectory (format {found!r})")
+            missing = sorted({"times", "q", "joint_names", "gripper_events", "initial_opening"} - set(data))
+            if missing:
+                raise InputError(f"{path}: joint trajectory lacks {missing}")
+            try:
+                events = [
+                    GripperEvent(e["time_s"], e["action"], e["opening"]) for e in data["gripper_events"]
+                ]
+            except (KeyError, TypeError) as err:
+                raise InputError(f"{path}: malformed gripper event ({err})") from None
             optional = {
                 k: np.asarray(data[k])
                 for k in ("tcp_targets", "position_error_m", "rotation_error_rad", "reachable")
@@ -201,7 +210,10 @@ class RobotTrajectory:
             try:
                 with np.load(path, allow_pickle=False) as f:
                     names = set(f.files)
-                    if not {"times", "q", "joint_names", "events_json"} <= names:
+                    if (
+                        not {"times", "q", "joint_names", "events_json", "initial_opening", "meta_json"}
+                        <= names
+                    ):
                         raise InputError(f"{path}: not a tracegen joint trajectory")
                     events = [
                         GripperEvent(e["time_s"], e["action"], e["opening"])

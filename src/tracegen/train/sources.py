@@ -185,11 +185,9 @@ class ForgedSource:
                 f"{self.root}: dataset horizon {card_spec['horizon']} is shorter than "
                 f"the model's {spec.horizon}"
             )
-        shards = self.card.get("shards")
-        if shards:
-            self.shards = [self.root / str(s["file"]) for s in shards]
-        else:
-            self.shards = sorted((self.root / "shards").glob("*.parquet"))
+        # The card is the source of truth: files it does not list (orphans, temp files of a killed
+        # run) are never read.
+        self.shards = [self.root / str(s["file"]) for s in self.card.get("shards") or []]
         if not self.shards:
             raise InputError(f"{self.root}: dataset has no shards")
         self._tables: OrderedDict[int, Any] = OrderedDict()
