@@ -25,7 +25,7 @@ import numpy as np
 
 from tracegen import geometry
 from tracegen.errors import InputError
-from tracegen.io import atomic_path
+from tracegen.io import atomic_path, to_jsonable
 
 TRACE_FORMAT_VERSION = 1
 
@@ -279,7 +279,7 @@ class TraceMeta:
         data.pop("K")
         data.pop("T_world_cam")
         data["image_size"] = list(self.image_size)
-        return _jsonable(data)
+        return to_jsonable(data)
 
     @classmethod
     def from_json(
@@ -292,18 +292,6 @@ class TraceMeta:
         meta = cls(**data, K=K, T_world_cam=T_world_cam)
         meta.extra.update(extra)
         return meta
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
 
 
 @dataclass

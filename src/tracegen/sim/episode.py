@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from tracegen.errors import InputError
-from tracegen.io import atomic_write_text
+from tracegen.io import atomic_write_text, to_jsonable
 
 RGBD_FORMAT = "tracegen.rgbd"
 RGBD_VERSION = 1
@@ -123,7 +123,7 @@ def write_episode(env, out_dir: str | Path, result, extra: dict[str, Any] | None
         "success_detail": result.detail,
         "timestep_s": float(m.opt.timestep),
     }
-    atomic_write_text(tmp / "sim" / "scene.json", json.dumps(_jsonable(scene)))
+    atomic_write_text(tmp / "sim" / "scene.json", json.dumps(to_jsonable(scene)))
     atomic_write_text(tmp / "sim" / "model.xml", env.spec.to_xml())
     meta = {
         "format": RGBD_FORMAT,
@@ -150,7 +150,7 @@ def write_episode(env, out_dir: str | Path, result, extra: dict[str, Any] | None
         "starts_grasped": env.task.starts_grasped,
         **(extra or {}),
     }
-    atomic_write_text(tmp / "meta.json", json.dumps(_jsonable(meta), indent=1))
+    atomic_write_text(tmp / "meta.json", json.dumps(to_jsonable(meta), indent=1))
     os.replace(tmp, out)
     return out
 
@@ -216,15 +216,3 @@ def read_episode(episode_dir: str | Path) -> Episode:
 def episode_done(episode_dir: str | Path) -> bool:
     """Whether a complete episode exists at ``episode_dir`` (used to resume generation)."""
     return (Path(episode_dir) / "meta.json").is_file() and (Path(episode_dir) / "sim" / "state.npz").is_file()
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
