@@ -90,7 +90,6 @@ class PathConfig:
         dropped from the rigid fit, iterated ``robust_iterations`` times.
     max_rotation_rad: rotations of larger total angle are scaled down to it (a safety cap).
     smooth_window: odd number of steps of the centred moving average applied to positions (1 = off).
-    min_step_m: consecutive waypoints closer than this (and rotating less than ``min_step_rad``) merge.
     """
 
     orientation: Literal["kabsch", "fixed"] = "fixed"
@@ -102,8 +101,6 @@ class PathConfig:
     robust_iterations: int = 3
     max_rotation_rad: float = 1.2
     smooth_window: int = 3
-    min_step_m: float = 1e-4
-    min_step_rad: float = 1e-3
 
     def __post_init__(self) -> None:
         if self.smooth_window < 1 or self.smooth_window % 2 == 0:
@@ -201,14 +198,12 @@ class GripperConfig:
       ``keep``: never change the opening (tools held throughout, e.g. a brush).
       ``release-at-end``: keep the whole path, open at its end, lift.
     open_opening / closed_opening: opening commands in [0, 1] (1 = fully open).
-    closed_below_m: a measured finger opening below this counts as closed (start state).
     hold_s: pause before and after a gripper event so the fingers settle.
     """
 
     mode: Literal["place", "keep", "release-at-end"] = "place"
     open_opening: float = 1.0
     closed_opening: float = 0.0
-    closed_below_m: float = 0.02
     rise_m: float = 0.03
     release_lift_m: float = 0.08
     hold_s: float = 0.3

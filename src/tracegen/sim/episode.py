@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from tracegen.errors import InputError
+from tracegen.errors import InputError, TracegenError
 from tracegen.io import atomic_write_text, to_jsonable
 
 RGBD_FORMAT = "tracegen.rgbd"
@@ -69,9 +69,13 @@ def write_episode(env, out_dir: str | Path, result, extra: dict[str, Any] | None
     unit = r.depth_unit_m
     max_depth = np.iinfo(np.uint16).max * unit
     for i, frame in enumerate(rec.frames):
-        cv2.imwrite(str(tmp / "rgb" / f"{i:06d}.png"), frame.rgb[..., ::-1])
         d = np.where(frame.depth < max_depth, frame.depth, 0.0)
-        cv2.imwrite(str(tmp / "depth" / f"{i:06d}.png"), np.rint(d / unit).astype(np.uint16))
+        for path, image in (
+            (tmp / "rgb" / f"{i:06d}.png", frame.rgb[..., ::-1]),
+            (tmp / "depth" / f"{i:06d}.png", np.rint(d / unit).astype(np.uint16)),
+        ):
+            if not cv2.imwrite(str(path), image):
+                raise TracegenError(f"{path}: could not write the PNG (disk full or not writable?)")
     np.savez_compressed(tmp / "cameras.npz", K=np.stack(rec.K), T_world_cam=np.stack(rec.T_world_cam))
     m = env.model
     robot = env.robot
