@@ -173,3 +173,24 @@ def test_build_split_writes_hand_videos_and_fr3_warmup(tmp_path):
     assert robot.meta["embodiment"] == "fr3" and robot.meta["camera"] == "fixed" and robot.meta["success"]
     assert robot.meta["split"]["min_distance_to_eval_m"] >= config.min_layout_distance_m
     assert json.loads((tmp_path / "split.json").read_text())["name"] == "human_to_robot"
+
+
+def test_episodes_that_never_fit_are_dropped_with_their_reason(tmp_path, monkeypatch):
+    import tracegen.sim.families as families
+
+    real_make_family = families.make_family
+
+    def unreachable_family(name, *args, **kwargs):
+        task = real_make_family(name, *args, **kwargs)
+
+        def sample_layout(rng):
+            raise InputError("layout out of reach (test)")
+
+        object.__setattr__(task, "sample_layout", sample_layout)
+        return task
+
+    monkeypatch.setattr(families, "make_family", unreachable_family)
+    config = replace(corpus_config("tiny"), seed=4, tasks=parse_weights("push=1"), max_attempts=2)
+    result = generate_corpus(tmp_path / "c", 1, config, workers=1, progress=False)
+    assert (result.written, result.dropped) == (0, 1)
+    assert result.rows[0]["dropped_reason"] == "layout out of reach (test)"

@@ -82,9 +82,12 @@ def run(args: argparse.Namespace) -> int:
     print(write_summary(args.out))
     print(
         f"planned {result.planned}, written {result.written}, skipped (already done) {result.skipped}, "
-        f"dropped (expert failed {config.max_attempts}x) {result.dropped}; {result.seconds:.1f} s, "
+        f"dropped after {config.max_attempts} attempts {result.dropped}; {result.seconds:.1f} s, "
         f"{result.episodes_per_minute:.1f} episodes/min with {args.workers} worker(s)"
     )
+    reasons = sorted({r["dropped_reason"] for r in result.rows if not r["written"]})
+    for text in reasons[:5]:
+        print(f"  dropped because: {text}")
     problems = check_corpus(args.out)
     print(f"held-out check: {len(problems)} violation(s)")
     return 1 if problems else 0

@@ -113,6 +113,7 @@ def generate_episode(plan: EpisodePlan, out: str, config: CorpusConfig) -> dict[
     folder = Path(out) / plan.name
     start = time.perf_counter()
     attempt = 0
+    reason = ""
     for attempt in range(config.max_attempts):
         seed = plan.seed + attempt * SEED_STRIDE
         draw = embodiment(plan.embodiment).draw(np.random.default_rng(np.random.SeedSequence([seed, 0xE3])))
@@ -120,11 +121,15 @@ def generate_episode(plan: EpisodePlan, out: str, config: CorpusConfig) -> dict[
         task = make_family(plan.task, draw.reach)
         try:
             env = draw.env_class(task, seed, sim, camera=camera, robot=draw.builder)
-        except InputError:
-            continue  # this seed's layout does not fit the embodiment's reach (or is out of IK reach): redraw
+        except InputError as err:
+            # This seed's layout does not fit the embodiment's reach (or is out of IK reach): redraw,
+            # and keep the reason in case every attempt fails.
+            reason = str(err)
+            continue
         with env:
             result = rollout(env, ExpertPolicy())
             last = attempt + 1 == config.max_attempts
+            reason = "" if result.success else "the scripted expert failed"
             if result.success or last:
                 if not result.success and not config.keep_failed:
                     break
@@ -149,6 +154,7 @@ def generate_episode(plan: EpisodePlan, out: str, config: CorpusConfig) -> dict[
         "task": plan.task,
         "written": folder.is_dir(),
         "attempts": attempt + 1,
+        "dropped_reason": "" if folder.is_dir() else reason,
         "seconds": time.perf_counter() - start,
     }
 
