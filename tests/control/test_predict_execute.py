@@ -41,7 +41,7 @@ def test_inputs_are_read_in_metres(inputs):
     [
         (["--depth", "{depth}", "--depth-unit", "mm"], "missing K"),
         (["--depth", "{small}", "--depth-unit", "m", "--K", "{K}"], "differs from the image"),
-        (["--depth", "{depth}", "--depth-unit", "furlong", "--K", "{K}"], "depth unit 'furlong': unknown"),
+        (["--depth", "{depth}", "--depth-unit", "furlong", "--K", "{K}"], "unknown depth unit 'furlong'"),
         (["--depth", "{depth}", "--K", "{K}"], "state the depth unit"),
     ],
 )

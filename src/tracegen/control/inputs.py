@@ -13,28 +13,7 @@ import numpy as np
 
 from tracegen import geometry
 from tracegen.errors import InputError
-
-DEPTH_UNITS: dict[str, float] = {"m": 1.0, "mm": 1e-3, "0.1mm": 1e-4, "cm": 1e-2}
-"""Named depth units and their size in metres; a positive number (metres per stored unit) also works."""
-
-
-def depth_unit_m(unit: str | float) -> float:
-    """Metres per stored depth unit: ``m``, ``mm``, ``0.1mm``, ``cm`` or a positive number (``0.001``)."""
-    if isinstance(unit, (int, float)) and not isinstance(unit, bool):
-        value = float(unit)
-    else:
-        text = str(unit).strip().lower()
-        if text in DEPTH_UNITS:
-            return DEPTH_UNITS[text]
-        try:
-            value = float(text)
-        except ValueError:
-            raise InputError(
-                f"depth unit {unit!r}: unknown; use {', '.join(DEPTH_UNITS)} or metres per unit (e.g. 0.001)"
-            ) from None
-    if not np.isfinite(value) or value <= 0:
-        raise InputError(f"depth unit {unit!r}: metres per unit must be a positive number")
-    return value
+from tracegen.units import depth_unit_m
 
 
 def read_rgb(path: str | Path) -> np.ndarray:

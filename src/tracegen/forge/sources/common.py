@@ -10,35 +10,19 @@ from typing import Any
 import numpy as np
 
 from tracegen.errors import InputError
+from tracegen.units import depth_unit_m
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".webp", ".tif", ".tiff")
 VIDEO_SUFFIXES = (".mp4", ".webm", ".mov", ".mkv", ".avi", ".gif", ".m4v")
 
-DEPTH_UNITS_M = {"m": 1.0, "mm": 1e-3, "0.1mm": 1e-4, "100um": 1e-4, "cm": 1e-2}
-"""Named depth units (metres per stored integer)."""
-
 
 def parse_depth_unit(unit: str | float | None, where: str) -> float:
-    """Metres per stored depth value from ``"mm"``, ``"0.1mm"``, ``"m"``, ``"cm"`` or a positive number."""
+    """Metres per stored depth value (see :func:`tracegen.units.depth_unit_m`); a missing unit is an error."""
     if unit is None:
         raise InputError(
             f"{where}: depth unit not stated; pass depth_unit (mm, 0.1mm, m or metres per value)"
         )
-    if isinstance(unit, (int, float)) and not isinstance(unit, bool):
-        value = float(unit)
-    else:
-        text = str(unit).strip().lower()
-        if text in DEPTH_UNITS_M:
-            return DEPTH_UNITS_M[text]
-        try:
-            value = float(text)
-        except ValueError:
-            raise InputError(
-                f"{where}: unknown depth unit {unit!r}; use mm, 0.1mm, cm, m or metres per value"
-            ) from None
-    if not np.isfinite(value) or value <= 0:
-        raise InputError(f"{where}: depth unit must be a positive number of metres per value, got {unit!r}")
-    return value
+    return depth_unit_m(unit, where)
 
 
 def natural_key(path: Path) -> list[Any]:
