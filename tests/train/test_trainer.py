@@ -106,10 +106,23 @@ def test_final_weights_are_the_ema(small_dataset: Path, tmp_path: Path):
     assert not torch.equal(saved["head.weight"], state["param.head.weight"])
 
 
-def test_fp32_and_bf16_both_train(small_dataset: Path, tmp_path: Path):
+def test_fp32_and_bf16_both_train_and_bf16_really_autocasts(small_dataset: Path, tmp_path: Path, monkeypatch):
+    seen: list[bool] = []
+    original_loss = Standin.loss
+
+    def spying_loss(self, *args, **kwargs):
+        if self.training:
+            seen.append(
+                torch.is_autocast_enabled("cpu") and torch.get_autocast_dtype("cpu") == torch.bfloat16
+            )
+        return original_loss(self, *args, **kwargs)
+
+    monkeypatch.setattr(Standin, "loss", spying_loss)
     for precision in ("fp32", "bf16"):
+        seen.clear()
         cfg = _config(small_dataset, steps=2, precision=precision, val=ValConfig(every=0, steps=1))
         assert _run(cfg, tmp_path / precision).train_loss > 0
+        assert seen and all(seen) == (precision == "bf16") and any(seen) == (precision == "bf16")
 
 
 def test_freezing_keeps_other_weights(small_dataset: Path, tmp_path: Path):
