@@ -83,6 +83,16 @@ def test_corrupt_shard_is_named(tmp_path: Path):
     assert bundle.report.corrupt == [str(bad)] and len(bundle.train) == 4
 
 
+def test_a_shard_damaged_after_its_first_rows_is_skipped_whole(tmp_path: Path):
+    """Counts and samples agree: no rows of a half-read corrupt shard are kept."""
+    rows = _rows(8)
+    rows[6]["uvz"] = rows[6]["uvz"][:-3]  # the second shard's third row has a truncated trace
+    root = write_forged(tmp_path / "ds", rows, SPEC, rows_per_shard=4)
+    bundle = open_datasets(_data(root, on_corrupt="skip", val_fraction=0.0), SPEC)
+    assert bundle.report.corrupt == [str(root / "shards" / "part-00001.parquet")]
+    assert len(bundle.train) == 4 and bundle.report.kept == 4 and bundle.report.rows == 4
+
+
 def test_wrong_card_and_grid_are_refused(tmp_path: Path):
     root = write_forged(tmp_path / "ds", _rows(2), SPEC)
     card = json.loads((root / "dataset.json").read_text())

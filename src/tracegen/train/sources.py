@@ -215,6 +215,8 @@ class ForgedSource:
             if not path.is_file():
                 self._corrupt(path, FileNotFoundError("listed in dataset.json but missing"), report)
                 continue
+            shard_refs: list[SampleRef] = []
+            shard_report = FilterReport()  # merged only if the whole shard indexes cleanly
             try:
                 pf = pq.ParquetFile(path)
                 missing = sorted(set(FORGED_COLUMNS) - set(pf.schema_arrow.names))
@@ -233,10 +235,10 @@ class ForgedSource:
                     episodes = cols["episode_id"].to_pylist()
                     names = cols["source"].to_pylist()
                     for i in range(batch.num_rows):
-                        report.rows += 1
+                        shard_report.rows += 1
                         n, t = int(n_points[i]), int(n_steps[i])
                         if n != self.spec.num_points or t < s:
-                            report.reject("wrong_trace_shape")
+                            shard_report.reject("wrong_trace_shape")
                             continue
                         if uvz_offsets[i + 1] - uvz_offsets[i] != n * t * 3:
                             raise InputError(
@@ -248,16 +250,19 @@ class ForgedSource:
                         )
                         reason = filter_reason(uvz, num_valid, self.filt)
                         if reason is not None:
-                            report.reject(reason)
+                            shard_report.reject(reason)
                             continue
-                        report.kept += 1
-                        report.kept_by_source[names[i]] += 1
-                        refs.append(
+                        shard_report.kept += 1
+                        shard_report.kept_by_source[names[i]] += 1
+                        shard_refs.append(
                             SampleRef(source_index, (shard_index, row + i), ids[i], episodes[i], names[i])
                         )
                     row += batch.num_rows
             except (pa.ArrowException, OSError, InputError) as err:
                 self._corrupt(path, err, report)
+                continue
+            report.merge(shard_report)
+            refs.extend(shard_refs)
         return refs
 
     def _table(self, shard_index: int) -> Any:
@@ -309,7 +314,10 @@ class ForgedSource:
         valid_raw = values("valid").astype(bool)
         num_valid = prefix_valid_count(valid_raw, s)
         valid = np.arange(s) < num_valid
-        visible = values("visible").astype(bool).reshape(n, t)[:, :s]
+        visible_raw = values("visible").astype(bool)
+        if visible_raw.size != n * t or valid_raw.size != t:
+            raise InputError(f"{where}: visible/valid lengths do not match N={n}, L+1={t}")
+        visible = visible_raw.reshape(n, t)[:, :s]
         instructions = [str(x) for x in (scalar("instructions") or []) if str(x).strip()]
         return RawSample(
             sample_id=ref.sample_id,
