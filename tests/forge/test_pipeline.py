@@ -508,3 +508,12 @@ def test_ray_engine_schedules_every_episode_through_ray_tasks(tmp_path, rgbd_roo
     run_forge(discover(rgbd_root), tmp_path / "seq", tiny_config())
     got = sorted(r["sample_id"] for r in read_dataset_rows(tmp_path / "ray", ["sample_id"]))
     assert got == sorted(r["sample_id"] for r in read_dataset_rows(tmp_path / "seq", ["sample_id"]))
+
+
+def test_resuming_with_other_settings_is_refused(tmp_path, rgbd_root):
+    config = tiny_config()
+    run_forge(discover(rgbd_root), tmp_path / "ds", config)
+    run_forge(discover(rgbd_root), tmp_path / "ds", config)  # same settings: resumes (nothing to do)
+    other = with_overrides(config, tracking={"window_frames": config.tracking.window_frames + 4})
+    with pytest.raises(InputError, match=r"other settings \(tracking\.window_frames: "):
+        run_forge(discover(rgbd_root), tmp_path / "ds", other)

@@ -173,6 +173,14 @@ class DatasetWriter:
                     f"not {spec_dict}; "
                     "use a new output folder"
                 )
+            if self.forge_config is not None and card.get("forge_config"):
+                changed = _changed_keys(card["forge_config"], config_lib.to_dict(self.forge_config))
+                if changed:
+                    shown = ", ".join(changed[:4]) + (" ..." if len(changed) > 4 else "")
+                    raise InputError(
+                        f"{self.root}: dataset was forged with other settings ({shown}); resume with the "
+                        "same config, or use a new output folder"
+                    )
             known = {(s.get("name"), s.get("path")) for s in card.get("sources", [])}
             card["sources"] = card.get("sources", []) + [
                 s for s in self.sources if (s["name"], s["path"]) not in known
@@ -279,6 +287,16 @@ class DatasetWriter:
         """Flush everything; returns the final card."""
         self.flush()
         return self.card
+
+
+def _changed_keys(old: Any, new: Any, prefix: str = "") -> list[str]:
+    """Dotted keys whose values differ between two nested config dicts (``a.b: 1 -> 2``)."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        out: list[str] = []
+        for key in sorted(set(old) | set(new)):
+            out += _changed_keys(old.get(key), new.get(key), f"{prefix}{key}.")
+        return out
+    return [] if old == new else [f"{prefix[:-1]}: {old!r} -> {new!r}"]
 
 
 # --------------------------------------------------------------------------- reading
