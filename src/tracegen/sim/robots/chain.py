@@ -243,3 +243,41 @@ def add_base(spec, prefix: str, base_pos, base_yaw: float, look: ArmLook, radius
         mass=4.0,
     )
     return base
+
+
+def build_single_arm(
+    spec,
+    name: str,
+    prefix: str,
+    base,
+    dh: tuple[DHRow, ...],
+    home_q: tuple[float, ...],
+    look: ArmLook,
+    gripper: GripperLook,
+    **spec_fields,
+):
+    """Add a DH arm and a parallel gripper on ``base`` and return the :class:`RobotSpec` naming them.
+
+    ``spec_fields`` are extra ``RobotSpec`` fields (e.g. ``finger_pad_half_extent``).
+    """
+    from tracegen.sim.robots.base import RobotSpec
+
+    flange, joints, acts = add_dh_arm(spec, base, prefix, dh, look)
+    hand, tcp, fingers, finger_acts = add_parallel_gripper(spec, flange, prefix, gripper)
+    return RobotSpec(
+        name=name,
+        base_body=f"{prefix}base",
+        arm_joints=tuple(joints),
+        arm_actuators=tuple(acts),
+        finger_joints=tuple(fingers),
+        gripper_actuators=tuple(finger_acts),
+        tcp_site=tcp,
+        flange_site=f"{prefix}flange",
+        hand_body=hand,
+        home_q=home_q,
+        q_min=tuple(r.q_min for r in dh),
+        q_max=tuple(r.q_max for r in dh),
+        gripper_open=gripper.finger_travel,
+        gripper_closed=0.0,
+        **spec_fields,
+    )

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from tracegen.sim.robots.base import RobotBuilder, RobotSpec
-from tracegen.sim.robots.chain import ArmLook, DHRow, GripperLook, add_base, add_dh_arm, add_parallel_gripper
+from tracegen.sim.robots.chain import ArmLook, DHRow, GripperLook, add_base, build_single_arm
 
 SMALL_ARM_DH: tuple[DHRow, ...] = (
     DHRow(0.0, 0.1, np.pi / 2, q_min=-2.2, q_max=2.2),
@@ -68,22 +68,14 @@ class SmallArmBuilder(RobotBuilder):
         c, s = np.cos(base_yaw), np.sin(base_yaw)
         pos = np.asarray(base_pos, float) + self.mount_x * np.array([c, s, 0.0])
         base = add_base(spec, prefix, pos.tolist(), base_yaw, self.look, 0.05, 0.03)
-        flange, joints, acts = add_dh_arm(spec, base, prefix, SMALL_ARM_DH, self.look)
-        hand, tcp, fingers, finger_acts = add_parallel_gripper(spec, flange, prefix, self.gripper)
-        return RobotSpec(
-            name=self.name,
-            base_body=f"{prefix}base",
-            arm_joints=tuple(joints),
-            arm_actuators=tuple(acts),
-            finger_joints=tuple(fingers),
-            gripper_actuators=tuple(finger_acts),
-            tcp_site=tcp,
-            flange_site=f"{prefix}flange",
-            hand_body=hand,
-            home_q=SMALL_ARM_HOME_Q,
-            q_min=tuple(r.q_min for r in SMALL_ARM_DH),
-            q_max=tuple(r.q_max for r in SMALL_ARM_DH),
-            gripper_open=self.gripper.finger_travel,
-            gripper_closed=0.0,
+        return build_single_arm(
+            spec,
+            self.name,
+            prefix,
+            base,
+            SMALL_ARM_DH,
+            SMALL_ARM_HOME_Q,
+            self.look,
+            self.gripper,
             finger_pad_half_extent=(0.01, 0.035, 0.02),
         )

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from tracegen.sim.robots.base import RobotBuilder, RobotSpec
-from tracegen.sim.robots.chain import ArmLook, DHRow, GripperLook, add_base, add_dh_arm, add_parallel_gripper
+from tracegen.sim.robots.chain import ArmLook, DHRow, GripperLook, add_base, build_single_arm
 
 UR5E_DH: tuple[DHRow, ...] = (
     DHRow(0.0, 0.1625, np.pi / 2, q_min=-2 * np.pi, q_max=2 * np.pi),
@@ -49,21 +49,4 @@ class UR5eBuilder(RobotBuilder):
         self, spec, prefix: str = "ur5e/", base_pos=(0.0, 0.0, 0.0), base_yaw: float = 0.0
     ) -> RobotSpec:
         base = add_base(spec, prefix, base_pos, base_yaw + UR5E_BASE_YAW, self.look, 0.075, 0.02)
-        flange, joints, acts = add_dh_arm(spec, base, prefix, UR5E_DH, self.look)
-        hand, tcp, fingers, finger_acts = add_parallel_gripper(spec, flange, prefix, self.gripper)
-        return RobotSpec(
-            name=self.name,
-            base_body=f"{prefix}base",
-            arm_joints=tuple(joints),
-            arm_actuators=tuple(acts),
-            finger_joints=tuple(fingers),
-            gripper_actuators=tuple(finger_acts),
-            tcp_site=tcp,
-            flange_site=f"{prefix}flange",
-            hand_body=hand,
-            home_q=UR5E_HOME_Q,
-            q_min=tuple(r.q_min for r in UR5E_DH),
-            q_max=tuple(r.q_max for r in UR5E_DH),
-            gripper_open=self.gripper.finger_travel,
-            gripper_closed=0.0,
-        )
+        return build_single_arm(spec, self.name, prefix, base, UR5E_DH, UR5E_HOME_Q, self.look, self.gripper)
