@@ -62,6 +62,16 @@ class RobotSpec:
         return RobotHandle(self, model)
 
 
+def element_id(model, kind, name: str, robot: str) -> int:
+    """Id of element ``name`` of ``kind`` in a compiled model; InputError naming the robot if missing."""
+    import mujoco
+
+    idx = mujoco.mj_name2id(model, kind, name)
+    if idx < 0:
+        raise InputError(f"robot {robot}: model has no {kind.name[6:].lower()} named {name!r}")
+    return idx
+
+
 class RobotHandle:
     """A :class:`RobotSpec` bound to a compiled model: ids, state access, actuator targets."""
 
@@ -69,10 +79,7 @@ class RobotHandle:
         import mujoco
 
         def ident(kind, name: str) -> int:
-            idx = mujoco.mj_name2id(model, kind, name)
-            if idx < 0:
-                raise InputError(f"robot {spec.name}: model has no {kind.name[6:].lower()} named {name!r}")
-            return idx
+            return element_id(model, kind, name, spec.name)
 
         obj = mujoco.mjtObj
         self.spec = spec

@@ -23,7 +23,7 @@ import numpy as np
 
 from tracegen.errors import InputError
 from tracegen.sim.env import SimEnv
-from tracegen.sim.robots.base import RobotBuilder, RobotHandle, RobotSpec
+from tracegen.sim.robots.base import RobotBuilder, RobotHandle, RobotSpec, element_id
 from tracegen.sim.trajectory import JointTrajectory, Waypoint, min_jerk, tcp_down_rotation
 
 SKIN_TONES: tuple[tuple[float, float, float], ...] = (
@@ -107,10 +107,7 @@ class HandHandle(RobotHandle):
         import mujoco
 
         def ident(kind, name: str) -> int:
-            idx = mujoco.mj_name2id(model, kind, name)
-            if idx < 0:
-                raise InputError(f"robot {spec.name}: model has no {kind.name[6:].lower()} named {name!r}")
-            return idx
+            return element_id(model, kind, name, spec.name)
 
         obj = mujoco.mjtObj
         self.spec = spec
