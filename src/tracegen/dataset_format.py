@@ -1,4 +1,10 @@
-"""Constants of the forged-dataset format (docs/data-format.md §3), shared by its writer and its readers."""
+"""The forged-dataset format (docs/data-format.md §3): constants and the card reader, used on both sides."""
+
+import json
+from pathlib import Path
+from typing import Any
+
+from tracegen.errors import InputError
 
 FORMAT_NAME = "tracegen.forged"
 SCHEMA_VERSION = 1
@@ -28,3 +34,22 @@ COLUMNS = (
     "meta_json",
 )
 """Columns of every shard, in order."""
+
+
+def read_card(root: str | Path) -> dict[str, Any]:
+    """The ``dataset.json`` card of the forged dataset at ``root``, checked for format and schema version."""
+    path = Path(root) / CARD_NAME
+    if not path.is_file():
+        raise InputError(f"{root}: not a forged dataset (no {CARD_NAME})")
+    try:
+        card = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise InputError(f"{path}: cannot read dataset card ({err})") from None
+    if not isinstance(card, dict) or card.get("format") != FORMAT_NAME:
+        raise InputError(f"{path}: not a forged dataset card (format must be {FORMAT_NAME!r})")
+    version = card.get("schema_version")
+    if not isinstance(version, int) or version > SCHEMA_VERSION:
+        raise InputError(
+            f"{path}: schema_version {version!r} is not supported (this tracegen reads <= {SCHEMA_VERSION})"
+        )
+    return card

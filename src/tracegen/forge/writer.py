@@ -21,7 +21,7 @@ import numpy as np
 
 import tracegen
 from tracegen import config as config_lib
-from tracegen.dataset_format import CARD_NAME, DEPTH_PNG_UNIT_M, SCHEMA_VERSION, SHARD_DIR
+from tracegen.dataset_format import CARD_NAME, DEPTH_PNG_UNIT_M, SCHEMA_VERSION, SHARD_DIR, read_card
 from tracegen.dataset_format import FORMAT_NAME as DATASET_FORMAT
 from tracegen.errors import InputError
 from tracegen.io import atomic_path, atomic_write_text
@@ -300,24 +300,6 @@ def _changed_keys(old: Any, new: Any, prefix: str = "") -> list[str]:
 
 
 # --------------------------------------------------------------------------- reading
-
-
-def read_card(root: str | Path) -> dict[str, Any]:
-    """The ``dataset.json`` of a forged dataset, checked for format and schema version."""
-    path = Path(root) / CARD_NAME
-    if not path.is_file():
-        raise InputError(f"{root}: not a forged dataset (no {CARD_NAME})")
-    try:
-        card = json.loads(path.read_text())
-    except ValueError as err:
-        raise InputError(f"{path}: not valid JSON ({err})") from None
-    if card.get("format") != DATASET_FORMAT:
-        raise InputError(f"{path}: format {card.get('format')!r} is not {DATASET_FORMAT!r}")
-    if int(card.get("schema_version", 0)) > SCHEMA_VERSION:
-        raise InputError(
-            f"{path}: schema version {card['schema_version']} is newer than supported ({SCHEMA_VERSION})"
-        )
-    return card
 
 
 def iter_rows(root: str | Path, columns: Sequence[str] | None = None) -> Iterator[dict[str, Any]]:

@@ -23,9 +23,7 @@ from typing import Any
 import numpy as np
 
 from tracegen.dataset_format import COLUMNS as FORGED_COLUMNS
-from tracegen.dataset_format import DEPTH_PNG_UNIT_M
-from tracegen.dataset_format import FORMAT_NAME as FORGED_FORMAT
-from tracegen.dataset_format import SCHEMA_VERSION as FORGED_SCHEMA_VERSION
+from tracegen.dataset_format import DEPTH_PNG_UNIT_M, read_card
 from tracegen.errors import InputError
 from tracegen.trace import TraceSpec
 from tracegen.train.config import FilterConfig
@@ -145,21 +143,6 @@ def decode_png(data: bytes, what: str) -> np.ndarray:
 # --------------------------------------------------------------------------- forged Parquet datasets
 
 
-def read_forged_card(root: Path) -> dict[str, Any]:
-    """The ``dataset.json`` card, checked for format and schema version."""
-    path = root / "dataset.json"
-    try:
-        card = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as err:
-        raise InputError(f"{path}: cannot read dataset card ({err})") from None
-    if not isinstance(card, dict) or card.get("format") != FORGED_FORMAT:
-        raise InputError(f"{path}: not a forged dataset card (format must be {FORGED_FORMAT!r})")
-    version = card.get("schema_version")
-    if not isinstance(version, int) or version > FORGED_SCHEMA_VERSION:
-        raise InputError(f"{path}: schema_version {version!r} is not supported (this tracegen reads <= 1)")
-    return card
-
-
 class ForgedSource:
     """A forged dataset directory (``dataset.json`` + Parquet shards)."""
 
@@ -172,7 +155,7 @@ class ForgedSource:
         self.spec = spec
         self.filt = filt
         self.on_corrupt = on_corrupt
-        self.card = read_forged_card(self.root)
+        self.card = read_card(self.root)
         self.name = self.root.name
         card_spec = self.card.get("trace_spec") or {}
         if "grid_size" in card_spec and int(card_spec["grid_size"]) != spec.grid_size:
