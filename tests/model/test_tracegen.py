@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 
 import numpy as np
@@ -377,4 +378,45 @@ def test_mask_invisible_drops_occluded_points_from_the_loss(make_small_config, b
     assert torch.allclose(*same)
     assert not torch.allclose(
         plain.loss(occluded, generator=_gen())["loss"], plain.loss(moved, generator=_gen())["loss"]
+    )
+
+
+def test_local_condition_follows_the_image_under_each_query_point(make_small_config, batch):
+    """With decoder.local_condition_dim, a change of the image under one query point changes that
+    point's local condition more than the local condition of the farthest point."""
+    cfg = make_small_config()
+    cfg = dataclasses.replace(cfg, decoder=dataclasses.replace(cfg.decoder, local_condition_dim=8))
+    torch.manual_seed(0)
+    m = TraceGen(cfg).eval()
+    b = {k: (v.clone() if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
+    _, _, local = m.conditions(b)
+    assert local.shape == (3, cfg.trace.num_points, 8)
+    h, w = b["image"].shape[-2:]
+    changed = {**b, "image": b["image"].clone()}
+    changed["image"][:, :, :4, :4] = 0.0  # under grid point 0 (top left); the background is grey
+    _, _, local2 = m.conditions(changed)
+    delta = (local2 - local).abs().mean(dim=(0, 2))
+    assert delta[0] > 5 * delta[-1]  # point 0 vs the bottom-right point
+
+
+def test_displacement_targets_with_local_condition_train_and_sample(make_small_config, batch):
+    cfg = make_small_config()
+    cfg = dataclasses.replace(
+        cfg,
+        decoder=dataclasses.replace(
+            cfg.decoder, local_condition_dim=8, steps_per_frame=cfg.trace.horizon, patch_size=1
+        ),
+        flow=dataclasses.replace(cfg.flow, target="displacement", moving_weight=3.0),
+    )
+    torch.manual_seed(0)
+    m = TraceGen(cfg).train()
+    out = m.loss(batch)
+    out["loss"].backward()
+    assert torch.isfinite(out["loss"])
+    assert m.local_proj[0].weight.grad.abs().sum() > 0  # the local condition is trained
+    m.eval()
+    uvz = m.sample(batch, num_samples=2, steps=2, guidance_scale=2.0, seed=0)
+    assert uvz.shape == (3, 2, cfg.trace.num_points, cfg.trace.num_steps, 3)
+    torch.testing.assert_close(
+        uvz[:, :, :, 0, :2], m.start_points(batch)[:, None, :, :2].expand(-1, 2, -1, -1)
     )

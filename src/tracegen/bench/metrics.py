@@ -10,6 +10,8 @@ and only over the ground truth's valid steps.
   intrinsics (both traces are lifted with the ground truth's K and the original image size).
 - ``*_moving``: the same restricted to points whose ground truth moves more than ``moving_threshold_px``
   (static background points otherwise dominate the average).
+- ``static_drift_px``: over the other (static) points, the mean 2D distance (px at 256) of the
+  *prediction* from its own step 0: how much a model moves what should stay still.
 - With S samples per observation, ``mean`` averages the S errors, ``min`` keeps the best (minADE/minFDE).
 
 :class:`TraceErrorAccumulator` keeps sums and counts so batches and DDP ranks can be combined exactly.
@@ -24,7 +26,7 @@ import torch
 from tracegen.errors import InputError
 
 REFERENCE_PX = 256.0
-METRIC_KEYS = ("ade_px", "fde_px", "ade_px_moving", "fde_px_moving", "ade_cm", "fde_cm")
+METRIC_KEYS = ("ade_px", "fde_px", "ade_px_moving", "fde_px_moving", "static_drift_px", "ade_cm", "fde_cm")
 
 
 def lift_uvz(uvz: torch.Tensor, K: torch.Tensor, image_wh: torch.Tensor) -> torch.Tensor:
@@ -115,6 +117,10 @@ class TraceErrorAccumulator:
         moving = (displacement * step_w).amax(dim=-1, keepdim=True) > self.moving_threshold_px  # (B, 1, N, 1)
         self._add("ade_px_moving", d_px, step_w & moving)
         self._add("fde_px_moving", final(d_px), final_w & moving[..., 0])
+        drift = torch.linalg.vector_norm(
+            (pred[..., :2] - pred_uvz.double()[:, :, :, :1, :2]) * self.reference_px, dim=-1
+        )
+        self._add("static_drift_px", drift, step_w & ~moving)
 
         if K is not None and image_wh is not None:
             metric = has_depth.bool() & (

@@ -178,6 +178,9 @@ class LiftConfig:
         is marked invisible. It removes points that slip across an object's edge (sim: mean 3D error
         1.7 -> 0.6 cm) but also freezes the depth of some fast-moving gripper points (EE error
         0.3 -> 3 cm), so it is off by default (benchmarks/forge_accuracy.py reports both).
+    depth_radius_px: depth of a tracked point at a later frame is the valid depth within this many
+        pixels of its pixel that is nearest to its depth one frame earlier, so points on an object's rim
+        keep the object's depth (``tracegen.forge.lift.sample_depth_continuous``); 0: the pixel itself.
     """
 
     compensate_camera: bool = True
@@ -186,6 +189,7 @@ class LiftConfig:
     depth_jump_check: bool = False
     max_depth_jump_m: float = 0.05
     max_depth_jump_rel: float = 0.1
+    depth_radius_px: int = 2
 
 
 @dataclass(frozen=True)

@@ -48,6 +48,44 @@ def fill_depth_nearest(depth: np.ndarray) -> np.ndarray:
     return depth[rows, cols]
 
 
+def sample_depth_continuous(depths: np.ndarray, uv: np.ndarray, radius: int) -> np.ndarray:
+    """Depth (N, T) metres that follows each point's own surface across object edges.
+
+    depths: (T, H, W) metres (0 or NaN = hole); uv: (N, T, 2) pixels. Step 0 is the rounded pixel's
+    depth (as :func:`tracegen.trace.sample_depth_at`); at step t every valid depth within ``radius``
+    pixels of the rounded pixel is a candidate and the one nearest to the point's depth at step t-1 is
+    kept. A pixel on the rim of an object then keeps the object's depth instead of jumping to the
+    background behind it (sim: 97 % of the z signal of moving points came from such jumps); a point that
+    really moves in depth moves by far less than an edge per frame. radius 0: the rounded pixel only.
+    """
+    t_len, h, w = depths.shape
+    n = uv.shape[0]
+    out = np.zeros((n, t_len), np.float64)
+    if radius <= 0:
+        for t in range(t_len):
+            out[:, t] = sample_depth_at(depths[t], uv[:, t])
+        return out
+    r = np.arange(-radius, radius + 1)
+    dy, dx = (a.ravel() for a in np.meshgrid(r, r, indexing="ij"))
+    prev = sample_depth_at(depths[0], uv[:, 0]).astype(np.float64)
+    out[:, 0] = prev
+    for t in range(1, t_len):
+        cols = np.rint(uv[:, t, 0]).astype(int)
+        rows = np.rint(uv[:, t, 1]).astype(int)
+        cand = depths[t][
+            np.clip(rows[:, None] + dy[None], 0, h - 1), np.clip(cols[:, None] + dx[None], 0, w - 1)
+        ].astype(np.float64)  # (N, K)
+        ok = np.isfinite(cand) & (cand > 0)
+        centre = sample_depth_at(depths[t], uv[:, t]).astype(np.float64)
+        ref = np.where(np.isfinite(prev) & (prev > 0), prev, centre)
+        dist = np.where(ok, np.abs(cand - ref[:, None]), np.inf)
+        best = cand[np.arange(n), dist.argmin(axis=1)]
+        value = np.where(ok.any(axis=1), best, 0.0)
+        out[:, t] = value
+        prev = np.where(value > 0, value, prev)
+    return out
+
+
 def depth_consistent(depth: np.ndarray, good: np.ndarray, jump_m: float, jump_rel: float) -> np.ndarray:
     """``good`` (N, T) minus steps whose depth (N, T) jumps from the point's last good depth by more
     than max(jump_m, jump_rel * last); step 0 is the reference."""
@@ -68,16 +106,18 @@ def lift_with_depth(
     meta: TraceMeta,
     compensate: bool = True,
     max_depth_jump: tuple[float, float] | None = None,
+    depth_radius: int = 0,
 ) -> Trace:
     """A 3D trace (N, T, 3) from tracks (N, T, 2), depths (T, H, W) m, K (T, 3, 3), poses (T, 4, 4).
 
     ``compensate`` False keeps every step in its own frame's camera (no camera-motion compensation).
     ``max_depth_jump`` (metres, relative) rejects depth jumps (see :func:`depth_consistent`); None: off.
+    ``depth_radius`` > 0 samples depth along each point's surface (:func:`sample_depth_continuous`).
     """
     uv = track.uv
     n, t_len, _ = uv.shape
     first = (np.arange(t_len) == 0)[None]
-    d = np.stack([sample_depth_at(depths[t], uv[:, t]) for t in range(t_len)], axis=1).astype(np.float64)
+    d = sample_depth_continuous(depths, uv, depth_radius)
     has_d = np.isfinite(d) & (d > 0)
     # Step 0 always needs a depth: holes in the query depth take the nearest valid value (invisible).
     d[:, 0] = np.where(has_d[:, 0], d[:, 0], sample_depth_at(fill_depth_nearest(depths[0]), uv[:, 0]))

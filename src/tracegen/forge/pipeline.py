@@ -331,6 +331,7 @@ class EpisodeForger:
                 max_depth_jump=(cfg.lift.max_depth_jump_m, cfg.lift.max_depth_jump_rel)
                 if cfg.lift.depth_jump_check
                 else None,
+                depth_radius=cfg.lift.depth_radius_px,
             )
             query_depth = depths[0]
         half = max(1, trace.num_steps // 2)

@@ -123,6 +123,10 @@ class DecoderConfig:
     timestep_scale: t in [0, 1] is multiplied by this before the sinusoidal time embedding.
     mask_text_padding: padding tokens of the instruction are masked out of the joint attention
         (the paper's code attends to them).
+    local_condition_dim: 0 (the paper) or the width of a per-point condition appended to every trace
+        token's input channels: the visual tokens and the RGB-D pixel sampled under that token's query
+        point, projected to this many channels. It aligns the image with the trace tokens, which joint
+        attention alone does not (their position codes are unrelated).
     """
 
     num_layers: int = 4
@@ -135,8 +139,11 @@ class DecoderConfig:
     mask_text_padding: bool = True
     spatial_interpolation_scale: float = 1.875
     dropout: float = 0.0
+    local_condition_dim: int = 0
 
     def __post_init__(self) -> None:
+        if self.local_condition_dim < 0:
+            raise ConfigError(f"decoder.local_condition_dim: expected >= 0, got {self.local_condition_dim}")
         if min(self.num_layers, self.num_heads, self.head_dim, self.steps_per_frame, self.patch_size) < 1:
             raise ConfigError("decoder: layers, heads, head_dim, steps_per_frame and patch_size must be >= 1")
         if (self.num_heads * self.head_dim) % 16:
@@ -156,6 +163,15 @@ class FlowConfig:
         (trains classifier-free guidance).
     text_drop_prob: per sample, only the instruction tokens are replaced by their null tokens.
     mask_invisible: also drop increments touching occluded points (``visible`` False) from the loss.
+    target: what the network generates per point and step: ``"increments"`` (the paper: uvz[t] - uvz[t-1])
+        or ``"displacement"`` (uvz[t] - uvz[0]; errors do not accumulate over the horizon).
+    normalization: ``"fixed"`` divides the targets by ``trace.increment_scale`` as configured (the paper's
+        0.05 / 0.05 / 0.04); ``"data"`` makes the trainer replace that scale, before the first step of a
+        run from scratch, by robust per-axis statistics of the training set's targets
+        (:func:`tracegen.model.normalization.fit_target_scale`); the checkpoint keeps them, and a warm-up
+        from it keeps the checkpoint's.
+    moving_weight: loss weight of points whose target moves more than ``moving_threshold`` (image
+        fractions, u/v) anywhere in the window; static points weigh 1.
     steps / solver / guidance_scale: sampling defaults.
     """
 
@@ -165,6 +181,10 @@ class FlowConfig:
     cond_drop_prob: float = 0.1
     text_drop_prob: float = 0.0
     mask_invisible: bool = False
+    target: Literal["increments", "displacement"] = "increments"
+    normalization: Literal["fixed", "data"] = "fixed"
+    moving_weight: float = 1.0
+    moving_threshold: float = 0.02
     steps: int = 10
     solver: Literal["euler", "heun"] = "heun"
     guidance_scale: float = 1.0
@@ -175,6 +195,8 @@ class FlowConfig:
                 raise ConfigError(f"flow.{name}: expected a probability in [0, 1), got {getattr(self, name)}")
         if self.steps < 1 or self.logit_normal_std <= 0:
             raise ConfigError("flow: steps must be >= 1 and logit_normal_std > 0")
+        if not self.moving_weight >= 1.0 or not self.moving_threshold >= 0.0:
+            raise ConfigError("flow: moving_weight must be >= 1 and moving_threshold >= 0")
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,10 @@ What the wrapper adds around the diffusers model, and why:
   only works with RoPE, which the paper does not use. A Linear over s steps x p x p points is the same
   patch embedding either way;
 - ``sample_frames``/``sample_height``/``sample_width`` are set to the trace video's size so diffusers
-  uses its cached position table instead of recomputing it every call.
+  uses its cached position table instead of recomputing it every call;
+- an optional per-point condition (``local_condition_dim`` channels per grid point) is concatenated to
+  the input channels of every frame, as image-conditioned diffusion models concatenate their condition
+  (inpainting, super-resolution): each trace token then sees the image under its own query points.
 """
 
 from __future__ import annotations
@@ -56,11 +59,12 @@ class TraceDecoder(nn.Module):
         self.spec = spec
         self.num_frames = spec.horizon // cfg.steps_per_frame
         self.channels = 3 * cfg.steps_per_frame
+        self.local_channels = cfg.local_condition_dim
         self.num_cond_tokens = num_cond_tokens
         self.transformer = CogVideoXTransformer3DModel(
             num_attention_heads=cfg.num_heads,
             attention_head_dim=cfg.head_dim,
-            in_channels=self.channels,
+            in_channels=self.channels + self.local_channels,
             out_channels=self.channels,
             time_embed_dim=cfg.time_embed_dim,
             text_embed_dim=cond_width,
@@ -82,10 +86,22 @@ class TraceDecoder(nn.Module):
         return self.num_frames * (self.spec.grid_size // self.cfg.patch_size) ** 2
 
     def forward(
-        self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor, cond_mask: torch.Tensor | None = None
+        self,
+        x: torch.Tensor,
+        t: torch.Tensor,
+        cond: torch.Tensor,
+        cond_mask: torch.Tensor | None = None,
+        local: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """x (B, F, C, G, G) at time t (B,) in [0, 1]; cond (B, S, width); cond_mask (B, S) bool -> v."""
+        """x (B, F, C, G, G) at time t (B,) in [0, 1]; cond (B, S, width); cond_mask (B, S) bool;
+        local (B, G², local_condition_dim) when configured -> v (B, F, C, G, G)."""
         b = x.shape[0]
+        if self.local_channels:
+            if local is None:
+                raise ValueError("TraceDecoder: local_condition_dim > 0 needs the local condition")
+            g = self.spec.grid_size
+            planes = local.to(x.dtype).transpose(1, 2).reshape(b, 1, self.local_channels, g, g)
+            x = torch.cat([x, planes.expand(b, x.shape[1], -1, -1, -1)], dim=2)
         attention_kwargs = None
         if cond_mask is not None and self.cfg.mask_text_padding and not bool(cond_mask.all()):
             keys = torch.cat([cond_mask, cond_mask.new_ones(b, self.num_trace_tokens)], dim=1)

@@ -38,18 +38,25 @@ def velocity_target(x0: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
     return noise - x0
 
 
-def masked_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Mean squared error over the elements where ``mask`` is True only (0 if none is).
+def masked_mse(
+    pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, weight: torch.Tensor | None = None
+) -> torch.Tensor:
+    """(Weighted) mean squared error over the elements where ``mask`` is True only (0 if none is).
 
     Masked elements neither add to the sum nor to the denominator, and non-finite values there are
     ignored (``torch.where``, not a multiplication, so a NaN target in padding cannot leak in).
+    ``weight`` (broadcastable to ``pred``, >= 0) weighs elements in both the sum and the denominator.
     """
     if pred.shape != target.shape or mask.shape != pred.shape:
         raise InputError(
             f"masked_mse: shapes differ: {tuple(pred.shape)}, {tuple(target.shape)}, {tuple(mask.shape)}"
         )
-    err = torch.where(mask, (pred.float() - target.float()) ** 2, torch.zeros((), device=pred.device))
-    return err.sum() / mask.sum().clamp_min(1)
+    zero = torch.zeros((), device=pred.device)
+    err = torch.where(mask, (pred.float() - target.float()) ** 2, zero)
+    if weight is None:
+        return err.sum() / mask.sum().clamp_min(1)
+    w = torch.where(mask, weight.float().expand_as(err), zero)
+    return (err * w).sum() / w.sum().clamp_min(1e-12)
 
 
 def solve(

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from tracegen import config as config_lib
@@ -23,16 +24,19 @@ from tracegen.model import flow
 from tracegen.model.batch import check_observation, check_traces
 from tracegen.model.config import TraceGenConfig
 from tracegen.model.decoder import TraceDecoder, pack, unpack
-from tracegen.model.encoders import ImageEncoder, TextEncoder, count_parameters
+from tracegen.model.encoders import ImageEncoder, TextEncoder, count_parameters, token_grid
 from tracegen.model.fusion import PrismaticFusion
+from tracegen.model.normalization import moving_points, raw_targets, to_absolute
 from tracegen.model.preprocessing import grid_fractions, sample_grid_depth
-from tracegen.trace import Trace, TraceMeta, denormalize_increments, from_increments, normalize_increments
+from tracegen.trace import Trace, TraceMeta, denormalize_increments, normalize_increments
 
 CONFIG_NAME = "config.json"
 WEIGHTS_NAME = "model.safetensors"
 CHECKPOINT_FORMAT = 1
 PICKLE_SUFFIXES = (".bin", ".pt", ".pth", ".ckpt", ".pkl", ".pickle")
 INIT_STD = 0.02
+LOCAL_PIXEL_CHANNELS = 5
+"""RGB, depth (metres) and its validity sampled under each query point (part of the local condition)."""
 """Standard deviation of the learned null condition and depth-mask token at initialisation."""
 
 
@@ -87,6 +91,13 @@ class TraceGen(nn.Module):
             if "depth" in self.streams
             else None
         )
+        local_dim = config.decoder.local_condition_dim
+        self.local_proj: nn.Module | None = None
+        if local_dim:
+            visual_width = sum(st.dim for st in self.streams.values())
+            self.local_proj = nn.Sequential(
+                nn.Linear(visual_width + LOCAL_PIXEL_CHANNELS, width), nn.GELU(), nn.Linear(width, local_dim)
+            )
         self.decoder = TraceDecoder(config.decoder, config.trace, width, self.num_cond_tokens)
 
     # ------------------------------------------------------------------ basics
@@ -176,6 +187,17 @@ class TraceGen(nn.Module):
         self, batch: Mapping[str, Any], frozen: Mapping[str, torch.Tensor] | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Fused condition tokens (B, S, width) and their mask (B, S) bool (False = text padding)."""
+        cond, mask, _ = self.conditions(batch, frozen)
+        return cond, mask
+
+    def conditions(
+        self, batch: Mapping[str, Any], frozen: Mapping[str, torch.Tensor] | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """(condition tokens (B, S, width), their mask (B, S), local condition (B, N, D) or None).
+
+        The local condition (``decoder.local_condition_dim`` > 0) is, per query point, every visual
+        stream's token map and the RGB-D pixel sampled (bilinearly) under that point, projected to D.
+        """
         b = check_observation(batch)
         has_depth = batch["has_depth"].to(self.device)
         visual = []
@@ -202,8 +224,35 @@ class TraceGen(nn.Module):
                 with torch.no_grad() if self.text.cacheable else contextlib.nullcontext():
                     text, mask = self.text.backbone_tokens(list(batch["instruction"]), self.device)
             cond = self.fusion(visual, self.text.head(text.float()))
+            local = self._local_condition(batch, visual) if self.local_proj is not None else None
         full_mask = torch.cat([mask.new_ones(b, self.num_visual_tokens), mask], dim=1)
-        return cond.float(), full_mask
+        return cond.float(), full_mask, None if local is None else local.float()
+
+    def _query_grid(self, batch: Mapping[str, Any]) -> torch.Tensor:
+        """The query points in ``grid_sample`` coordinates (B, 1, N, 2), x then y in [-1, 1]."""
+        b, _, h, w = batch["image"].shape
+        uv = grid_fractions(h, w, self.config.trace.grid_size, self.device)  # (N, 2) u/W, v/H
+        pixel = uv * torch.tensor([w, h], device=self.device, dtype=uv.dtype)
+        size = torch.tensor([w, h], device=self.device, dtype=uv.dtype)
+        xy = (pixel + 0.5) / size * 2.0 - 1.0
+        return xy[None, None].expand(b, 1, -1, 2)
+
+    def _local_condition(self, batch: Mapping[str, Any], visual: list[torch.Tensor]) -> torch.Tensor:
+        """(B, N, local_condition_dim): features under each query point (see :meth:`conditions`)."""
+        grid = self._query_grid(batch)
+        feats = []
+        for tokens in visual:
+            b, n, d = tokens.shape
+            side = token_grid(n)
+            fmap = tokens.float().transpose(1, 2).reshape(b, d, side, side)
+            feats.append(F.grid_sample(fmap, grid, mode="bilinear", align_corners=False)[:, :, 0])
+        image = batch["image"].to(self.device, torch.float32)
+        depth = batch["depth"].to(self.device, torch.float32)
+        has_depth = batch["has_depth"].to(self.device)[:, None, None, None]
+        depth = torch.where(has_depth, depth, torch.zeros_like(depth))
+        pixels = torch.cat([image, depth, (depth > 0).float()], dim=1)
+        feats.append(F.grid_sample(pixels, grid, mode="bilinear", align_corners=False)[:, :, 0])
+        return self.local_proj(torch.cat(feats, dim=1).transpose(1, 2))
 
     def drop_condition(
         self, cond: torch.Tensor, mask: torch.Tensor, generator: torch.Generator | None = None
@@ -223,24 +272,50 @@ class TraceGen(nn.Module):
         mask = mask | replace
         return cond, mask, drop_all
 
+    @staticmethod
+    def drop_local(local: torch.Tensor | None, dropped: torch.Tensor) -> torch.Tensor | None:
+        """The local condition of samples whose whole condition was dropped becomes zero (the null)."""
+        if local is None:
+            return None
+        return torch.where(dropped[:, None, None], torch.zeros_like(local), local)
+
     # ------------------------------------------------------------------ training
 
     def targets(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
-        """Normalised increments x0 (B, N, L, 3) (zero where masked) and the loss mask (B, N, L, 3) bool."""
-        spec = self.config.trace
-        uvz = batch["uvz"].to(self.device, torch.float32)
-        valid = batch["valid"].to(self.device)
-        step = valid[:, 1:] & valid[:, :-1]  # (B, L)
-        mask = step[:, None, :, None].expand(-1, spec.num_points, -1, 3).clone()
-        mask[..., 2] &= batch["has_depth"].to(self.device)[:, None, None]
-        if self.config.flow.mask_invisible:
-            vis = batch["visible"].to(self.device)
-            mask &= (vis[:, :, 1:] & vis[:, :, :-1])[..., None]
-        inc = uvz[:, :, 1:] - uvz[:, :, :-1]
-        if not bool(torch.isfinite(inc[mask]).all()):
+        """Normalised targets x0 (B, N, L, 3) (zero where masked) and the loss mask (B, N, L, 3) bool.
+
+        ``flow.target`` chooses per-step increments or displacements from step 0
+        (:mod:`tracegen.model.normalization`); ``trace.increment_scale`` divides them.
+        """
+        spec, f = self.config.trace, self.config.flow
+        raw, mask = raw_targets(
+            batch["uvz"].to(self.device, torch.float32),
+            batch["valid"].to(self.device),
+            batch["visible"].to(self.device),
+            batch["has_depth"].to(self.device),
+            f.target,
+            f.mask_invisible,
+        )
+        if not bool(torch.isfinite(raw[mask]).all()):
             raise InputError("batch['uvz']: NaN or inf inside valid steps")
-        x0 = normalize_increments(inc, spec.increment_scale, spec.increment_clip)
+        x0 = normalize_increments(raw, spec.increment_scale, spec.increment_clip)
         return torch.where(mask, x0, torch.zeros((), device=x0.device)), mask
+
+    def loss_weights(self, batch: Mapping[str, Any]) -> torch.Tensor | None:
+        """Per-point loss weights (B, N, 1, 1): ``flow.moving_weight`` for moving points, else 1."""
+        f = self.config.flow
+        if f.moving_weight == 1.0:
+            return None
+        raw, mask = raw_targets(
+            batch["uvz"].to(self.device, torch.float32),
+            batch["valid"].to(self.device),
+            batch["visible"].to(self.device),
+            batch["has_depth"].to(self.device),
+            f.target,
+            f.mask_invisible,
+        )
+        moving = moving_points(raw, mask, f.moving_threshold, f.target)
+        return torch.where(moving, f.moving_weight, 1.0)[:, :, None, None]
 
     def loss(
         self,
@@ -257,20 +332,22 @@ class TraceGen(nn.Module):
         check_observation(batch)
         check_traces(batch, self.config.trace)
         x0, mask = self.targets(batch)
-        cond, cmask = self.condition(batch, frozen)
+        weight = self.loss_weights(batch)
+        cond, cmask, local = self.conditions(batch, frozen)
         b = x0.shape[0]
         dropped = torch.zeros(b, dtype=torch.bool, device=self.device)
         if self.training:
             cond, cmask, dropped = self.drop_condition(cond, cmask, generator)
+            local = self.drop_local(local, dropped)
         t = flow.sample_time(b, self.config.flow, self.device, generator)
         noise = torch.randn(x0.shape, device=self.device, generator=generator)
         g, s = self.config.trace.grid_size, self.config.decoder.steps_per_frame
         xt = flow.interpolate(pack(x0, g, s), pack(noise, g, s), t)
         with self._autocast():
-            v = self.decoder(xt, t, cond, cmask)
+            v = self.decoder(xt, t, cond, cmask, local)
         pred = unpack(v.float(), s)
         target = flow.velocity_target(x0, noise)
-        loss = flow.masked_mse(pred, target, mask)
+        loss = flow.masked_mse(pred, target, mask, weight)
         with torch.no_grad():
             loss_uv = flow.masked_mse(pred[..., :2], target[..., :2], mask[..., :2])
             loss_z = flow.masked_mse(pred[..., 2:], target[..., 2:], mask[..., 2:])
@@ -321,7 +398,7 @@ class TraceGen(nn.Module):
         frozen: Mapping[str, torch.Tensor] | None = None,
     ) -> torch.Tensor:
         """Absolute traces (B, num_samples, N, L+1, 3) from the query grid, the depth there and the
-        cumulative sum of the sampled, denormalised increments.
+        sampled, denormalised targets (summed increments, or displacements from step 0).
 
         Encoders run once; with ``guidance_scale != 1`` the conditional and null branches run in one
         batched decoder call per evaluation: v = v_null + s (v_cond - v_null). dt = 1 / steps.
@@ -334,13 +411,17 @@ class TraceGen(nn.Module):
         if num_samples < 1:
             raise InputError(f"num_samples: expected >= 1, got {num_samples}")
         b = check_observation(batch)
-        cond, cmask = self.condition(batch, frozen)
+        cond, cmask, local = self.conditions(batch, frozen)
         k = num_samples
         cond, cmask = cond.repeat_interleave(k, 0), cmask.repeat_interleave(k, 0)
+        if local is not None:
+            local = local.repeat_interleave(k, 0)
         guided = scale != 1.0
         if guided:
             cond = torch.cat([cond, self.null_condition[None].expand_as(cond).float()])
             cmask = torch.cat([cmask, torch.ones_like(cmask)])
+            if local is not None:
+                local = torch.cat([local, torch.zeros_like(local)])
         g, s = spec.grid_size, self.config.decoder.steps_per_frame
         shape = (b * k, self.decoder.num_frames, self.decoder.channels, g, g)
         if seed is None:
@@ -352,8 +433,8 @@ class TraceGen(nn.Module):
         def velocity(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
             with self._autocast():
                 if not guided:
-                    return self.decoder(x, t, cond, cmask).float()
-                v = self.decoder(torch.cat([x, x]), torch.cat([t, t]), cond, cmask).float()
+                    return self.decoder(x, t, cond, cmask, local).float()
+                v = self.decoder(torch.cat([x, x]), torch.cat([t, t]), cond, cmask, local).float()
             v_cond, v_null = v.chunk(2)
             return v_null + scale * (v_cond - v_null)
 
@@ -362,7 +443,7 @@ class TraceGen(nn.Module):
         has_depth = batch["has_depth"].to(self.device).repeat_interleave(k)
         inc[..., 2] = torch.where(has_depth[:, None, None], inc[..., 2], torch.zeros_like(inc[..., 2]))
         start = self.start_points(batch).repeat_interleave(k, 0)
-        uvz = from_increments(start, inc)
+        uvz = to_absolute(start, inc, self.config.flow.target)
         return uvz.reshape(b, k, spec.num_points, spec.num_steps, 3)
 
     def predict(

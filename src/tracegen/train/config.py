@@ -21,8 +21,9 @@ class FilterConfig:
 
     min_valid_steps: keep a sample only if it has at least this many valid steps (the authors' code keeps
         ``valid_steps > 3``).
-    min_point_motion: keep it only if at least one point moves this much: summed |du| + |dv| over the valid
-        steps, in image fractions (the authors' ``movement_bool`` threshold, 0.1).
+    min_point_motion: keep it only if at least one point moves this much: summed |du| + |dv| + |dz| / z
+        over the valid steps, in image fractions (the authors' ``movement_bool`` threshold, 0.1, counts
+        u and v only, which drops windows whose motion is mostly in depth; see ``filter_reason``).
     """
 
     min_valid_steps: int = 4
@@ -67,6 +68,8 @@ class DataConfig:
     image_size: square side in pixels the image and depth are resized to (aspect not kept; traces are in
         image fractions so they are unaffected).
     on_corrupt: "error" stops at the first unreadable shard (named); "skip" reports it and goes on.
+    normalization_samples: training samples (evenly spaced) that a model with ``flow.normalization =
+        "data"`` fits its target scale on, once, before the first step of a run from scratch.
     """
 
     paths: tuple[str, ...] = ()
@@ -82,6 +85,7 @@ class DataConfig:
     num_workers: int = 0
     max_cached_shards: int = 8
     on_corrupt: Literal["error", "skip"] = "error"
+    normalization_samples: int = 512
 
 
 @dataclass(frozen=True)
@@ -111,6 +115,10 @@ class ValConfig:
     every: steps between validations (0: only at the end). max_batches: 0 = the whole validation set.
     num_samples / steps / solver / guidance_scale: how traces are sampled for the metrics.
     best_metric: the metric whose minimum selects the ``best`` checkpoint.
+    baselines: also score the mean-trace and nearest-neighbour baselines fitted on (up to
+        ``baseline_samples`` of) the training set (``<baseline>_<metric>``; zero motion always).
+    sensitivity: sample each batch a second time with the images swapped between samples and report
+        the mean change (``sensitivity_px``) beside the ground truth's (``gt_sensitivity_px``).
     """
 
     every: int = 200
@@ -122,6 +130,9 @@ class ValConfig:
     guidance_scale: float = 1.0
     best_metric: str = "ade_px"
     moving_threshold_px: float = 5.0
+    baselines: bool = True
+    baseline_samples: int = 2000
+    sensitivity: bool = True
 
 
 @dataclass(frozen=True)

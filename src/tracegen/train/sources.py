@@ -113,12 +113,19 @@ def prefix_valid_count(valid: np.ndarray, num_steps: int) -> int:
 def filter_reason(uvz: np.ndarray, num_valid: int, filt: FilterConfig) -> str | None:
     """Why a sample is rejected (``too_few_valid_steps``, ``no_moving_point``) or None if it is kept.
 
-    uvz: (N, S, 3) image fractions (already truncated); motion is summed |du| + |dv| over valid steps.
+    uvz: (N, S, 3) image fractions and metres (already truncated). A point's motion is summed over the
+    valid steps of |du| + |dv| + |dz| / z: a depth change counts as the image motion the same distance
+    would make sideways (for a focal length of about the image width), so a gripper moving towards the
+    camera is motion too. z <= 0 (no depth) adds nothing.
     """
     if num_valid < filt.min_valid_steps:
         return "too_few_valid_steps"
-    window = uvz[:, :num_valid, :2].astype(np.float64)
-    motion = np.abs(np.diff(window, axis=1)).sum(axis=(1, 2))
+    window = uvz[:, :num_valid].astype(np.float64)
+    steps = np.abs(np.diff(window, axis=1))  # (N, S-1, 3)
+    z = window[:, :-1, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dz = np.where(z > 0, steps[..., 2] / np.where(z > 0, z, 1.0), 0.0)
+    motion = (steps[..., 0] + steps[..., 1] + dz).sum(axis=1)
     motion = np.where(np.isfinite(motion), motion, 0.0)
     if motion.size == 0 or motion.max() < filt.min_point_motion:
         return "no_moving_point"

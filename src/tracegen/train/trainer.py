@@ -31,10 +31,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
-from tracegen.bench.metrics import METRIC_KEYS, TraceErrorAccumulator, zero_motion
+from tracegen.bench.baselines import BASELINES, TrainingSetBaselines
+from tracegen.bench.heldout import swap_observations
+from tracegen.bench.metrics import METRIC_KEYS, REFERENCE_PX, TraceErrorAccumulator
 from tracegen.config import to_dict
 from tracegen.errors import ConfigError, InputError
 from tracegen.io import atomic_write_text
@@ -175,6 +178,40 @@ def resolve_image_size(config: TrainConfig, model: nn.Module) -> TrainConfig:
     return dataclasses.replace(config, data=dataclasses.replace(config.data, image_size=int(size)))
 
 
+def batch_images(batch: dict[str, Any]) -> dict[str, Any]:
+    """The observation tensors of a batch on the CPU (what the baselines compare)."""
+    return {k: batch[k].cpu() for k in ("image", "depth", "has_depth")}
+
+
+def fit_normalization(dataset: Any, model_config: Any, max_samples: int) -> Any:
+    """``model_config`` with ``trace.increment_scale`` fitted to the targets of up to ``max_samples``
+    evenly spaced samples of ``dataset`` (:func:`tracegen.model.normalization.fit_target_scale`)."""
+    from tracegen.model.normalization import fit_target_scale, raw_targets
+
+    f = model_config.flow
+    n = len(dataset)
+    if n == 0:
+        raise InputError("training data: no samples to fit the target normalisation on")
+    picks = sorted({int(i) for i in np.linspace(0, n - 1, min(n, max_samples))})
+
+    def pairs():
+        for i in picks:
+            item = dataset[i]
+            yield raw_targets(
+                item["uvz"][None].float(),
+                item["valid"][None],
+                item["visible"][None],
+                item["has_depth"][None],
+                f.target,
+                f.mask_invisible,
+            )
+
+    scale = fit_target_scale(pairs())
+    return dataclasses.replace(
+        model_config, trace=dataclasses.replace(model_config.trace, increment_scale=scale)
+    )
+
+
 class Trainer:
     """One training run; see the module docstring. Use :func:`train` unless you need the pieces."""
 
@@ -225,6 +262,19 @@ class Trainer:
         spec = model.config.trace
         self.bundle = bundle or open_datasets(self.config.data, spec)
         self.log.info(f"data: {self.bundle.summary()}")
+        mcfg = getattr(model, "config", None)
+        fresh = self.resume_from is None and config.init_from in (None, "", "scratch")
+        if fresh and mcfg is not None and getattr(mcfg.flow, "normalization", "fixed") == "data":
+            fitted = fit_normalization(self.bundle.train, mcfg, self.config.data.normalization_samples)
+            scale = fitted.trace.increment_scale
+            model.config = fitted
+            if self.saved_model_config is not None:
+                self.saved_model_config = dataclasses.replace(self.saved_model_config, trace=fitted.trace)
+            self.log.info(
+                "target normalisation fitted on the training set: scale "
+                + ", ".join(f"{v:.4g}" for v in scale)
+                + f" (u/W, v/H, m; {mcfg.flow.target})"
+            )
         self.cache: FeatureCache | None = None
         if self.config.feature_cache:
             example = collate([self.bundle.train[0]])
@@ -265,6 +315,9 @@ class Trainer:
             f"training {n_train / 1e6:.2f} M ({len(self.trained)} tensors)"
         )
         self.history: list[dict[str, float]] = []
+        self.baselines: TrainingSetBaselines | None = None
+        if self.bundle.val is not None and config.val.baselines:
+            self.baselines = TrainingSetBaselines.fit(self.bundle.train, config.val.baseline_samples)
 
     # ------------------------------------------------------------------ state
 
@@ -358,8 +411,12 @@ class Trainer:
         was_training = self.model.training
         self.model.eval()
         acc = TraceErrorAccumulator(moving_threshold_px=vcfg.moving_threshold_px)
-        base = TraceErrorAccumulator(moving_threshold_px=vcfg.moving_threshold_px)
+        kinds = BASELINES if self.baselines is not None else ("zero_motion",)
+        bases = {k: TraceErrorAccumulator(moving_threshold_px=vcfg.moving_threshold_px) for k in kinds}
+        fallback = TrainingSetBaselines()
         loss_sum = torch.zeros(2, dtype=torch.float64)
+        sens = torch.zeros(3, dtype=torch.float64)  # model change, ground-truth change, samples
+        keys = ("uvz", "valid", "visible", "has_depth", "K", "has_K", "image_wh")
         try:
             for i, batch in enumerate(loader):
                 if vcfg.max_batches and i >= vcfg.max_batches:
@@ -367,61 +424,65 @@ class Trainer:
                 batch = to_device(batch, self.ctx.device)
                 seed = draw_seed("val", self.config.seed, i, self.ctx.rank)
                 torch.manual_seed(seed)
+                sampling = {
+                    "num_samples": vcfg.num_samples,
+                    "steps": vcfg.steps,
+                    "solver": vcfg.solver,
+                    "guidance_scale": vcfg.guidance_scale,
+                    "seed": seed,
+                }
                 with autocast(self.ctx.device, self.config.precision):
                     frozen = self._frozen(batch)
                     out = self.model.loss(batch, frozen=frozen)
-                    pred = self.model.sample(
-                        batch,
-                        num_samples=vcfg.num_samples,
-                        steps=vcfg.steps,
-                        solver=vcfg.solver,
-                        guidance_scale=vcfg.guidance_scale,
-                        seed=seed,
-                        frozen=frozen,
-                    )
+                    pred = self.model.sample(batch, frozen=frozen, **sampling)
+                    swapped = None
+                    if vcfg.sensitivity and len(batch["sample_id"]) > 1:
+                        swapped = self.model.sample(swap_observations(batch), **sampling)
                 n = len(batch["sample_id"])
                 loss_sum += torch.tensor([float(out["loss"]) * n, n], dtype=torch.float64)
-                args = {
-                    k: batch[k] for k in ("uvz", "valid", "visible", "has_depth", "K", "has_K", "image_wh")
-                }
-                acc.update(
-                    pred.float(),
-                    args["uvz"],
-                    args["valid"],
-                    args["visible"],
-                    args["has_depth"],
-                    args["K"],
-                    args["has_K"],
-                    args["image_wh"],
-                )
-                base.update(
-                    zero_motion(args["uvz"]),
-                    args["uvz"],
-                    args["valid"],
-                    args["visible"],
-                    args["has_depth"],
-                    args["K"],
-                    args["has_K"],
-                    args["image_wh"],
-                )
+                cpu = {k: batch[k].cpu() for k in keys}
+                acc.update(pred.float().cpu(), *(cpu[k] for k in keys))
+                for kind, base in bases.items():
+                    base.update(
+                        (self.baselines or fallback).predict(cpu | batch_images(batch), kind),
+                        *(cpu[k] for k in keys),
+                    )
+                if swapped is not None:
+                    change = torch.linalg.vector_norm((swapped - pred)[..., 1:, :2].float(), dim=-1)
+                    gt = cpu["uvz"][..., 1:, :2].float()
+                    gt_change = torch.linalg.vector_norm(torch.roll(gt, 1, 0) - gt, dim=-1)
+                    sens += torch.tensor(
+                        [
+                            float(change.mean(dim=(1, 2, 3)).sum()) * REFERENCE_PX,
+                            float(gt_change.mean(dim=(1, 2)).sum()) * REFERENCE_PX,
+                            n,
+                        ],
+                        dtype=torch.float64,
+                    )
         finally:
             if self.ema is not None:
                 self.ema.swap()
             self.model.train(was_training)
-        table = torch.cat([acc.as_tensor(), base.as_tensor()], dim=1)
+        table = torch.cat([acc.as_tensor(), *(b.as_tensor() for b in bases.values())], dim=1)
         all_reduce_sum(table, self.ctx)
         all_reduce_sum(loss_sum, self.ctx)
-        width = table.shape[1] // 2
+        all_reduce_sum(sens, self.ctx)
+        width = acc.as_tensor().shape[1]
         acc.load_tensor(table[:, :width])
-        base.load_tensor(table[:, width:])
+        for j, base in enumerate(bases.values()):
+            base.load_tensor(table[:, (j + 1) * width : (j + 2) * width])
         metrics = {"loss": float(loss_sum[0] / max(loss_sum[1], 1))}
         values = acc.compute()
         for key in METRIC_KEYS:
             metrics[key] = values.get(key, math.nan)
             metrics[f"{key}_min"] = values.get(f"{key}_min", math.nan)
-        zero = base.compute()
-        for key in ("ade_px", "fde_px", "ade_px_moving", "fde_px_moving", "ade_cm", "fde_cm"):
-            metrics[f"zero_motion_{key}"] = zero.get(key, math.nan)
+        for kind, base in bases.items():
+            got = base.compute()
+            for key in ("ade_px", "fde_px", "ade_px_moving", "fde_px_moving", "ade_cm", "fde_cm"):
+                metrics[f"{kind}_{key}"] = got.get(key, math.nan)
+        if sens[2] > 0:
+            metrics["sensitivity_px"] = float(sens[0] / sens[2])
+            metrics["gt_sensitivity_px"] = float(sens[1] / sens[2])
         return metrics
 
     def _maybe_best(self, metrics: dict[str, float]) -> None:
@@ -647,6 +708,8 @@ def evaluate_checkpoint(
         data=dataclasses.replace(cfg.data, paths=tuple(data), val_paths=tuple(data), val_fraction=0.0),
         ema_decay=0.0,
         feature_cache=None,
+        # fitted on the evaluated data itself, retrieval would find every sample: only zero motion
+        val=dataclasses.replace(cfg.val, baselines=False),
         tensorboard=False,
         wandb=False,
     )

@@ -1,0 +1,184 @@
+"""Which changes make TraceGen learn (issue 11): each change on and off, on unseen layouts.
+
+Trains the ``tiny`` model once per variant on a forged training set (``--train``) and evaluates it on a
+forged held-out set (``--heldout``, unseen layouts) beside the baselines fitted on the training set
+(zero motion, mean trace, nearest-neighbour retrieval): moving-point ADE/FDE, static-point drift,
+conditioning sensitivity (how much the prediction changes when the image changes), and, with
+``--rollouts N``, closed-loop success on the simulated FR3 tasks (seeds ``--eval-seed``..), where the
+held-out set should come from the same seeds.
+
+Variants (``--variants``, comma separated): ``paper`` (fixed 0.05 scale, increments, joint attention only),
+``full`` (every change of issue 11 on), and ``full-X`` (``full`` with change X off), X in ``norm``,
+``local``, ``tokens``, ``disp``, ``weight``.
+
+    .venv/bin/python benchmarks/learning_ablation.py --train DATA/train --heldout DATA/heldout \
+        --steps 1500 --variants paper,full,full-norm,full-local,full-tokens,full-disp,full-weight
+
+Make the data with ``tracegen sim generate`` + ``tracegen forge`` (see docs/training.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+FULL = {
+    "norm": ("flow.normalization=data", "trace.increment_clip=5.0"),
+    "local": ("decoder.local_condition_dim=64",),
+    "tokens": ("decoder.steps_per_frame=32", "decoder.patch_size=1"),
+    "disp": ("flow.target=displacement",),
+    "weight": ("flow.moving_weight=3.0",),
+}
+PAPER = (
+    "flow.normalization=fixed",
+    "trace.increment_clip=1.0",
+    "decoder.local_condition_dim=0",
+    "decoder.steps_per_frame=8",
+    "decoder.patch_size=2",
+    "flow.target=increments",
+    "flow.moving_weight=1.0",
+)
+OFF = {
+    "norm": ("flow.normalization=fixed", "trace.increment_clip=1.0"),
+    "local": ("decoder.local_condition_dim=0",),
+    "tokens": ("decoder.steps_per_frame=8", "decoder.patch_size=2"),
+    "disp": ("flow.target=increments",),
+    "weight": ("flow.moving_weight=1.0",),
+}
+COLUMNS = ("ade_px_moving", "fde_px_moving", "static_drift_px", "ade_px")
+
+
+def variant_overrides(name: str) -> tuple[str, ...]:
+    """Model overrides of a variant name (see the module docstring)."""
+    full = tuple(o for group in FULL.values() for o in group)
+    if name == "paper":
+        return PAPER
+    if name == "full":
+        return full
+    if name.startswith("full-") and name[5:] in OFF:
+        return full + OFF[name[5:]]
+    raise SystemExit(f"--variants: unknown variant {name!r}")
+
+
+def run_variant(args, name: str, baselines, heldout) -> dict:
+    import torch
+
+    from tracegen.bench.heldout import evaluate_heldout
+    from tracegen.model import TraceGen
+    from tracegen.train.config import load_train_config
+    from tracegen.train.trainer import train
+
+    run_dir = args.out / name
+    final = run_dir / "final"
+    started = time.perf_counter()
+    if not (final / "model.safetensors").is_file():
+        overrides = [
+            f"data.paths=[{str(args.train)!r}]",
+            "data.val_fraction=0.0",
+            f"data.image_size={args.image_size}",
+            f"steps={args.steps}",
+            f"batch_size={args.batch_size}",
+            f"optim.lr={args.lr}",
+            f"schedule.warmup_steps={max(1, args.steps // 20)}",
+            "val.every=0",
+            "save_every=100000",
+            "progress=false",
+            "log_every=50",
+            f"model_overrides={list(variant_overrides(name))}",
+        ]
+        train(load_train_config("tiny", overrides), run_dir)
+    train_s = time.perf_counter() - started
+    model = TraceGen.from_pretrained(final)
+    torch.manual_seed(0)
+    metrics = evaluate_heldout(model, heldout, baselines, steps=10, solver="heun", seed=0)
+    row = {"variant": name, "train_s": round(train_s, 1), "metrics": metrics}
+    if args.rollouts:
+        row["success"] = rollouts(args, model)
+    (run_dir / "ablation.json").write_text(json.dumps(row, indent=1) + "\n")
+    return row
+
+
+def rollouts(args, model) -> dict:
+    from tracegen.control.policy import ModelPredictor, PolicyConfig, TracePolicy
+    from tracegen.sim.config import sim_config
+    from tracegen.sim.eval import evaluate
+
+    sim_cfg = sim_config("default", [f"render.width={args.render}", f"render.height={args.render}"])
+    out = {}
+    for task in args.tasks.split(","):
+
+        def factory() -> TracePolicy:
+            return TracePolicy(ModelPredictor(model, 4, 10, "heun", seed=0), PolicyConfig(), name="tracegen")
+
+        ev = evaluate(task, factory, args.rollouts, args.eval_seed, sim_cfg, progress=False)
+        out[task] = [int(sum(ev.successes)), len(ev.successes)]
+    return out
+
+
+def table(rows: list[dict]) -> str:
+    head = "| variant | moving ADE px | moving FDE px | static drift px | ADE px | sensitivity px | success |"
+    lines = [head, "|---|---|---|---|---|---|---|"]
+    baselines = rows[0]["metrics"] if rows else {}
+    for name in ("zero_motion", "mean_trace", "nearest"):
+        if name in baselines:
+            m = baselines[name]
+            lines.append(
+                f"| *{name}* | " + " | ".join(f"{m.get(c, float('nan')):.2f}" for c in COLUMNS) + " | | |"
+            )
+    for r in rows:
+        m = r["metrics"]["tracegen"]
+        succ = ", ".join(f"{t} {s}/{n}" for t, (s, n) in r.get("success", {}).items())
+        lines.append(
+            f"| {r['variant']} | "
+            + " | ".join(f"{m.get(c, float('nan')):.2f}" for c in COLUMNS)
+            + f" | {m.get('sensitivity_px', float('nan')):.2f} | {succ} |"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--train", type=Path, required=True)
+    parser.add_argument("--heldout", type=Path, required=True)
+    parser.add_argument("--out", type=Path, default=Path("/tmp/tracegen_learning_ablation"))
+    parser.add_argument("--variants", default="paper,full")
+    parser.add_argument("--steps", type=int, default=1500)
+    parser.add_argument("--batch-size", type=int, default=8)
+    parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument("--image-size", type=int, default=128)
+    parser.add_argument("--rollouts", type=int, default=0, help="closed-loop episodes per task (0: none)")
+    parser.add_argument("--tasks", default="block,ball,brush")
+    parser.add_argument("--eval-seed", type=int, default=100_000)
+    parser.add_argument("--render", type=int, default=128)
+    parser.add_argument("--threads", type=int, default=0)
+    args = parser.parse_args()
+    import torch
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    from tracegen.bench.baselines import TrainingSetBaselines
+    from tracegen.trace import TraceSpec
+    from tracegen.train.config import DataConfig
+    from tracegen.train.datasets import open_datasets
+
+    spec = TraceSpec()
+    data = DataConfig(paths=(str(args.train),), val_fraction=0.0, image_size=args.image_size)
+    train_set = open_datasets(data, spec).train
+    held = DataConfig(paths=(str(args.heldout),), val_fraction=0.0, image_size=args.image_size)
+    heldout = open_datasets(held, spec).train
+    baselines = TrainingSetBaselines.fit(train_set)
+    print(f"train {len(train_set)} samples, held-out {len(heldout)} samples", flush=True)
+    rows = []
+    for name in args.variants.split(","):
+        rows.append(run_variant(args, name, baselines, heldout))
+        print(table(rows), flush=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "table.md").write_text(table(rows) + "\n")
+
+
+if __name__ == "__main__":
+    main()

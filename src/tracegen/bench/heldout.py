@@ -1,0 +1,103 @@
+"""Held-out trace accuracy of a model beside the baselines, and how much the model looks at the image.
+
+:func:`evaluate_heldout` samples the model on every batch of a held-out dataset and reports, for the
+model and each baseline of :mod:`tracegen.bench.baselines`, the metrics of
+:class:`tracegen.bench.metrics.TraceErrorAccumulator`, plus
+
+- ``sensitivity_px``: the mean 2D change (px at 256) of the model's prediction when each sample's image
+  and depth are replaced by those of another sample of the batch (same instruction, same noise seed).
+  A model that ignores the image scores 0; the ground truth's own change is ``gt_sensitivity_px``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from tracegen.bench.baselines import BASELINES, TrainingSetBaselines
+from tracegen.bench.metrics import REFERENCE_PX, TraceErrorAccumulator
+
+OBSERVATION_KEYS = ("image", "depth", "has_depth")
+
+
+def swap_observations(batch: dict[str, Any]) -> dict[str, Any]:
+    """The batch with image/depth/has_depth rolled by one sample (instructions and traces kept)."""
+    out = dict(batch)
+    for key in OBSERVATION_KEYS:
+        out[key] = torch.roll(batch[key], shifts=1, dims=0)
+    return out
+
+
+def _update(acc: TraceErrorAccumulator, pred: torch.Tensor, batch: dict[str, Any]) -> None:
+    acc.update(
+        pred.float().cpu(),
+        batch["uvz"].cpu(),
+        batch["valid"].cpu(),
+        batch["visible"].cpu(),
+        batch["has_depth"].cpu(),
+        batch["K"].cpu(),
+        batch["has_K"].cpu(),
+        batch["image_wh"].cpu(),
+    )
+
+
+@torch.no_grad()
+def evaluate_heldout(
+    model: Any,
+    dataset: Any,
+    baselines: TrainingSetBaselines | None = None,
+    batch_size: int = 8,
+    num_samples: int = 1,
+    steps: int = 10,
+    solver: str = "heun",
+    seed: int = 0,
+    max_batches: int = 0,
+    moving_threshold_px: float = 5.0,
+) -> dict[str, dict[str, float]]:
+    """{"tracegen": metrics, "<baseline>": metrics, ...}; the model's entry also has ``sensitivity_px``
+    and ``gt_sensitivity_px``. ``dataset[i]`` items as :class:`tracegen.train.datasets.TraceDataset`."""
+    from tracegen.train.datasets import collate
+
+    accs = {"tracegen": TraceErrorAccumulator(moving_threshold_px=moving_threshold_px)}
+    kinds = BASELINES if baselines is not None else ("zero_motion",)
+    for kind in kinds:
+        accs[kind] = TraceErrorAccumulator(moving_threshold_px=moving_threshold_px)
+    fallback = TrainingSetBaselines()
+    sens_sum, gt_sens_sum, sens_n = 0.0, 0.0, 0
+    was_training = model.training
+    model.eval()
+    try:
+        for start in range(0, len(dataset), batch_size):
+            index = start // batch_size
+            if max_batches and index >= max_batches:
+                break
+            batch = collate([dataset[i] for i in range(start, min(start + batch_size, len(dataset)))])
+            pred = model.sample(batch, num_samples=num_samples, steps=steps, solver=solver, seed=seed + index)
+            _update(accs["tracegen"], pred, batch)
+            for kind in kinds:
+                _update(accs[kind], (baselines or fallback).predict(batch, kind), batch)
+            if len(batch["sample_id"]) > 1:
+                swapped = model.sample(
+                    swap_observations(batch),
+                    num_samples=num_samples,
+                    steps=steps,
+                    solver=solver,
+                    seed=seed + index,
+                )
+                change = torch.linalg.vector_norm((swapped - pred)[..., 1:, :2].float(), dim=-1)
+                sens_sum += float(change.mean(dim=(1, 2, 3)).sum()) * REFERENCE_PX
+                gt = batch["uvz"][..., 1:, :2].float()
+                gt_change = torch.linalg.vector_norm(torch.roll(gt, 1, 0) - gt, dim=-1)
+                gt_sens_sum += float(gt_change.mean(dim=(1, 2)).sum()) * REFERENCE_PX
+                sens_n += pred.shape[0]
+    finally:
+        model.train(was_training)
+    out = {name: acc.compute() for name, acc in accs.items()}
+    if sens_n:
+        out["tracegen"]["sensitivity_px"] = sens_sum / sens_n
+        out["tracegen"]["gt_sensitivity_px"] = gt_sens_sum / sens_n
+    return out
+
+
+__all__ = ["evaluate_heldout", "swap_observations"]
