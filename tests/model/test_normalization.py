@@ -22,7 +22,7 @@ def _trace(seed: int = 0, b: int = 2, n: int = 5, steps: int = 7):
 @pytest.mark.parametrize("target", ["increments", "displacement"])
 def test_targets_round_trip_to_the_absolute_trace(target):
     uvz, valid, visible, has_depth = _trace()
-    raw, mask = raw_targets(uvz, valid, visible, has_depth, target)
+    raw, _ = raw_targets(uvz, valid, visible, has_depth, target)
     back = to_absolute(uvz[:, :, 0], raw, target)
     torch.testing.assert_close(back, uvz, rtol=0, atol=1e-6)
 

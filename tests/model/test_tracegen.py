@@ -391,7 +391,6 @@ def test_local_condition_follows_the_image_under_each_query_point(make_small_con
     b = {k: (v.clone() if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
     _, _, local = m.conditions(b)
     assert local.shape == (3, cfg.trace.num_points, 8)
-    h, w = b["image"].shape[-2:]
     changed = {**b, "image": b["image"].clone()}
     changed["image"][:, :, :4, :4] = 0.0  # under grid point 0 (top left); the background is grey
     _, _, local2 = m.conditions(changed)
