@@ -14,13 +14,17 @@ def test_demo_smoke_runs_the_whole_loop_and_writes_the_report(tmp_path):
     lines = []
     result = run_demo(tmp_path, demo_config("smoke"), log=lines.append)
     policies = {(r["task"], r["policy"]) for r in result.rows}
-    assert policies == {("block", p) for p in ("tracegen", "expert", "gt_trace", "no_motion")}
+    expected = ("tracegen", "expert", "gt_trace", "no_motion", "mean_trace", "nearest")
+    assert policies == {("block", p) for p in expected}
     rates = {r["policy"]: r["rate"] for r in result.rows}
     assert rates["expert"] == 1.0 and rates["gt_trace"] == 1.0  # the references discriminate ...
     assert rates["no_motion"] == 0.0  # ... so the model's row means something
     assert set(result.timings_s) == {"simulate", "forge", "train", "evaluate"}
     report = (tmp_path / "report.md").read_text()
     assert "| block | tracegen |" in report and "Verdict" in report
+    assert "| block | nearest |" in report and "| block | mean_trace |" in report
+    assert (tmp_path / "training_curves.png").stat().st_size > 1000 and "training_curves.png" in report
+    assert "nearest_ade_px_moving" in result.training["validation"]  # validation ran beside the baselines
     assert list((tmp_path / "overlays").glob("*_pred.png")) and list((tmp_path / "overlays").glob("*_gt.png"))
     saved = json.loads((tmp_path / "results.json").read_text())
     assert saved["rows"] == result.rows

@@ -7,9 +7,13 @@
    the first RGB-D frame and the instruction; ``tracegen.control`` turns it into joint commands
    (depth rescaling, end-effector path, timing, mink IK, gripper events), which the simulator runs;
 5. **report**: a success table (with the scripted expert, the ground-truth trace executed through the
-   same controller, and a no-motion policy as references, each with a Wilson 95 % interval) and
-   ``report.md`` with overlays of predicted vs ground-truth traces. The verdict in the report is
-   computed from the numbers; it says plainly when the tiny model fails.
+   same controller, a no-motion policy and the mean-trace and nearest-neighbour baselines fitted on the
+   training set as references, each with a Wilson 95 % interval), ``report.md`` with the training
+   curves (loss; moving-point ADE on held-out layouts against the baselines) and overlays of predicted
+   vs ground-truth traces. The verdict in the report is computed from the numbers; it says plainly when
+   the tiny model fails.
+
+Validation uses its own layouts (``val_seed ..``), disjoint from training and evaluation.
 
 Presets: ``default`` (about 20 minutes on a 2-core CPU) and ``smoke`` (seconds; what the test runs).
 """
@@ -29,6 +33,8 @@ from tracegen.config import resolve
 from tracegen.errors import ConfigError, InputError
 from tracegen.io import atomic_write_text
 
+REFERENCE_POLICIES = ("expert", "gt_trace", "no_motion", "mean_trace", "nearest")
+
 
 @dataclass(frozen=True)
 class DemoConfig:
@@ -37,8 +43,12 @@ class DemoConfig:
 
     sim / forge / train: presets of each part, then their ``*_overrides`` (``key=value``).
     model_overrides: overrides of the ``tiny`` model config.  samples / steps / sampler: prediction.
-    baselines: reference policies evaluated on the same seeds (``expert``, ``gt_trace``, ``no_motion``).
+    val_episodes / val_seed / val_every: held-out validation episodes per task, their first seed and the
+        steps between validations (the curves of the report; 0 episodes: none).
+    baselines: reference policies evaluated on the same seeds (``expert``, ``gt_trace``, ``no_motion``,
+        ``mean_trace``, ``nearest``; the last two are fitted on the forged training set).
     overlays_per_task: evaluation episodes per task drawn in the report.
+    workers: processes for simulation and forging.
     """
 
     tasks: tuple[str, ...] = ("block", "ball", "brush")
@@ -57,24 +67,29 @@ class DemoConfig:
     )
     train_steps: int = 500
     batch_size: int = 8
-    train_overrides: tuple[str, ...] = ("val.every=0", "val.max_batches=2", "save_every=100000")
+    train_overrides: tuple[str, ...] = ("save_every=100000",)
     model_overrides: tuple[str, ...] = ()
+    val_episodes: int = 5
+    val_seed: int = 50_000
+    val_every: int = 250
     samples: int = 4
     steps: int = 10
     sampler: str = "heun"
     replan_every_frames: int = 0
-    baselines: tuple[str, ...] = ("expert", "gt_trace", "no_motion")
+    baselines: tuple[str, ...] = ("expert", "gt_trace", "no_motion", "mean_trace", "nearest")
     overlays_per_task: int = 2
-    workers: int = 1
+    workers: int = 2
 
     def __post_init__(self) -> None:
         if not self.tasks:
             raise ConfigError("demo.tasks: name at least one task")
         if min(self.train_episodes, self.eval_episodes, self.train_steps, self.batch_size, self.samples) < 1:
             raise ConfigError("demo: episode counts, train_steps, batch_size and samples must be >= 1")
-        unknown = set(self.baselines) - {"expert", "gt_trace", "no_motion"}
+        unknown = set(self.baselines) - set(REFERENCE_POLICIES)
         if unknown:
-            raise ConfigError(f"demo.baselines: unknown {sorted(unknown)} (expert, gt_trace, no_motion)")
+            raise ConfigError(f"demo.baselines: unknown {sorted(unknown)} ({', '.join(REFERENCE_POLICIES)})")
+        if self.val_episodes < 0 or self.val_every < 0 or self.workers < 1:
+            raise ConfigError("demo: val_episodes and val_every must be >= 0 and workers >= 1")
 
 
 def _smoke() -> DemoConfig:
@@ -91,7 +106,9 @@ def _smoke() -> DemoConfig:
         ),
         train_steps=2,
         batch_size=2,
-        train_overrides=("val.every=0", "val.max_batches=1", "save_every=100000", "progress=false"),
+        train_overrides=("val.max_batches=1", "save_every=100000", "progress=false"),
+        val_episodes=1,
+        val_every=0,
         model_overrides=(
             "rgb_primary.image_size=32",
             "rgb_primary.conv_channels=[8,16,32]",
@@ -106,8 +123,9 @@ def _smoke() -> DemoConfig:
         samples=2,
         steps=2,
         sampler="euler",
-        baselines=("expert", "gt_trace", "no_motion"),
+        baselines=("expert", "gt_trace", "no_motion", "mean_trace", "nearest"),
         overlays_per_task=1,
+        workers=1,
     )
 
 
@@ -192,7 +210,16 @@ def run_demo(
             f"[demo] {task}: {gen.written} episode(s) written, {gen.skipped} already there, "
             f"{gen.failed_expert} expert failure(s)"
         )
-    log(f"[demo] simulated {cfg.train_episodes} expert episode(s) per task for {', '.join(cfg.tasks)}")
+    val_episodes_dir = out / "episodes_val"
+    if cfg.val_episodes:
+        for task in cfg.tasks:
+            generate(
+                task, cfg.val_episodes, cfg.val_seed, val_episodes_dir, sim_cfg, cfg.workers, progress=bars
+            )
+    log(
+        f"[demo] simulated {cfg.train_episodes} training and {cfg.val_episodes} validation expert episode(s) "
+        f"per task for {', '.join(cfg.tasks)}"
+    )
     _stage(timings, "simulate", start, log)
 
     # 2. forge
@@ -216,11 +243,16 @@ def run_demo(
     }
     if result.dataset["samples"] == 0:
         raise InputError(f"{dataset_dir}: forging produced no samples; nothing to train on")
+    val_dir = None
+    if cfg.val_episodes:
+        val_dir = out / "dataset_val"
+        val_refs = discover(val_episodes_dir, source="demo_sim")
+        run_forge(val_refs, val_dir, forge_cfg, workers=cfg.workers, progress=bars)
     _stage(timings, "forge", start, log)
 
     # 3. train
     start = time.perf_counter()
-    checkpoint = _train(cfg, dataset_dir, out / "run", result, log)
+    checkpoint = _train(cfg, dataset_dir, val_dir, out / "run", result, log)
     _stage(timings, "train", start, log)
 
     # 4. predict + execute on unseen layouts, with the reference policies on the same seeds
@@ -232,7 +264,17 @@ def run_demo(
     torch.set_num_threads(max(1, os.cpu_count() or 1))
     model = TraceGen.from_pretrained(checkpoint)
     model.eval()
-    examples = _evaluate(cfg, model, sim_cfg, result, log)
+    baselines = None
+    if {"mean_trace", "nearest"} & set(cfg.baselines):
+        from tracegen.bench.baselines import TrainingSetBaselines
+        from tracegen.train.config import DataConfig
+        from tracegen.train.datasets import open_datasets
+
+        data = DataConfig(
+            paths=(str(dataset_dir),), val_fraction=0.0, image_size=model.config.rgb_primary.image_size
+        )
+        baselines = TrainingSetBaselines.fit(open_datasets(data, model.config.trace).train)
+    examples = _evaluate(cfg, model, sim_cfg, result, log, baselines)
     _stage(timings, "evaluate", start, log)
 
     # 5. report
@@ -255,7 +297,9 @@ def _existing_samples(dataset_dir: Path, summary: Any) -> int:
     return int(card.get("counts", {}).get("samples", 0)) - summary.samples
 
 
-def _train(cfg: DemoConfig, dataset_dir: Path, run_dir: Path, result: DemoResult, log) -> Path:
+def _train(
+    cfg: DemoConfig, dataset_dir: Path, val_dir: Path | None, run_dir: Path, result: DemoResult, log
+) -> Path:
     from tracegen.train.config import load_train_config
     from tracegen.train.trainer import train
 
@@ -270,8 +314,13 @@ def _train(cfg: DemoConfig, dataset_dir: Path, run_dir: Path, result: DemoResult
         f"steps={cfg.train_steps}",
         f"batch_size={cfg.batch_size}",
         f"schedule.warmup_steps={max(1, min(100, cfg.train_steps // 10))}",
+        f"val.every={cfg.val_every}",
         *cfg.train_overrides,
     ]
+    if val_dir is not None:
+        overrides.append(f"data.val_paths=[{str(val_dir)!r}]")
+    else:
+        overrides += ["data.val_fraction=0.0"]
     if cfg.model_overrides:
         overrides.append(f"model_overrides={list(cfg.model_overrides)}")
     train_cfg = load_train_config("tiny", overrides)
@@ -290,7 +339,10 @@ def _train(cfg: DemoConfig, dataset_dir: Path, run_dir: Path, result: DemoResult
     return Path(res.final_dir)
 
 
-def _evaluate(cfg: DemoConfig, model: Any, sim_cfg: Any, result: DemoResult, log) -> list[dict[str, Any]]:
+def _evaluate(
+    cfg: DemoConfig, model: Any, sim_cfg: Any, result: DemoResult, log, baselines: Any = None
+) -> list[dict[str, Any]]:
+    from tracegen.bench.baselines import BaselinePredictor
     from tracegen.control.policy import ExpertTracePredictor, ModelPredictor, PolicyConfig, TracePolicy
     from tracegen.sim.eval import evaluate
 
@@ -308,9 +360,18 @@ def _evaluate(cfg: DemoConfig, model: Any, sim_cfg: Any, result: DemoResult, log
             made["gt_trace"].append(TracePolicy(ExpertTracePredictor(), policy_cfg, name="gt_trace"))
             return made["gt_trace"][-1]
 
+        def baseline_policy(kind: str):
+            grid = model.config.trace.grid_size
+            return lambda: TracePolicy(BaselinePredictor(baselines, kind, grid), policy_cfg, name=kind)
+
         factories: list[tuple[str, Any]] = [("tracegen", model_policy)]
         for name in cfg.baselines:
-            factories.append((name, gt_policy if name == "gt_trace" else name))
+            if name == "gt_trace":
+                factories.append((name, gt_policy))
+            elif name in ("mean_trace", "nearest"):
+                factories.append((name, baseline_policy(name)))
+            else:
+                factories.append((name, name))
         for name, factory in factories:
             ev = evaluate(
                 task, factory, cfg.eval_episodes, cfg.eval_seed, sim_cfg, progress=sys.stderr.isatty()
@@ -406,10 +467,12 @@ def _write_report(out: Path, cfg: DemoConfig, result: DemoResult, examples: list
         "Policies: `tracegen` = the model trained above, its trace executed by `tracegen.control`; "
         "`expert` = the scripted expert (privileged); `gt_trace` = the exact ground-truth trace of the "
         "expert's episode executed by the same controller (isolates control from prediction); "
-        "`no_motion` = does nothing.",
+        "`no_motion` = does nothing; `mean_trace` / `nearest` = the training set's mean trace / the trace "
+        "of the training image nearest to the observation, executed by the same controller.",
         "",
         f"**Verdict.** {result.verdict}",
         "",
+        *_training_section(out, result),
         "## Stage timings",
         "",
         "| stage | seconds |",
@@ -453,6 +516,39 @@ def _write_report(out: Path, cfg: DemoConfig, result: DemoResult, examples: list
     path = out / "report.md"
     atomic_write_text(path, "\n".join(lines) + "\n")
     return path
+
+
+def _training_section(out: Path, result: DemoResult) -> list[str]:
+    """Training curves and the last held-out metrics beside the baselines (report lines)."""
+    from tracegen.viz.training import save_training_curves
+
+    run_dir = out / "run"
+    lines = ["## Training", ""]
+    if (run_dir / "log.jsonl").is_file():
+        save_training_curves(run_dir, out / "training_curves.png")
+        lines += ["![training curves](training_curves.png)", ""]
+    val = result.training.get("validation") or {}
+    if val:
+        lines += [
+            "Held-out validation layouts (own seeds), px at 256, last validation:",
+            "",
+            "| predictor | moving-point ADE | moving-point FDE | ADE (all points) |",
+            "|---|---|---|---|",
+            f"| TraceGen | {_fmt(val.get('ade_px_moving'))} | {_fmt(val.get('fde_px_moving'))} | "
+            f"{_fmt(val.get('ade_px'))} |",
+        ]
+        for key in ("zero_motion", "mean_trace", "nearest"):
+            if f"{key}_ade_px_moving" in val:
+                cells = [_fmt(val.get(f"{key}_{m}")) for m in ("ade_px_moving", "fde_px_moving", "ade_px")]
+                lines.append(f"| {key} | " + " | ".join(cells) + " |")
+        lines += [
+            "",
+            f"Static-point drift {_fmt(val.get('static_drift_px'))} px; conditioning sensitivity "
+            f"{_fmt(val.get('sensitivity_px'))} px (the ground truth's: "
+            f"{_fmt(val.get('gt_sensitivity_px'))} px).",
+            "",
+        ]
+    return lines
 
 
 def _fmt(value: Any) -> str:

@@ -101,4 +101,53 @@ class TrainingSetBaselines:
         raise InputError(f"baseline {kind!r}: unknown (known: {', '.join(BASELINES)})")
 
 
-__all__ = ["BASELINES", "TrainingSetBaselines", "thumbnails"]
+class BaselinePredictor:
+    """A baseline as a closed-loop trace source (``tracegen.control.policy.TracePredictor``): the
+    observation's query grid and depth there, moved by the baseline's displacements."""
+
+    def __init__(self, baselines: TrainingSetBaselines, kind: str, grid_size: int = 20) -> None:
+        if kind not in BASELINES:
+            raise InputError(f"baseline {kind!r}: unknown (known: {', '.join(BASELINES)})")
+        self.baselines, self.kind, self.grid_size = baselines, kind, grid_size
+        self.name = kind
+
+    def reset(self, env) -> None:
+        return None
+
+    def predict(self, observation):
+        from tracegen.model.preprocessing import grid_fractions, sample_grid_depth
+        from tracegen.trace import Trace, TraceMeta
+
+        rgb = np.asarray(observation.rgb)
+        h, w = rgb.shape[:2]
+        image = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None].float() / 255.0
+        has_depth = observation.depth is not None
+        depth = (
+            torch.from_numpy(np.nan_to_num(np.asarray(observation.depth, np.float32)))[None, None]
+            if has_depth
+            else torch.zeros(1, 1, h, w)
+        )
+        uv = grid_fractions(h, w, self.grid_size)
+        z = sample_grid_depth(depth, self.grid_size)[0]
+        valid_z = z[z > 0]
+        z = torch.where(z > 0, z, valid_z.median() if valid_z.numel() else torch.ones(()))
+        start = torch.cat([uv, z[:, None]], dim=-1)  # (N, 3)
+        steps = self.baselines.displacements.shape[2]
+        uvz = start[None, :, None].expand(1, -1, steps, 3).contiguous()
+        batch = {"uvz": uvz, "image": image, "depth": depth, "has_depth": torch.tensor([has_depth])}
+        pred = self.baselines.predict(batch, self.kind)[0].numpy().astype(np.float64)
+        if not has_depth:
+            pred[..., 2] = 0.0
+        else:
+            pred[..., 2] = np.maximum(pred[..., 2], 1e-3)
+        n, length = pred.shape[:2]
+        meta = TraceMeta(
+            image_size=(w, h),
+            K=None if observation.K is None else np.asarray(observation.K, np.float64),
+            source=f"tracegen.bench.baselines.{self.kind}",
+            extra={"instruction": observation.instruction},
+        )
+        return Trace(pred, np.ones(length, bool), np.ones((n, length), bool), has_depth, meta)
+
+
+__all__ = ["BASELINES", "BaselinePredictor", "TrainingSetBaselines", "thumbnails"]
