@@ -86,3 +86,17 @@ def test_zero_motion_baseline_and_moving_points():
     m = acc.compute()
     assert math.isclose(m["fde_px_moving"], 0.4 * 256, rel_tol=1e-6)
     assert math.isclose(m["fde_px"], 0.4 * 256 / 4, rel_tol=1e-6)
+
+
+def test_static_drift_is_the_predictions_own_motion_on_points_that_stay_still():
+    gt, valid, visible = _gt(b=1, n=2)
+    gt[:, 1, :, 0] = 0.3  # point 1 is static in the ground truth
+    pred = gt.clone()
+    pred[:, 1, 1:, 1] += 3.0 / 256  # the prediction moves it 3 px down
+    acc = TraceErrorAccumulator()
+    acc.update(pred, gt, valid, visible, torch.zeros(1, dtype=torch.bool))
+    m = acc.compute()
+    assert math.isclose(m["static_drift_px"], 3.0, rel_tol=1e-9)
+    zero = TraceErrorAccumulator()
+    zero.update(zero_motion(gt), gt, valid, visible, torch.zeros(1, dtype=torch.bool))
+    assert zero.compute()["static_drift_px"] == 0.0

@@ -202,3 +202,27 @@ def test_homography_smoothing_removes_jitter_but_keeps_a_steady_pan():
     smooth = smooth_homographies(jitter, (100, 80), 5)
     np.testing.assert_allclose(smooth_homographies(pan, (100, 80), 5)[3:-3], pan[3:-3], atol=1e-6)
     assert np.abs(smooth[3:-3, 0, 2] - pan[3:-3, 0, 2]).max() < 0.5  # jitter of 1.5 px cut to < 0.5
+
+
+def test_continuous_depth_keeps_a_rim_point_on_its_object():
+    from tracegen.forge.lift import sample_depth_continuous
+
+    # a 1 m object occupies columns < 10 of a 3 m background; point 0 sits on the object's rim and its
+    # tracked pixel lands one pixel outside it at step 1; point 1 is a background point
+    depths = np.full((3, 20, 20), 3.0)
+    depths[:, :, :10] = 1.0
+    depths[2, :, :10] = 0.9  # the object then comes 10 cm closer
+    uv = np.array([[[9.0, 5.0], [10.0, 5.0], [10.0, 5.0]], [[15.0, 5.0], [15.0, 5.0], [15.0, 5.0]]])
+    np.testing.assert_allclose(sample_depth_continuous(depths, uv, 2), [[1.0, 1.0, 0.9], [3.0, 3.0, 3.0]])
+    np.testing.assert_allclose(sample_depth_continuous(depths, uv, 0), [[1.0, 3.0, 3.0], [3.0, 3.0, 3.0]])
+
+
+def test_continuous_depth_skips_holes_and_gives_zero_when_all_are_holes():
+    from tracegen.forge.lift import sample_depth_continuous
+
+    depths = np.full((2, 10, 10), 2.0)
+    depths[1, 4:7, 4:7] = 0.0
+    depths[1, 5, 5] = np.nan
+    uv = np.array([[[5.0, 5.0], [5.0, 5.0]]])
+    assert sample_depth_continuous(depths, uv, 1)[0, 1] == 0.0  # every candidate is a hole
+    assert sample_depth_continuous(depths, uv, 2)[0, 1] == 2.0  # the ring around the hole

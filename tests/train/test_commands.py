@@ -83,3 +83,38 @@ def test_train_bad_data_is_one_line(tmp_path: Path, capsys):
         == 1
     )
     assert "dataset directory not found" in capsys.readouterr().err
+
+
+def test_data_normalisation_is_fitted_once_and_kept_by_warmup(datasets, tmp_path: Path):
+    """flow.normalization=data: a run from scratch stores the training set's target scale in its
+    checkpoint; a warm-up from it on other data keeps that scale."""
+    import json
+
+    import torch
+
+    from tracegen.model.normalization import fit_target_scale, raw_targets
+    from tracegen.train.config import DataConfig
+    from tracegen.train.datasets import open_datasets
+
+    pre, demos = datasets
+    run, warm = tmp_path / "pre", tmp_path / "warm"
+    overrides = ["--set", "model_overrides=[flow.normalization=data,flow.target=displacement]"]
+    args = ["train", "--data", str(pre), "--out", str(run), "--val-fraction", "0", *QUICK, *overrides]
+    assert main(args) == 0
+    scale = json.loads((run / "final" / "config.json").read_text())["trace"]["increment_scale"]
+    # independent of the trainer: every training sample's displacements, RMS without the top 0.1 %
+    train = open_datasets(DataConfig(paths=(str(pre),), val_fraction=0.0, image_size=48), TraceSpec()).train
+    items = [train[i] for i in range(len(train))]
+    pairs = [
+        raw_targets(
+            it["uvz"][None], it["valid"][None], it["visible"][None], it["has_depth"][None], "displacement"
+        )
+        for it in items
+    ]
+    expected = fit_target_scale(pairs)
+    assert scale == pytest.approx(list(expected), rel=1e-6) and scale != [0.05, 0.05, 0.04]
+    u = torch.cat([x[..., 0][m[..., 0]] for x, m in pairs])
+    assert 0.3 < scale[0] / float(u.pow(2).mean().sqrt()) <= 1.0  # an RMS, trimmed of outliers only
+    args = ["warmup", "--from", str(run / "final"), "--data", str(demos), "--out", str(warm), *QUICK]
+    assert main(args) == 0
+    assert json.loads((warm / "final" / "config.json").read_text())["trace"]["increment_scale"] == scale

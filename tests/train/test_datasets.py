@@ -262,3 +262,19 @@ def test_reads_the_forge_writer(tmp_path: Path):
     np.testing.assert_allclose(item["uvz"].numpy(), trace.uvz, atol=1e-6)
     assert abs(float(item["depth"].max()) - 0.9) < 1e-3 and item["instruction"] == "lift it"
     assert torch.equal(item["visible"], torch.from_numpy(trace.visible))
+
+
+def test_motion_in_depth_alone_keeps_a_sample():
+    """A point that only moves towards the camera (0.3 m at 1 m) is motion; 2D-only zeros are not."""
+    from tracegen.train.config import FilterConfig
+    from tracegen.train.sources import filter_reason
+
+    uvz = np.zeros((4, 6, 3))
+    uvz[..., :2] = 0.5
+    uvz[..., 2] = 1.0
+    uvz[0, :, 2] = np.linspace(1.0, 0.7, 6)
+    filt = FilterConfig(min_point_motion=0.1)
+    assert filter_reason(uvz, 6, filt) is None
+    flat = uvz.copy()
+    flat[..., 2] = 0.0  # no depth: nothing moves
+    assert filter_reason(flat, 6, filt) == "no_moving_point"

@@ -29,6 +29,20 @@ def swap_observations(batch: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def prediction_change_px(pred: torch.Tensor, swapped: torch.Tensor) -> torch.Tensor:
+    """Per sample (B,): mean 2D distance (px at 256) between two predictions (B, S, N, L+1, 3)."""
+    change = torch.linalg.vector_norm((swapped - pred)[..., 1:, :2].float(), dim=-1)
+    return change.mean(dim=(1, 2, 3)) * REFERENCE_PX
+
+
+def ground_truth_change_px(uvz: torch.Tensor) -> torch.Tensor:
+    """Per sample (B,): the same for the ground truths' displacements (B, N, L+1, 3) under the swap of
+    :func:`swap_observations` (what a model that copies the right trace would score)."""
+    disp = (uvz[..., 1:, :2] - uvz[..., :1, :2]).float()
+    change = torch.linalg.vector_norm(torch.roll(disp, 1, 0) - disp, dim=-1)
+    return change.mean(dim=(1, 2)) * REFERENCE_PX
+
+
 def _update(acc: TraceErrorAccumulator, pred: torch.Tensor, batch: dict[str, Any]) -> None:
     acc.update(
         pred.float().cpu(),
@@ -85,11 +99,8 @@ def evaluate_heldout(
                     solver=solver,
                     seed=seed + index,
                 )
-                change = torch.linalg.vector_norm((swapped - pred)[..., 1:, :2].float(), dim=-1)
-                sens_sum += float(change.mean(dim=(1, 2, 3)).sum()) * REFERENCE_PX
-                gt = batch["uvz"][..., 1:, :2].float()
-                gt_change = torch.linalg.vector_norm(torch.roll(gt, 1, 0) - gt, dim=-1)
-                gt_sens_sum += float(gt_change.mean(dim=(1, 2)).sum()) * REFERENCE_PX
+                sens_sum += float(prediction_change_px(pred, swapped).sum())
+                gt_sens_sum += float(ground_truth_change_px(batch["uvz"]).sum())
                 sens_n += pred.shape[0]
     finally:
         model.train(was_training)
@@ -100,4 +111,4 @@ def evaluate_heldout(
     return out
 
 
-__all__ = ["evaluate_heldout", "swap_observations"]
+__all__ = ["evaluate_heldout", "ground_truth_change_px", "prediction_change_px", "swap_observations"]

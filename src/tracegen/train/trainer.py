@@ -36,8 +36,8 @@ import torch
 from torch import nn
 
 from tracegen.bench.baselines import BASELINES, TrainingSetBaselines
-from tracegen.bench.heldout import swap_observations
-from tracegen.bench.metrics import METRIC_KEYS, REFERENCE_PX, TraceErrorAccumulator
+from tracegen.bench.heldout import ground_truth_change_px, prediction_change_px, swap_observations
+from tracegen.bench.metrics import METRIC_KEYS, TraceErrorAccumulator
 from tracegen.config import to_dict
 from tracegen.errors import ConfigError, InputError
 from tracegen.io import atomic_write_text
@@ -264,7 +264,7 @@ class Trainer:
         self.log.info(f"data: {self.bundle.summary()}")
         mcfg = getattr(model, "config", None)
         fresh = self.resume_from is None and config.init_from in (None, "", "scratch")
-        if fresh and mcfg is not None and getattr(mcfg.flow, "normalization", "fixed") == "data":
+        if fresh and getattr(getattr(mcfg, "flow", None), "normalization", "fixed") == "data":
             fitted = fit_normalization(self.bundle.train, mcfg, self.config.data.normalization_samples)
             scale = fitted.trace.increment_scale
             model.config = fitted
@@ -448,13 +448,10 @@ class Trainer:
                         *(cpu[k] for k in keys),
                     )
                 if swapped is not None:
-                    change = torch.linalg.vector_norm((swapped - pred)[..., 1:, :2].float(), dim=-1)
-                    gt = cpu["uvz"][..., 1:, :2].float()
-                    gt_change = torch.linalg.vector_norm(torch.roll(gt, 1, 0) - gt, dim=-1)
                     sens += torch.tensor(
                         [
-                            float(change.mean(dim=(1, 2, 3)).sum()) * REFERENCE_PX,
-                            float(gt_change.mean(dim=(1, 2)).sum()) * REFERENCE_PX,
+                            float(prediction_change_px(pred.cpu(), swapped.cpu()).sum()),
+                            float(ground_truth_change_px(cpu["uvz"]).sum()),
                             n,
                         ],
                         dtype=torch.float64,

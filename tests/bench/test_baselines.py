@@ -1,0 +1,121 @@
+"""Baselines fitted on a training set: mean trace, nearest-neighbour retrieval, and their policies."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from tracegen.bench.baselines import BaselinePredictor, TrainingSetBaselines
+from tracegen.bench.heldout import evaluate_heldout, swap_observations
+from tracegen.errors import InputError
+
+
+def _item(seed: int, steps: int = 5, n: int = 4, valid_steps: int = 5) -> dict:
+    g = torch.Generator().manual_seed(seed)
+    uvz = torch.rand(n, steps, 3, generator=g)
+    valid = torch.zeros(steps, dtype=torch.bool)
+    valid[:valid_steps] = True
+    return {
+        "image": torch.rand(3, 32, 32, generator=g),
+        "depth": torch.rand(1, 32, 32, generator=g) + 0.5,
+        "has_depth": torch.tensor(True),
+        "uvz": uvz,
+        "valid": valid,
+        "visible": torch.ones(n, steps, dtype=torch.bool),
+    }
+
+
+def _batch(items: list[dict]) -> dict:
+    return {k: torch.stack([it[k] for it in items]) for k in items[0]}
+
+
+def test_nearest_returns_the_training_sample_of_the_same_image():
+    train = [_item(s) for s in range(6)]
+    base = TrainingSetBaselines.fit(train, thumb_size=8)
+    query = _item(3)
+    query["uvz"] = query["uvz"] + 0.25  # other start points: displacements are what is copied
+    pred = base.predict(_batch([query]), "nearest")[0]
+    expected = query["uvz"][:, :1] + (train[3]["uvz"] - train[3]["uvz"][:, :1])
+    torch.testing.assert_close(pred, expected)
+
+
+def test_mean_trace_is_the_valid_weighted_mean_displacement():
+    train = [_item(0), _item(1, valid_steps=3)]
+    base = TrainingSetBaselines.fit(train)
+    d0 = (train[0]["uvz"] - train[0]["uvz"][:, :1]).numpy()
+    d1 = (train[1]["uvz"] - train[1]["uvz"][:, :1]).numpy()
+    d1[:, 3:] = d1[:, 2:3]  # past its end the last valid step is repeated, counted with weight 0
+    expected = d0.copy()
+    expected[:, :3] = (d0[:, :3] + d1[:, :3]) / 2
+    np.testing.assert_allclose(base.mean_displacement.numpy(), expected, atol=1e-6)
+    q = _item(7)
+    pred = base.predict(_batch([q]), "mean_trace")[0].numpy()
+    np.testing.assert_allclose(pred, q["uvz"][:, :1].numpy() + expected, atol=1e-6)
+
+
+def test_unknown_baseline_and_empty_training_set_are_refused():
+    with pytest.raises(InputError, match="empty"):
+        TrainingSetBaselines.fit([])
+    base = TrainingSetBaselines.fit([_item(0)])
+    with pytest.raises(InputError, match="unknown"):
+        base.predict(_batch([_item(1)]), "oracle")
+    with pytest.raises(InputError, match="unknown"):
+        BaselinePredictor(base, "oracle")
+
+
+def test_baseline_predictor_starts_from_the_observations_grid_and_depth():
+    from types import SimpleNamespace
+
+    items = [_item(s, n=4) for s in range(3)]
+    base = TrainingSetBaselines.fit(items)
+    rgb = (np.random.default_rng(0).random((32, 32, 3)) * 255).astype(np.uint8)
+    depth = np.full((32, 32), 1.5, np.float32)
+    obs = SimpleNamespace(rgb=rgb, depth=depth, K=np.eye(3), instruction="go")
+    trace = BaselinePredictor(base, "mean_trace", grid_size=2).predict(obs)
+    assert trace.uvz.shape == (4, 5, 3) and trace.has_depth
+    np.testing.assert_allclose(trace.uvz[:, 0, 2], 1.5 + base.mean_displacement[:, 0, 2].numpy(), atol=1e-6)
+    # the 2 x 2 query grid of a 32-px image: pixel columns 0 and 31, as image fractions
+    np.testing.assert_allclose(trace.uvz[:, 0, 0], [0, 31 / 32, 0, 31 / 32], atol=1e-6)
+
+
+def test_swap_observations_rolls_images_and_keeps_traces():
+    batch = _batch([_item(0), _item(1)])
+    swapped = swap_observations(batch)
+    assert torch.equal(swapped["image"][0], batch["image"][1]) and torch.equal(swapped["uvz"], batch["uvz"])
+
+
+class _Copycat(torch.nn.Module):
+    """Predicts the trace of the training sample whose image it sees: maximally image-dependent."""
+
+    def __init__(self, base: TrainingSetBaselines) -> None:
+        super().__init__()
+        self.base = base
+
+    def sample(self, batch, num_samples=1, steps=1, solver="euler", seed=0):
+        return self.base.predict(batch, "nearest")[:, None]
+
+
+def test_evaluate_heldout_reports_the_model_and_every_baseline_and_sensitivity():
+    train = [_item(s) for s in range(4)]
+    for it in train:
+        it.update(
+            {
+                "K": torch.eye(3, dtype=torch.float64),
+                "has_K": torch.tensor(False),
+                "image_wh": torch.tensor([32.0, 32.0], dtype=torch.float64),
+                "sample_id": "x",
+                "instruction": "go",
+                "episode_id": "e",
+                "source": "s",
+            }
+        )
+    base = TrainingSetBaselines.fit(train)
+    out = evaluate_heldout(_Copycat(base), train, base, batch_size=4)
+    assert set(out) == {"tracegen", "zero_motion", "mean_trace", "nearest"}
+    assert (
+        out["tracegen"]["ade_px"] == pytest.approx(out["nearest"]["ade_px"]) == pytest.approx(0.0, abs=1e-5)
+    )
+    # swapping images changes the copycat's prediction exactly as much as the ground truths differ
+    assert out["tracegen"]["sensitivity_px"] == pytest.approx(out["tracegen"]["gt_sensitivity_px"], rel=1e-5)
+    assert out["zero_motion"]["ade_px"] > 10
