@@ -39,5 +39,5 @@ def test_curves_png_from_a_run_log(tmp_path):
 
 
 def test_curves_need_a_run_folder(tmp_path):
-    with pytest.raises(InputError, match="no log.jsonl"):
+    with pytest.raises(InputError, match=r"no log\.jsonl"):
         save_training_curves(tmp_path, tmp_path / "x.png")
