@@ -162,7 +162,24 @@ def test_all_static_traces_give_one_valid_step():
 def test_two_d_traces_ignore_z_in_the_arc_length():
     tracks = linear_tracks(20, 10, np.array([0.0, 0.0, 0.3]))  # moves only in depth
     assert tr.speed_retarget(tracks, use_depth=False).num_valid == 1
-    assert tr.speed_retarget(tracks, use_depth=True).num_valid == 33
+    # with depth, a step counts as its depth change relative to the depth: 0.3 / (1 + 0.3 k)
+    arc = sum(0.3 / (1.0 + 0.3 * k) for k in range(9))
+    assert tr.speed_retarget(tracks, use_depth=True).num_valid == int(arc / 0.05) + 1
+
+
+def test_depth_in_the_arc_length_counts_relative_to_the_depth():
+    near = linear_tracks(20, 10, np.array([0.0, 0.0, 0.01]), start_z=0.5)
+    far = linear_tracks(20, 10, np.array([0.0, 0.0, 0.04]), start_z=2.0)
+    np.testing.assert_allclose(tr.robust_speeds(near)[0], tr.robust_speeds(far)[0])  # 2 % of the depth
+
+
+def test_invisible_steps_do_not_drive_the_robust_speed():
+    tracks = linear_tracks(400, 10, np.array([0.01, 0.0, 0.0]))
+    tracks[:20, 5, 2] += 2.0  # 5 % of the points jump 2 m in depth at step 5 (an edge), flagged invisible
+    visible = np.ones((400, 10), bool)
+    visible[:20, 5] = False
+    assert tr.robust_speeds(tracks, visible=visible).max() == pytest.approx(0.01)
+    assert tr.robust_speeds(tracks).max() > 0.5  # unflagged, the jump would set the pace
 
 
 def test_trace_retargeted_records_its_parameters():

@@ -172,17 +172,34 @@ class RetargetResult:
         return int(self.valid.sum())
 
 
-def robust_speeds(uvz: np.ndarray, top_fraction: float = 0.02, use_depth: bool = True) -> np.ndarray:
+def robust_speeds(
+    uvz: np.ndarray,
+    top_fraction: float = 0.02,
+    use_depth: bool = True,
+    visible: np.ndarray | None = None,
+) -> np.ndarray:
     """Robust per-segment speed (T-1,): mean of the top ``ceil(top_fraction N)`` segment lengths.
 
-    Lengths are measured in (u/W, v/H, z[m]) space (z ignored when ``use_depth`` is False);
-    non-finite segments count as 0 so one lost point cannot dominate.
+    A segment's length is |(du, dv, dz / z)|: u, v in image fractions and the depth change relative to
+    the depth, so one unit means the same image-plane motion on every axis (a metre of depth is not
+    compared with a fraction of the image; z is ignored when ``use_depth`` is False or z <= 0).
+    Segments touching an invisible step (``visible`` (N, T) False: occluded, or a depth jump) and
+    non-finite ones count as 0, so lost points and points slipping across an edge cannot dominate.
     """
-    seg = np.diff(np.asarray(uvz, dtype=np.float64), axis=1)  # (N, T-1, 3)
-    if not use_depth:
+    uvz = np.asarray(uvz, dtype=np.float64)
+    seg = np.diff(uvz, axis=1)  # (N, T-1, 3)
+    if use_depth:
+        z = uvz[:, :-1, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rel = np.where(z > 0, seg[..., 2] / np.where(z > 0, z, 1.0), 0.0)
+        seg = np.concatenate([seg[..., :2], rel[..., None]], axis=-1)
+    else:
         seg = seg[..., :2]
     lengths = np.linalg.norm(seg, axis=-1)
     lengths = np.where(np.isfinite(lengths), lengths, 0.0)
+    if visible is not None:
+        vis = np.asarray(visible, bool)
+        lengths = np.where(vis[:, 1:] & vis[:, :-1], lengths, 0.0)
     n = lengths.shape[0]
     k = max(1, math.ceil(top_fraction * n))
     top = -np.partition(-lengths, k - 1, axis=0)[:k]  # the k largest per segment
@@ -219,7 +236,7 @@ def speed_retarget(
     if t_src == 1:
         arc = np.zeros(1)
     else:
-        arc = np.concatenate([[0.0], np.cumsum(robust_speeds(uvz, top_fraction, use_depth))])
+        arc = np.concatenate([[0.0], np.cumsum(robust_speeds(uvz, top_fraction, use_depth, vis))])
     total = float(arc[-1])
     num_valid = min(math.floor(total / interval + 1e-5) + 1, num_steps)
     targets = np.arange(num_valid) * interval

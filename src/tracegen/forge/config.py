@@ -177,7 +177,9 @@ class LiftConfig:
         by more than max(max_depth_jump_m, max_depth_jump_rel * depth) keeps the last good depth and
         is marked invisible. It removes points that slip across an object's edge (sim: mean 3D error
         1.7 -> 0.6 cm) but also freezes the depth of some fast-moving gripper points (EE error
-        0.3 -> 3 cm), so it is off by default (benchmarks/forge_accuracy.py reports both).
+        0.3 -> 3 cm) when depth is sampled at the pixel itself. With ``depth_radius_px`` (surface-
+        following depth) it only flags what really jumps (occlusion by the arm, lost edges), and the
+        speed retargeting ignores those steps, so it is on by default.
     depth_radius_px: depth of a tracked point at a later frame is the valid depth within this many
         pixels of its pixel that is nearest to its depth one frame earlier, so points on an object's rim
         keep the object's depth (``tracegen.forge.lift.sample_depth_continuous``); 0: the pixel itself.
@@ -186,7 +188,7 @@ class LiftConfig:
     compensate_camera: bool = True
     min_valid_steps: int = 4
     min_visible_fraction: float = 0.1
-    depth_jump_check: bool = False
+    depth_jump_check: bool = True
     max_depth_jump_m: float = 0.05
     max_depth_jump_rel: float = 0.1
     depth_radius_px: int = 2
