@@ -113,6 +113,8 @@ def test_data_normalisation_is_fitted_once_and_kept_by_warmup(datasets, tmp_path
     ]
     expected = fit_target_scale(pairs)
     assert scale == pytest.approx(list(expected), rel=1e-6) and scale != [0.05, 0.05, 0.04]
+    report = json.loads((run / "data_report.json").read_text())["target_normalization"]
+    assert report["mode"] == "data" and report["scale"] == scale and report["target"] == "displacement"
     u = torch.cat([x[..., 0][m[..., 0]] for x, m in pairs])
     assert 0.3 < scale[0] / float(u.pow(2).mean().sqrt()) <= 1.0  # an RMS, trimmed of outliers only
     args = ["warmup", "--from", str(run / "final"), "--data", str(demos), "--out", str(warm), *QUICK]

@@ -512,6 +512,14 @@ class Trainer:
             }
             if self.bundle.val_report is not None:
                 report["val"] = self.bundle.val_report.to_json()
+            mcfg = self.saved_model_config
+            if mcfg is not None and hasattr(mcfg, "flow") and hasattr(mcfg, "trace"):
+                report["target_normalization"] = {
+                    "mode": mcfg.flow.normalization,
+                    "target": mcfg.flow.target,
+                    "scale": list(mcfg.trace.increment_scale),
+                    "clip": mcfg.trace.increment_clip,
+                }
             atomic_write_text(self.run_dir / "data_report.json", json.dumps(report, indent=2) + "\n")
         per_step = cfg.batch_size * cfg.grad_accum * self.ctx.world_size
         sampler = MixtureSampler(
