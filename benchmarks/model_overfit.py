@@ -6,6 +6,8 @@ fractions, valid steps, all grid points and moving points only) against the zero
 
     nice .venv/bin/python benchmarks/model_overfit.py                       # the full tiny preset
     nice .venv/bin/python benchmarks/model_overfit.py --small --steps 300   # the shrunk test configuration
+    # one real forged sample, with the data-fitted target scale; errors also in px of a 256-px image
+    nice .venv/bin/python benchmarks/model_overfit.py --data DATASET --samples 1 --repeat 8 --steps 600
 """
 
 from __future__ import annotations
@@ -57,6 +59,7 @@ def main() -> None:
     )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--override", action="append", default=[])
+    parser.add_argument("--data", default="", help="overfit the first --samples samples of a forged dataset")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     args = parser.parse_args()
     if args.threads:
@@ -65,11 +68,19 @@ def main() -> None:
     torch.manual_seed(args.seed)
     overrides = ([*SMALL] if args.small else []) + ["flow.cond_drop_prob=0.1", *args.override]
     cfg = load_config(args.preset, overrides)
+    if args.data:
+        data = forged_batch(args.data, args.samples, cfg)
+        if cfg.flow.normalization == "data":
+            from tracegen.train.trainer import fit_normalization
+
+            items = [{k: v[i] for k, v in data.items()} for i in range(args.samples)]
+            cfg = fit_normalization(items, cfg, args.samples)
+    else:
+        spec = SyntheticSpec(
+            height=args.image_size, width=args.image_size, speed=args.speed, block=0.5, min_valid=16
+        )
+        data = synthetic_batch(args.samples, trace=cfg.trace, spec=spec, seed=args.seed)
     model = TraceGen(cfg).train()
-    spec = SyntheticSpec(
-        height=args.image_size, width=args.image_size, speed=args.speed, block=0.5, min_valid=16
-    )
-    data = synthetic_batch(args.samples, trace=cfg.trace, spec=spec, seed=args.seed)
     reps = range(args.repeat)
     train = {}
     for k, v in data.items():
@@ -118,6 +129,28 @@ def main() -> None:
             f"ADE {label:14s} model {a.mean():.4f}  zero motion {b.mean():.4f}  "
             f"ratio {a.mean() / b.mean():.3f}"
         )
+    from tracegen.bench.metrics import TraceErrorAccumulator
+
+    acc, acc0 = TraceErrorAccumulator(), TraceErrorAccumulator()
+    args_px = (data["uvz"], data["valid"], data["visible"], data["has_depth"])
+    acc.update(pred, *args_px)
+    acc0.update(zero, *args_px)
+    m, m0 = acc.compute(), acc0.compute()
+    print(
+        f"px at 256 (visible, valid steps): ADE {m['ade_px']:.3f} (zero motion {m0['ade_px']:.3f}); "
+        f"moving-point ADE {m.get('ade_px_moving', float('nan')):.3f} "
+        f"(zero motion {m0.get('ade_px_moving', float('nan')):.3f}); static drift {m['static_drift_px']:.3f}"
+    )
+
+
+def forged_batch(path: str, count: int, cfg) -> dict:
+    """The first ``count`` samples of a forged dataset as a training batch at the model's image size."""
+    from tracegen.train.config import DataConfig
+    from tracegen.train.datasets import collate, open_datasets
+
+    data = DataConfig(paths=(path,), val_fraction=0.0, image_size=cfg.rgb_primary.image_size)
+    dataset = open_datasets(data, cfg.trace).train
+    return collate([dataset[i] for i in range(min(count, len(dataset)))])
 
 
 if __name__ == "__main__":
