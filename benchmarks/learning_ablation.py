@@ -27,7 +27,7 @@ from pathlib import Path
 FULL = {
     "norm": ("flow.normalization=data", "trace.increment_clip=5.0"),
     "local": ("decoder.local_condition_dim=64",),
-    "tokens": ("decoder.steps_per_frame=32", "decoder.patch_size=1"),
+    "tokens": ("decoder.steps_per_frame=0", "decoder.patch_size=1"),
     "disp": ("flow.target=displacement",),
     "weight": ("flow.moving_weight=3.0",),
 }
@@ -87,6 +87,7 @@ def run_variant(args, name: str, baselines, heldout) -> dict:
             "progress=false",
             "log_every=50",
             f"model_overrides={list(variant_overrides(name))}",
+            *args.train_override,
         ]
         train(load_train_config("tiny", overrides), run_dir)
     train_s = time.perf_counter() - started
@@ -155,6 +156,7 @@ def main() -> None:
     parser.add_argument("--eval-seed", type=int, default=100_000)
     parser.add_argument("--render", type=int, default=128)
     parser.add_argument("--threads", type=int, default=0)
+    parser.add_argument("--train-override", action="append", default=[], help="extra training key=value")
     args = parser.parse_args()
     import torch
 

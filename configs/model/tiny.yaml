@@ -7,7 +7,7 @@ trace:
   - 0.05
   - 0.05
   - 0.04
-  increment_clip: 1.0
+  increment_clip: 5.0
   retarget_interval: 0.05
   retarget_top_fraction: 0.02
 rgb_primary:
@@ -72,12 +72,13 @@ decoder:
   num_heads: 4
   head_dim: 64
   time_embed_dim: 256
-  steps_per_frame: 8
-  patch_size: 2
+  steps_per_frame: 0
+  patch_size: 1
   timestep_scale: 1000.0
   mask_text_padding: true
   spatial_interpolation_scale: 1.875
   dropout: 0.0
+  local_condition_dim: 64
 flow:
   time_sampling: uniform
   logit_normal_mean: 0.0
@@ -85,6 +86,10 @@ flow:
   cond_drop_prob: 0.1
   text_drop_prob: 0.0
   mask_invisible: false
+  target: displacement
+  normalization: data
+  moving_weight: 3.0
+  moving_threshold: 0.02
   steps: 10
   solver: heun
   guidance_scale: 1.0

@@ -201,6 +201,19 @@ def test_two_worker_processes_give_the_same_samples(tmp_path, rgbd_root, forged)
     assert all(np.allclose(r["uvz"], by_id[r["sample_id"]]) for r in got)
 
 
+def test_first_query_frame_only_gives_one_window_per_chunk(tmp_path, rgbd_root, forged):
+    """tracking.max_queries_per_chunk=1: only windows from each chunk's first frame (how a policy queries)."""
+    base = tiny_config()
+    config = replace(base, tracking=replace(base.tracking, max_queries_per_chunk=1))
+    run_forge(discover(rgbd_root), tmp_path / "first", config)
+    run_forge(discover(rgbd_root), tmp_path / "all", base)
+    first = read_dataset_rows(tmp_path / "first", ["sample_id", "episode_id"])
+    every = read_dataset_rows(tmp_path / "all", ["sample_id", "episode_id"])
+    assert len(every) > len(first) >= 1
+    assert len({r["episode_id"] for r in first}) == len(first)  # one window per episode (one chunk each)
+    assert {r["sample_id"] for r in first} <= {r["sample_id"] for r in every}
+
+
 def test_ray_engine_without_ray_is_a_clear_error(tmp_path, rgbd_root):
     try:
         import ray  # noqa: F401

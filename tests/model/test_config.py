@@ -22,7 +22,15 @@ def test_yaml_copies_equal_the_presets(name):
 
 def test_presets_follow_the_issue():
     tiny, paper, large = (load_config(n) for n in ("tiny", "paper", "paper-large"))
+    original = load_config("paper-original")
     assert isinstance(tiny.trace, TraceSpec) and tiny.trace.increment_scale == (0.05, 0.05, 0.04)
+    # the learning fixes (issue 11): fitted on data, displacements, local condition; the authors' choices stay
+    for cfg in (tiny, paper, large):
+        assert cfg.flow.normalization == "data" and cfg.flow.target == "displacement"
+        assert cfg.decoder.local_condition_dim > 0 and cfg.trace.increment_clip == 5.0
+    assert original.flow.normalization == "fixed" and original.flow.target == "increments"
+    assert original.decoder.local_condition_dim == 0 and original.trace.increment_clip == 1.0
+    assert (tiny.decoder.steps_per_frame, tiny.decoder.patch_size, tiny.num_trace_tokens) == (0, 1, 400)
     assert (
         tiny.text.source == MINILM_SOURCE
         and tiny.rgb_primary.backend == "conv"
@@ -45,7 +53,8 @@ def test_overrides_and_errors():
     cfg = load_config("tiny", ["decoder.num_layers=2", "flow.solver=euler", "trace.horizon=16"])
     assert cfg.decoder.num_layers == 2 and cfg.flow.solver == "euler" and cfg.trace.horizon == 16
     with pytest.raises(ConfigError, match="steps_per_frame"):
-        load_config("tiny", ["trace.horizon=12"])
+        load_config("tiny", ["trace.horizon=12", "decoder.steps_per_frame=8"])
+    assert load_config("tiny", ["trace.horizon=12"]).num_trace_tokens == 400  # 0 = the whole horizon
     with pytest.raises(ConfigError, match="patch_size"):
         load_config("tiny", ["decoder.patch_size=3"])
     with pytest.raises(ConfigError, match="cond_drop_prob"):

@@ -60,13 +60,25 @@ def test_padding_tokens_are_masked_out_of_the_joint_attention():
     assert not torch.allclose(unmasked(x, t, cond, mask), unmasked(x, t, other, mask), atol=1e-3)
 
 
-@pytest.mark.parametrize(("preset", "millions"), [("paper", 72.97), ("paper-large", 229.48)])
+@pytest.mark.parametrize(("preset", "millions"), [("paper-original", 72.97), ("paper-large", 229.48)])
 def test_paper_decoder_matches_the_official_parameter_count(preset, millions):
     cfg = load_config(preset)
+    local = cfg.decoder.local_condition_dim
+    # the local condition only widens the patch embedding's input: local x p x p x width more weights
+    extra = local * cfg.decoder.patch_size**2 * cfg.decoder.width
     with torch.device("meta"):
         dec = TraceDecoder(cfg.decoder, cfg.trace, cfg.fusion.width, num_cond_tokens=576 + 128)
-    assert count_parameters(dec)[0] / 1e6 == pytest.approx(millions, abs=0.01)
+    assert (count_parameters(dec)[0] - extra) / 1e6 == pytest.approx(millions, abs=0.01)
     assert dec.num_trace_tokens == 1600 and dec.channels == 6 and dec.num_frames == 16
+
+
+def test_paper_differs_from_the_authors_decoder_only_by_the_local_condition():
+    paper, original = load_config("paper"), load_config("paper-original")
+    with torch.device("meta"):
+        a = TraceDecoder(paper.decoder, paper.trace, 768, num_cond_tokens=704)
+        b = TraceDecoder(original.decoder, original.trace, 768, num_cond_tokens=704)
+    extra = paper.decoder.local_condition_dim * 2 * 2 * 768
+    assert count_parameters(a)[0] - count_parameters(b)[0] == extra
 
 
 def test_tiny_decoder_uses_400_trace_tokens():

@@ -8,6 +8,7 @@ import torch
 
 from tracegen.model import TraceGen, load_config
 from tracegen.model.synthetic import SyntheticSpec, average_displacement_error, synthetic_batch
+from tracegen.train.trainer import fit_normalization
 
 STEPS = 300
 REPEAT = 4
@@ -25,9 +26,11 @@ def trained():
             "decoder.time_embed_dim=64", "trace.grid_size=10", "flow.cond_drop_prob=0",
         ],
     )  # fmt: skip
-    model = TraceGen(cfg).train()
     spec = SyntheticSpec(height=32, width=32, speed=0.04, block=0.5, min_valid=20)
     one = synthetic_batch(1, trace=cfg.trace, spec=spec, seed=3)
+    # the preset fits its target scale on the training data (what the trainer does before step 1)
+    cfg = fit_normalization([{k: v[0] for k, v in one.items()}], cfg, 1)
+    model = TraceGen(cfg).train()
     # the same sample REPEAT times per step: fresh t and noise for each copy (a lower-variance gradient)
     batch = {
         k: (v.repeat_interleave(REPEAT, 0) if isinstance(v, torch.Tensor) else v * REPEAT)

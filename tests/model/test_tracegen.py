@@ -402,9 +402,7 @@ def test_displacement_targets_with_local_condition_train_and_sample(make_small_c
     cfg = make_small_config()
     cfg = dataclasses.replace(
         cfg,
-        decoder=dataclasses.replace(
-            cfg.decoder, local_condition_dim=8, steps_per_frame=cfg.trace.horizon, patch_size=1
-        ),
+        decoder=dataclasses.replace(cfg.decoder, local_condition_dim=8, steps_per_frame=8, patch_size=1),
         flow=dataclasses.replace(cfg.flow, target="displacement", moving_weight=3.0),
     )
     torch.manual_seed(0)

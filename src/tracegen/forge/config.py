@@ -68,6 +68,8 @@ class TrackingConfig:
     window_frames: sampled frames tracked forward from each query frame (the raw trace length).
     min_window_frames: windows shorter than this (at the end of a chunk) are skipped.
     query_stride: a query frame every this many sampled frames of a chunk.
+    max_queries_per_chunk: at most this many query frames from a chunk's start (0: no limit; 1: the
+        chunk's first frame only, where a policy queries the model at the start of a task).
     lk_window: LK search window side (pixels); lk_levels: pyramid levels above the base.
     fb_threshold: forward-backward error (pixels) above which a point becomes invisible.
     lk_max_iterations / lk_epsilon: LK termination criteria.
@@ -80,6 +82,7 @@ class TrackingConfig:
     window_frames: int = 48
     min_window_frames: int = 8
     query_stride: int = 5
+    max_queries_per_chunk: int = 0
     lk_window: int = 21
     lk_levels: int = 3
     fb_threshold: float = 1.0

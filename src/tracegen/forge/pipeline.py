@@ -419,6 +419,11 @@ class EpisodeForger:
             return
         win = cfg.tracking.window_frames
         stride = cfg.tracking.query_stride
+        most = cfg.tracking.max_queries_per_chunk
+
+        def is_query(position: int) -> bool:
+            return position % stride == 0 and (most == 0 or position // stride < most)
+
         keep_thumbs = cfg.instructions.backend == "vlm"
         chunk_rows: list[tuple[Trace, np.ndarray, np.ndarray | None]] = []
         thumbs: list[np.ndarray] = []
@@ -436,7 +441,7 @@ class EpisodeForger:
 
         def finish_chunk(chunk: Chunk) -> None:
             while buffer:
-                if buffer[0][0] % stride == 0 and len(buffer) >= cfg.tracking.min_window_frames:
+                if is_query(buffer[0][0]) and len(buffer) >= cfg.tracking.min_window_frames:
                     run_window(chunk)
                 buffer.popleft()
             if chunk_rows:
@@ -488,7 +493,7 @@ class EpisodeForger:
                 thumbs.append(frame.rgb)
             position += 1
             if len(buffer) == win:
-                if buffer[0][0] % stride == 0:
+                if is_query(buffer[0][0]):
                     run_window(current)
                 buffer.popleft()
         if current is not None:

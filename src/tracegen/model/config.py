@@ -8,7 +8,7 @@ Every preprocessing constant (image size, mean/std, depth range, text length) an
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
@@ -118,7 +118,8 @@ class DecoderConfig:
     """The CogVideoX joint-attention transformer over the trace "video".
 
     steps_per_frame: consecutive trace steps packed into channels (paper: 2 -> 6 channels x 16 frames);
-        a larger value is a larger temporal patch (fewer tokens).
+        a larger value is a larger temporal patch (fewer tokens); 0 = the whole horizon in one frame, so
+        with ``patch_size`` 1 every token is one query point carrying its whole trajectory.
     patch_size: spatial patch over the G x G keypoint grid (paper: 2 -> 10 x 10 tokens per frame).
     timestep_scale: t in [0, 1] is multiplied by this before the sinusoidal time embedding.
     mask_text_padding: padding tokens of the instruction are masked out of the joint attention
@@ -144,14 +145,23 @@ class DecoderConfig:
     def __post_init__(self) -> None:
         if self.local_condition_dim < 0:
             raise ConfigError(f"decoder.local_condition_dim: expected >= 0, got {self.local_condition_dim}")
-        if min(self.num_layers, self.num_heads, self.head_dim, self.steps_per_frame, self.patch_size) < 1:
-            raise ConfigError("decoder: layers, heads, head_dim, steps_per_frame and patch_size must be >= 1")
+        if (
+            min(self.num_layers, self.num_heads, self.head_dim, self.patch_size) < 1
+            or self.steps_per_frame < 0
+        ):
+            raise ConfigError(
+                "decoder: layers, heads, head_dim and patch_size must be >= 1, steps_per_frame >= 0"
+            )
         if (self.num_heads * self.head_dim) % 16:
             raise ConfigError("decoder: num_heads * head_dim must be divisible by 16 (3D sin-cos embedding)")
 
     @property
     def width(self) -> int:
         return self.num_heads * self.head_dim
+
+    def frame_steps(self, horizon: int) -> int:
+        """Trace steps per frame for a trace of ``horizon`` steps (``steps_per_frame``, 0 = all)."""
+        return self.steps_per_frame or horizon
 
 
 @dataclass(frozen=True)
@@ -222,7 +232,7 @@ class TraceGenConfig:
 
     def __post_init__(self) -> None:
         d, spec = self.decoder, self.trace
-        if spec.horizon % d.steps_per_frame:
+        if spec.horizon % d.frame_steps(spec.horizon):
             raise ConfigError(
                 f"decoder.steps_per_frame {d.steps_per_frame} must divide trace.horizon {spec.horizon}"
             )
@@ -230,7 +240,7 @@ class TraceGenConfig:
             raise ConfigError(
                 f"decoder.patch_size {d.patch_size} must divide trace.grid_size {spec.grid_size}"
             )
-        patch_values = 3 * d.steps_per_frame * d.patch_size**2
+        patch_values = 3 * d.frame_steps(spec.horizon) * d.patch_size**2
         if patch_values > d.width:
             # The velocity target contains the noise of every patch value; a narrower token cannot carry it.
             raise ConfigError(
@@ -247,7 +257,7 @@ class TraceGenConfig:
     @property
     def num_trace_tokens(self) -> int:
         d, spec = self.decoder, self.trace
-        return (spec.horizon // d.steps_per_frame) * (spec.grid_size // d.patch_size) ** 2
+        return (spec.horizon // d.frame_steps(spec.horizon)) * (spec.grid_size // d.patch_size) ** 2
 
     def streams(self) -> dict[str, ImageEncoderConfig]:
         """The visual streams in fusion order, by name."""
@@ -262,13 +272,32 @@ class TraceGenConfig:
 # --------------------------------------------------------------------------- presets
 
 
+LEARNING_FIXES = {
+    "flow": {"target": "displacement", "normalization": "data", "moving_weight": 3.0},
+    "increment_clip": 5.0,
+    "local_condition_dim": 64,
+}
+"""What makes the model learn on table-top data (docs/training.md, benchmarks/learning_ablation.py):
+displacement targets with a data-fitted scale (clip 5 of that scale), moving points weighted 3x in the loss,
+and a per-point local condition. Both ``tiny`` and ``paper`` use them."""
+
+
+def _fixed(decoder: DecoderConfig) -> dict:
+    return {
+        "trace": TraceSpec(increment_clip=LEARNING_FIXES["increment_clip"]),
+        "flow": FlowConfig(**LEARNING_FIXES["flow"]),
+        "decoder": replace(decoder, local_condition_dim=LEARNING_FIXES["local_condition_dim"]),
+    }
+
+
 def tiny() -> TraceGenConfig:
     """Offline CPU default: MiniLM text (frozen), small conv RGB and depth encoders from scratch.
 
     128 px images -> 8 x 8 = 64 visual tokens, 24 text tokens; decoder 4 layers x 4 heads x 64 (width 256)
-    with 8 steps per frame and 2 x 2 patches -> 4 x 10 x 10 = 400 trace tokens (the paper: 1600).
+    with one token per query point carrying its whole 32-step trace (32 steps per frame, 1 x 1 patches ->
+    400 trace tokens; the paper: 1600 tokens of 2 steps x 2 x 2 points), plus :data:`LEARNING_FIXES`.
     """
-    return TraceGenConfig()
+    return TraceGenConfig(**_fixed(DecoderConfig(steps_per_frame=0, patch_size=1)))
 
 
 def _paper_streams() -> dict[str, ImageEncoderConfig | TextEncoderConfig]:
@@ -298,11 +327,14 @@ def _paper_streams() -> dict[str, ImageEncoderConfig | TextEncoderConfig]:
 
 def paper() -> TraceGenConfig:
     """The paper: DINOv3 ViT-L/16 + SigLIP-B/16-384 (RGB), SigLIP with a 1x1 stem (depth), T5-base;
-    decoder of the official ``cfg/eval.yaml``: 6 layers x 12 heads x 64, 2 steps per frame, 2 x 2 patches."""
+    decoder of the official ``cfg/eval.yaml``: 6 layers x 12 heads x 64, 2 steps per frame, 2 x 2 patches;
+    plus :data:`LEARNING_FIXES` (documented deviations; ``paper_original`` keeps the authors' choices)."""
     return TraceGenConfig(
         **_paper_streams(),
         fusion=FusionConfig(width=768),
-        decoder=DecoderConfig(num_layers=6, num_heads=12, head_dim=64, time_embed_dim=512, steps_per_frame=2),
+        **_fixed(
+            DecoderConfig(num_layers=6, num_heads=12, head_dim=64, time_embed_dim=512, steps_per_frame=2)
+        ),
     )
 
 
@@ -311,13 +343,28 @@ def paper_large() -> TraceGenConfig:
     return TraceGenConfig(
         **_paper_streams(),
         fusion=FusionConfig(width=768),
-        decoder=DecoderConfig(
-            num_layers=12, num_heads=16, head_dim=64, time_embed_dim=512, steps_per_frame=2
+        **_fixed(
+            DecoderConfig(num_layers=12, num_heads=16, head_dim=64, time_embed_dim=512, steps_per_frame=2)
         ),
     )
 
 
-PRESETS: dict[str, Callable[[], TraceGenConfig]] = {"tiny": tiny, "paper": paper, "paper-large": paper_large}
+def paper_original() -> TraceGenConfig:
+    """The paper exactly as the authors configured it: fixed increment scale (0.05, 0.05, 0.04), clip 1,
+    per-step increments, no local condition (for comparisons)."""
+    return TraceGenConfig(
+        **_paper_streams(),
+        fusion=FusionConfig(width=768),
+        decoder=DecoderConfig(num_layers=6, num_heads=12, head_dim=64, time_embed_dim=512, steps_per_frame=2),
+    )
+
+
+PRESETS: dict[str, Callable[[], TraceGenConfig]] = {
+    "tiny": tiny,
+    "paper": paper,
+    "paper-large": paper_large,
+    "paper-original": paper_original,
+}
 
 
 def load_config(name_or_path: str | Path, overrides: Sequence[str] = ()) -> TraceGenConfig:

@@ -57,8 +57,9 @@ class TraceDecoder(nn.Module):
 
         self.cfg = cfg
         self.spec = spec
-        self.num_frames = spec.horizon // cfg.steps_per_frame
-        self.channels = 3 * cfg.steps_per_frame
+        self.steps_per_frame = cfg.frame_steps(spec.horizon)
+        self.num_frames = spec.horizon // self.steps_per_frame
+        self.channels = 3 * self.steps_per_frame
         self.local_channels = cfg.local_condition_dim
         self.num_cond_tokens = num_cond_tokens
         self.transformer = CogVideoXTransformer3DModel(

@@ -341,7 +341,7 @@ class TraceGen(nn.Module):
             local = self.drop_local(local, dropped)
         t = flow.sample_time(b, self.config.flow, self.device, generator)
         noise = torch.randn(x0.shape, device=self.device, generator=generator)
-        g, s = self.config.trace.grid_size, self.config.decoder.steps_per_frame
+        g, s = self.config.trace.grid_size, self.decoder.steps_per_frame
         xt = flow.interpolate(pack(x0, g, s), pack(noise, g, s), t)
         with self._autocast():
             v = self.decoder(xt, t, cond, cmask, local)
@@ -422,7 +422,7 @@ class TraceGen(nn.Module):
             cmask = torch.cat([cmask, torch.ones_like(cmask)])
             if local is not None:
                 local = torch.cat([local, torch.zeros_like(local)])
-        g, s = spec.grid_size, self.config.decoder.steps_per_frame
+        g, s = spec.grid_size, self.decoder.steps_per_frame
         shape = (b * k, self.decoder.num_frames, self.decoder.channels, g, g)
         if seed is None:
             x1 = torch.randn(shape, device=self.device)

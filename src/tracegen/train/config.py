@@ -199,7 +199,10 @@ class TrainConfig:
 
 
 def _tiny() -> TrainConfig:
-    return TrainConfig(model="tiny", steps=2000, batch_size=8, val=ValConfig(every=250))
+    """The offline ``tiny`` model: lr 1e-3 (2e-4 left it at the image-blind loss in 1500 steps)."""
+    return TrainConfig(
+        model="tiny", steps=2000, batch_size=8, optim=OptimConfig(lr=1e-3), val=ValConfig(every=250)
+    )
 
 
 def _paper() -> TrainConfig:
