@@ -199,7 +199,7 @@ class TrainConfig:
 
 
 def _tiny() -> TrainConfig:
-    """The offline ``tiny`` model: lr 1e-3 (2e-4 left it at the image-blind loss in 1500 steps)."""
+    """The offline ``tiny`` model at lr 1e-3 (what benchmarks/learning_ablation.py trains with)."""
     return TrainConfig(
         model="tiny", steps=2000, batch_size=8, optim=OptimConfig(lr=1e-3), val=ValConfig(every=250)
     )
