@@ -52,7 +52,7 @@ class DemoConfig:
     """
 
     tasks: tuple[str, ...] = ("block", "ball", "brush")
-    train_episodes: int = 30
+    train_episodes: int = 100
     eval_episodes: int = 10
     train_seed: int = 0
     eval_seed: int = 100_000
@@ -63,9 +63,9 @@ class DemoConfig:
         "sampling.max_side=128",
         "chunking.use_events=false",
         "chunking.by_motion=false",
-        "tracking.query_stride=4",
+        "tracking.max_queries_per_chunk=1",
     )
-    train_steps: int = 500
+    train_steps: int = 1500
     batch_size: int = 8
     train_overrides: tuple[str, ...] = ("save_every=100000",)
     model_overrides: tuple[str, ...] = ()
@@ -103,6 +103,7 @@ def _smoke() -> DemoConfig:
             "chunking.use_events=false",
             "chunking.by_motion=false",
             "tracking.query_stride=8",
+            "tracking.max_queries_per_chunk=1",
         ),
         train_steps=2,
         batch_size=2,
