@@ -281,14 +281,10 @@ class TraceGen(nn.Module):
 
     # ------------------------------------------------------------------ training
 
-    def targets(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
-        """Normalised targets x0 (B, N, L, 3) (zero where masked) and the loss mask (B, N, L, 3) bool.
-
-        ``flow.target`` chooses per-step increments or displacements from step 0
-        (:mod:`tracegen.model.normalization`); ``trace.increment_scale`` divides them.
-        """
-        spec, f = self.config.trace, self.config.flow
-        raw, mask = raw_targets(
+    def raw_targets(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Unnormalised targets (B, N, L, 3) of ``flow.target`` and the loss mask (B, N, L, 3) bool."""
+        f = self.config.flow
+        return raw_targets(
             batch["uvz"].to(self.device, torch.float32),
             batch["valid"].to(self.device),
             batch["visible"].to(self.device),
@@ -296,6 +292,15 @@ class TraceGen(nn.Module):
             f.target,
             f.mask_invisible,
         )
+
+    def targets(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Normalised targets x0 (B, N, L, 3) (zero where masked) and the loss mask (B, N, L, 3) bool.
+
+        ``flow.target`` chooses per-step increments or displacements from step 0
+        (:mod:`tracegen.model.normalization`); ``trace.increment_scale`` divides them.
+        """
+        spec = self.config.trace
+        raw, mask = self.raw_targets(batch)
         if not bool(torch.isfinite(raw[mask]).all()):
             raise InputError("batch['uvz']: NaN or inf inside valid steps")
         x0 = normalize_increments(raw, spec.increment_scale, spec.increment_clip)
@@ -306,14 +311,7 @@ class TraceGen(nn.Module):
         f = self.config.flow
         if f.moving_weight == 1.0:
             return None
-        raw, mask = raw_targets(
-            batch["uvz"].to(self.device, torch.float32),
-            batch["valid"].to(self.device),
-            batch["visible"].to(self.device),
-            batch["has_depth"].to(self.device),
-            f.target,
-            f.mask_invisible,
-        )
+        raw, mask = self.raw_targets(batch)
         moving = moving_points(raw, mask, f.moving_threshold, f.target)
         return torch.where(moving, f.moving_weight, 1.0)[:, :, None, None]
 
