@@ -15,7 +15,8 @@
 
 Validation uses its own layouts (``val_seed ..``), disjoint from training and evaluation.
 
-Presets: ``default`` (about 20 minutes on a 2-core CPU) and ``smoke`` (seconds; what the test runs).
+Presets: ``default`` (29 min measured on a 2-core CPU shared with one other job; training is 84 % of it)
+and ``smoke`` (seconds; what the test runs).
 """
 
 from __future__ import annotations
