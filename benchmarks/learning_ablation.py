@@ -31,15 +31,6 @@ FULL = {
     "disp": ("flow.target=displacement",),
     "weight": ("flow.moving_weight=3.0",),
 }
-PAPER = (
-    "flow.normalization=fixed",
-    "trace.increment_clip=1.0",
-    "decoder.local_condition_dim=0",
-    "decoder.steps_per_frame=8",
-    "decoder.patch_size=2",
-    "flow.target=increments",
-    "flow.moving_weight=1.0",
-)
 OFF = {
     "norm": ("flow.normalization=fixed", "trace.increment_clip=1.0"),
     "local": ("decoder.local_condition_dim=0",),
@@ -47,6 +38,8 @@ OFF = {
     "disp": ("flow.target=increments",),
     "weight": ("flow.moving_weight=1.0",),
 }
+PAPER = tuple(o for group in OFF.values() for o in group)
+"""Every change off: the ``tiny`` model as it was before issue 11."""
 COLUMNS = ("ade_px_moving", "fde_px_moving", "static_drift_px", "ade_px")
 
 
