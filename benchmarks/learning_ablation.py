@@ -9,7 +9,8 @@ held-out set should come from the same seeds.
 
 Variants (``--variants``, comma separated): ``paper`` (fixed 0.05 scale, increments, joint attention only),
 ``full`` (every change of issue 11 on), and ``full-X`` (``full`` with change X off), X in ``norm``,
-``local``, ``tokens``, ``disp``, ``weight``.
+``local``, ``tokens``, ``disp``, ``weight``; ``full+Y`` (``full`` plus candidate change Y, ``+``-joined), Y in
+``sample`` (the network predicts the clean trace instead of the velocity).
 
     .venv/bin/python benchmarks/learning_ablation.py --train DATA/train --heldout DATA/heldout \
         --steps 1500 --variants paper,full,full-norm,full-local,full-tokens,full-disp,full-weight
@@ -38,6 +39,10 @@ OFF = {
     "disp": ("flow.target=increments",),
     "weight": ("flow.moving_weight=1.0",),
 }
+EXTRA = {
+    "sample": ("flow.prediction=sample",),
+}
+"""Candidate changes on top of ``full`` (variant ``full+X``), not (yet) in the ``tiny`` preset."""
 PAPER = tuple(o for group in OFF.values() for o in group)
 """Every change off: the ``tiny`` model as it was before issue 11."""
 COLUMNS = ("ade_px_moving", "fde_px_moving", "static_drift_px", "ade_px")
@@ -52,6 +57,8 @@ def variant_overrides(name: str) -> tuple[str, ...]:
         return full
     if name.startswith("full-") and name[5:] in OFF:
         return full + OFF[name[5:]]
+    if name.startswith("full+") and all(x in EXTRA for x in name[5:].split("+")):
+        return full + tuple(o for x in name[5:].split("+") for o in EXTRA[x])
     raise SystemExit(f"--variants: unknown variant {name!r}")
 
 

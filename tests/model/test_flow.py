@@ -9,7 +9,14 @@ import torch
 
 from tracegen.errors import InputError
 from tracegen.model.config import FlowConfig
-from tracegen.model.flow import interpolate, masked_mse, sample_time, solve, velocity_target
+from tracegen.model.flow import (
+    interpolate,
+    masked_mse,
+    sample_time,
+    solve,
+    velocity_from_sample,
+    velocity_target,
+)
 
 
 def test_masked_mse_averages_over_valid_elements_only():
@@ -90,3 +97,20 @@ def test_bad_solver_arguments():
         solve(lambda x, t: x, torch.zeros(1), 0)
     with pytest.raises(InputError, match="solver"):
         solve(lambda x, t: x, torch.zeros(1), 2, "rk4")
+
+
+def test_velocity_from_a_perfect_sample_prediction_recovers_the_flow_and_lands_on_it():
+    x0, noise = torch.randn(3, 6), torch.randn(3, 6)
+    t = torch.tensor([0.2, 0.5, 0.9])
+    xt = interpolate(x0, noise, t)
+    torch.testing.assert_close(velocity_from_sample(xt, x0, t, 0.05), velocity_target(x0, noise))
+    # An oracle that always predicts x0: Euler lands exactly on it for any number of steps.
+    for steps in (1, 3, 10):
+        out = solve(lambda x, tt: velocity_from_sample(x, x0, tt, 0.05), noise, steps, "euler")
+        torch.testing.assert_close(out, x0)
+        # Heun too, with its last step an Euler one (there is no velocity at t = 0 to average with).
+        out = solve(lambda x, tt: velocity_from_sample(x, x0, tt, 0.05), noise, steps, "heun", None, True)
+        torch.testing.assert_close(out, x0)
+    # Near t = 0 the division is clamped (no blow-up from a tiny t).
+    v = velocity_from_sample(xt, x0 + 1.0, torch.zeros(3), 0.05)
+    assert torch.isfinite(v).all() and v.abs().max() <= (xt - x0 - 1.0).abs().max() / 0.05 + 1e-4

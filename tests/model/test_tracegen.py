@@ -417,3 +417,46 @@ def test_displacement_targets_with_local_condition_train_and_sample(make_small_c
     torch.testing.assert_close(
         uvz[:, :, :, 0, :2], m.start_points(batch)[:, None, :, :2].expand(-1, 2, -1, -1)
     )
+
+
+def test_sample_prediction_trains_on_x0_and_an_oracle_network_samples_the_ground_truth(
+    make_small_config, batch
+):
+    from tracegen.model.decoder import pack
+
+    cfg = make_small_config()
+    cfg = dataclasses.replace(
+        cfg,
+        decoder=dataclasses.replace(cfg.decoder, steps_per_frame=8, patch_size=1),
+        flow=dataclasses.replace(cfg.flow, target="displacement", prediction="sample"),
+        trace=dataclasses.replace(cfg.trace, increment_clip=1e3),  # no clipping: exact round trip
+    )
+    torch.manual_seed(0)
+    m = TraceGen(cfg).eval()
+    full = dict(batch, has_depth=torch.ones_like(batch["has_depth"]), valid=torch.ones_like(batch["valid"]))
+    x0, _ = m.targets(full)
+    packed = pack(x0, cfg.trace.grid_size, m.decoder.steps_per_frame)
+    m.decoder.forward = lambda x, t, *a, **k: packed[: x.shape[0]]  # predicts the clean target exactly
+    assert m.loss(full)["loss"].item() == pytest.approx(0.0, abs=1e-10)
+    for solver in ("euler", "heun"):
+        uvz = m.sample(full, steps=4, solver=solver, seed=0)[:, 0]
+        expected = full["uvz"].float()
+        torch.testing.assert_close(uvz[..., :2], expected[..., :2], atol=1e-5, rtol=0)
+
+
+def test_checkpoints_written_before_a_config_field_existed_still_load(small_model, tmp_path):
+    from safetensors.torch import load_file, save_file
+
+    from tracegen.model.tracegen import config_digest
+
+    path = small_model.save_pretrained(tmp_path / "old")
+    data = json.loads((path / "config.json").read_text())
+    del data["flow"]["prediction"], data["flow"]["min_sample_time"]  # as an older version wrote it
+    (path / "config.json").write_text(json.dumps(data))
+    stored = {k: v for k, v in data.items() if not k.startswith("_")}
+    weights = load_file(str(path / "model.safetensors"))
+    save_file(
+        weights, str(path / "model.safetensors"), metadata={"tracegen_config_sha256": config_digest(stored)}
+    )
+    loaded = TraceGen.from_pretrained(path)
+    assert loaded.config.flow.prediction == "velocity"  # the default the old model was trained with

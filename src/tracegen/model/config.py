@@ -182,6 +182,11 @@ class FlowConfig:
         from it keeps the checkpoint's.
     moving_weight: loss weight of points whose target moves more than ``moving_threshold`` (image
         fractions, u/v) anywhere in the window; static points weigh 1.
+    prediction: what the network outputs: ``"velocity"`` v = noise - x0 (the paper; loss on v) or
+        ``"sample"`` the clean target x0 itself (loss on x0; sampling uses v = (x_t - x0_hat) / t, with t
+        kept >= ``min_sample_time``). Clean traces lie on a far smaller set than the noise, so a small
+        network predicts them more easily (Li & He 2025, "Back to Basics: Let Denoising Generative
+        Models Denoise").
     steps / solver / guidance_scale: sampling defaults.
     """
 
@@ -195,6 +200,8 @@ class FlowConfig:
     normalization: Literal["fixed", "data"] = "fixed"
     moving_weight: float = 1.0
     moving_threshold: float = 0.02
+    prediction: Literal["velocity", "sample"] = "velocity"
+    min_sample_time: float = 0.05
     steps: int = 10
     solver: Literal["euler", "heun"] = "heun"
     guidance_scale: float = 1.0
@@ -203,6 +210,8 @@ class FlowConfig:
         for name in ("cond_drop_prob", "text_drop_prob"):
             if not 0.0 <= getattr(self, name) < 1.0:
                 raise ConfigError(f"flow.{name}: expected a probability in [0, 1), got {getattr(self, name)}")
+        if not 0.0 < self.min_sample_time <= 1.0:
+            raise ConfigError(f"flow.min_sample_time: expected in (0, 1], got {self.min_sample_time}")
         if self.steps < 1 or self.logit_normal_std <= 0:
             raise ConfigError("flow: steps must be >= 1 and logit_normal_std > 0")
         if not self.moving_weight >= 1.0 or not self.moving_threshold >= 0.0:

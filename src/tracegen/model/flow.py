@@ -38,6 +38,18 @@ def velocity_target(x0: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
     return noise - x0
 
 
+def velocity_from_sample(
+    xt: torch.Tensor, x0_hat: torch.Tensor, t: torch.Tensor, min_time: float
+) -> torch.Tensor:
+    """The velocity implied by a predicted clean sample: v = (x_t - x0_hat) / t, t clamped >= min_time.
+
+    From x_t = (1 - t) x0 + t noise and v = noise - x0. With Euler, the last step (t = dt -> 0) lands
+    exactly on x0_hat.
+    """
+    tt = t.reshape(-1, *([1] * (xt.dim() - 1))).to(xt.dtype).clamp_min(min_time)
+    return (xt - x0_hat) / tt
+
+
 def masked_mse(
     pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, weight: torch.Tensor | None = None
 ) -> torch.Tensor:
@@ -65,11 +77,14 @@ def solve(
     steps: int,
     solver: str = "euler",
     progress: Callable[[int], None] | None = None,
+    euler_last_step: bool = False,
 ) -> torch.Tensor:
     """Integrate dx/dt = v from t = 1 (noise ``x1``) to t = 0 with ``steps`` uniform steps (dt = 1/steps).
 
     ``euler``: one velocity evaluation per step. ``heun``: Heun's second-order method (explicit
-    trapezoid), two evaluations per step, including the last (v is defined at t = 0 for flow matching).
+    trapezoid), two evaluations per step, including the last (v is defined at t = 0 for flow matching)
+    unless ``euler_last_step``: a network that predicts the clean sample has no velocity at t = 0
+    (x_0 carries no trace of the noise), so its last step is an Euler step, as in EDM's sampler.
     """
     if steps < 1:
         raise InputError(f"steps: expected >= 1, got {steps}")
@@ -83,7 +98,7 @@ def solve(
         dt = t_next - t  # negative
         v = velocity(x, torch.full((b,), t, device=x.device))
         x_euler = x + dt * v
-        if solver == "euler":
+        if solver == "euler" or (euler_last_step and i == steps - 1):
             x = x_euler
         else:
             v_next = velocity(x_euler, torch.full((b,), t_next, device=x.device))

@@ -40,9 +40,12 @@ LOCAL_PIXEL_CHANNELS = 5
 """Standard deviation of the learned null condition and depth-mask token at initialisation."""
 
 
-def config_digest(config: TraceGenConfig) -> str:
-    """sha256 of the canonical JSON of a config (ties weights to the config they were trained with)."""
-    text = json.dumps(config_lib.to_dict(config), sort_keys=True, separators=(",", ":"))
+def config_digest(config: TraceGenConfig | Mapping[str, Any]) -> str:
+    """sha256 of the canonical JSON of a config or of its dict as stored in ``config.json`` (ties weights
+    to the config they were trained with). Checked on the stored dict, so fields added to the config
+    classes later (with their defaults) do not invalidate older checkpoints."""
+    data = config if isinstance(config, Mapping) else config_lib.to_dict(config)
+    text = json.dumps(data, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -321,7 +324,8 @@ class TraceGen(nn.Module):
         frozen: Mapping[str, torch.Tensor] | None = None,
         generator: torch.Generator | None = None,
     ) -> dict[str, torch.Tensor]:
-        """Flow-matching loss on normalised increments; mean over valid elements only.
+        """Flow-matching loss on the normalised targets (on v, or on x0 with ``flow.prediction="sample"``);
+        mean over valid elements only.
 
         Condition dropout (CFG training) happens only in ``train()`` mode. Keys: ``loss`` (scalar,
         differentiable) and detached diagnostics ``loss_uv``, ``loss_z``, ``t_mean``, ``valid_fraction``,
@@ -344,7 +348,7 @@ class TraceGen(nn.Module):
         with self._autocast():
             v = self.decoder(xt, t, cond, cmask, local)
         pred = unpack(v.float(), s)
-        target = flow.velocity_target(x0, noise)
+        target = x0 if self.config.flow.prediction == "sample" else flow.velocity_target(x0, noise)
         loss = flow.masked_mse(pred, target, mask, weight)
         with torch.no_grad():
             loss_uv = flow.masked_mse(pred[..., :2], target[..., :2], mask[..., :2])
@@ -428,15 +432,29 @@ class TraceGen(nn.Module):
             gen = torch.Generator(device=self.device).manual_seed(int(seed))
             x1 = torch.randn(shape, device=self.device, generator=gen)
 
+        def network(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+            if not guided:
+                out = self.decoder(x, t, cond, cmask, local).float()
+            else:
+                out = self.decoder(torch.cat([x, x]), torch.cat([t, t]), cond, cmask, local).float()
+            if f.prediction == "sample":
+                out = flow.velocity_from_sample(
+                    torch.cat([x, x]) if guided else x,
+                    out,
+                    torch.cat([t, t]) if guided else t,
+                    f.min_sample_time,
+                )
+            return out
+
         def velocity(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
             with self._autocast():
-                if not guided:
-                    return self.decoder(x, t, cond, cmask, local).float()
-                v = self.decoder(torch.cat([x, x]), torch.cat([t, t]), cond, cmask, local).float()
+                v = network(x, t)
+            if not guided:
+                return v
             v_cond, v_null = v.chunk(2)
             return v_null + scale * (v_cond - v_null)
 
-        x0 = flow.solve(velocity, x1, steps, solver)
+        x0 = flow.solve(velocity, x1, steps, solver, euler_last_step=f.prediction == "sample")
         inc = denormalize_increments(unpack(x0, s), spec.increment_scale)  # (B K, N, L, 3)
         has_depth = batch["has_depth"].to(self.device).repeat_interleave(k)
         inc[..., 2] = torch.where(has_depth[:, None, None], inc[..., 2], torch.zeros_like(inc[..., 2]))
@@ -593,9 +611,8 @@ class TraceGen(nn.Module):
             raise ConfigError(f"{config_path}: not a {cls.__name__} checkpoint config")
         if int(data.get("_tracegen_checkpoint_format", 0)) > CHECKPOINT_FORMAT:
             raise ConfigError(f"{config_path}: checkpoint format is newer than this tracegen")
-        config = config_lib.from_dict(
-            TraceGenConfig, {k: v for k, v in data.items() if not k.startswith("_")}, where=str(config_path)
-        )
+        stored = {k: v for k, v in data.items() if not k.startswith("_")}
+        config = config_lib.from_dict(TraceGenConfig, stored, where=str(config_path))
         try:
             with safe_open(str(weights), framework="pt", device="cpu") as handle:
                 meta = handle.metadata() or {}
@@ -603,7 +620,7 @@ class TraceGen(nn.Module):
         except (SafetensorError, OSError) as err:
             raise InputError(f"{weights}: cannot read safetensors ({err})") from None
         digest = meta.get("tracegen_config_sha256")
-        if digest is not None and digest != config_digest(config):
+        if digest is not None and digest != config_digest(stored):
             raise ConfigError(
                 f"{directory}: {CONFIG_NAME} does not match the config the weights were saved with"
             )
