@@ -108,9 +108,21 @@ class TextEncoderConfig:
 
 @dataclass(frozen=True)
 class FusionConfig:
-    """Prismatic-style fusion: concatenate visual streams per patch -> Linear(width); append text tokens."""
+    """Prismatic-style fusion: concatenate visual streams per patch -> Linear(width); append text tokens.
+
+    keypoints: 0 (the paper) or K spatial soft-argmax keypoints on the fused visual tokens
+        (:mod:`tracegen.model.keypoints`): K more condition tokens, and the offsets from each query point
+        to every keypoint in the local condition (needs ``decoder.local_condition_dim`` > 0).
+    keypoint_frequencies: octaves of the Fourier code of a keypoint's position in its condition token.
+    """
 
     width: int = 256
+    keypoints: int = 0
+    keypoint_frequencies: int = 4
+
+    def __post_init__(self) -> None:
+        if self.width < 1 or self.keypoints < 0 or self.keypoint_frequencies < 0:
+            raise ConfigError("fusion: width must be >= 1, keypoints and keypoint_frequencies >= 0")
 
 
 @dataclass(frozen=True)
@@ -262,6 +274,8 @@ class TraceGenConfig:
             raise ConfigError("rgb_primary / rgb_secondary: modality must be 'rgb'")
         if self.depth is not None and self.depth.modality != "depth":
             raise ConfigError("depth: modality must be 'depth'")
+        if self.fusion.keypoints and not self.decoder.local_condition_dim:
+            raise ConfigError("fusion.keypoints needs decoder.local_condition_dim > 0 (the offsets go there)")
 
     @property
     def num_trace_tokens(self) -> int:

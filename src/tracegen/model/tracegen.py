@@ -26,6 +26,7 @@ from tracegen.model.config import TraceGenConfig
 from tracegen.model.decoder import TraceDecoder, pack, unpack
 from tracegen.model.encoders import ImageEncoder, TextEncoder, count_parameters, token_grid
 from tracegen.model.fusion import PrismaticFusion
+from tracegen.model.keypoints import SpatialKeypoints
 from tracegen.model.normalization import moving_points, raw_targets, to_absolute
 from tracegen.model.preprocessing import grid_fractions, sample_grid_depth
 from tracegen.trace import Trace, TraceMeta, denormalize_increments, normalize_increments
@@ -86,7 +87,14 @@ class TraceGen(nn.Module):
         self.fusion = PrismaticFusion(
             [s.dim for s in self.streams.values()], primary.grid, self.text.dim, width
         )
-        self.num_visual_tokens = self.fusion.num_visual_tokens
+        num_keypoints = config.fusion.keypoints
+        self.keypoints: SpatialKeypoints | None = None
+        if num_keypoints:
+            self.keypoints = SpatialKeypoints(
+                width, primary.grid, num_keypoints, width, config.fusion.keypoint_frequencies
+            )
+        # every condition token before the instruction's (image tokens, then keypoint tokens)
+        self.num_visual_tokens = self.fusion.num_visual_tokens + num_keypoints
         self.num_cond_tokens = self.num_visual_tokens + self.text.num_tokens
         self.null_condition = nn.Parameter(torch.randn(self.num_cond_tokens, width) * INIT_STD)
         self.depth_mask_token = (
@@ -98,8 +106,9 @@ class TraceGen(nn.Module):
         self.local_proj: nn.Module | None = None
         if local_dim:
             visual_width = sum(st.dim for st in self.streams.values())
+            local_in = visual_width + LOCAL_PIXEL_CHANNELS + 2 * num_keypoints
             self.local_proj = nn.Sequential(
-                nn.Linear(visual_width + LOCAL_PIXEL_CHANNELS, width), nn.GELU(), nn.Linear(width, local_dim)
+                nn.Linear(local_in, width), nn.GELU(), nn.Linear(width, local_dim)
             )
         self.decoder = TraceDecoder(config.decoder, config.trace, width, self.num_cond_tokens)
 
@@ -144,6 +153,8 @@ class TraceGen(nn.Module):
         parts["text.backbone"] = count_parameters(self.text.backbone)
         parts["text.head"] = count_parameters(self.text.norm)
         parts["fusion"] = count_parameters(self.fusion)
+        if self.keypoints is not None:
+            parts["keypoints"] = count_parameters(self.keypoints)
         extra = self.null_condition.numel() + (
             self.depth_mask_token.numel() if self.depth_mask_token is not None else 0
         )
@@ -199,7 +210,8 @@ class TraceGen(nn.Module):
         """(condition tokens (B, S, width), their mask (B, S), local condition (B, N, D) or None).
 
         The local condition (``decoder.local_condition_dim`` > 0) is, per query point, every visual
-        stream's token map and the RGB-D pixel sampled (bilinearly) under that point, projected to D.
+        stream's token map and the RGB-D pixel sampled (bilinearly) under that point, and with
+        ``fusion.keypoints`` the offsets (u/W, v/H) from the point to each keypoint, projected to D.
         """
         b = check_observation(batch)
         has_depth = batch["has_depth"].to(self.device)
@@ -227,7 +239,14 @@ class TraceGen(nn.Module):
                 with torch.no_grad() if self.text.cacheable else contextlib.nullcontext():
                     text, mask = self.text.backbone_tokens(list(batch["instruction"]), self.device)
             cond = self.fusion(visual, self.text.head(text.float()))
-            local = self._local_condition(batch, visual) if self.local_proj is not None else None
+            keypoints = None
+            if self.keypoints is not None:
+                n_image = self.fusion.num_visual_tokens
+                keypoints, kp_tokens = self.keypoints(cond[:, :n_image])
+                cond = torch.cat([cond[:, :n_image], kp_tokens.to(cond.dtype), cond[:, n_image:]], dim=1)
+            local = None
+            if self.local_proj is not None:
+                local = self._local_condition(batch, visual, keypoints)
         full_mask = torch.cat([mask.new_ones(b, self.num_visual_tokens), mask], dim=1)
         return cond.float(), full_mask, None if local is None else local.float()
 
@@ -240,8 +259,11 @@ class TraceGen(nn.Module):
         xy = (pixel + 0.5) / size * 2.0 - 1.0
         return xy[None, None].expand(b, 1, -1, 2)
 
-    def _local_condition(self, batch: Mapping[str, Any], visual: list[torch.Tensor]) -> torch.Tensor:
-        """(B, N, local_condition_dim): features under each query point (see :meth:`conditions`)."""
+    def _local_condition(
+        self, batch: Mapping[str, Any], visual: list[torch.Tensor], keypoints: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """(B, N, local_condition_dim): features under each query point and, given keypoints (B, K, 2),
+        the offsets to them (see :meth:`conditions`)."""
         grid = self._query_grid(batch)
         feats = []
         for tokens in visual:
@@ -255,7 +277,12 @@ class TraceGen(nn.Module):
         depth = torch.where(has_depth, depth, torch.zeros_like(depth))
         pixels = torch.cat([image, depth, (depth > 0).float()], dim=1)
         feats.append(F.grid_sample(pixels, grid, mode="bilinear", align_corners=False)[:, :, 0])
-        return self.local_proj(torch.cat(feats, dim=1).transpose(1, 2))
+        per_point = torch.cat(feats, dim=1).transpose(1, 2)  # (B, N, C)
+        if keypoints is not None:
+            query = (grid[:, 0] + 1.0) / 2.0  # (B, N, 2) image fractions, as the keypoints
+            offsets = keypoints.float()[:, None, :, :] - query[:, :, None, :]  # (B, N, K, 2)
+            per_point = torch.cat([per_point, offsets.flatten(2)], dim=-1)
+        return self.local_proj(per_point)
 
     def drop_condition(
         self, cond: torch.Tensor, mask: torch.Tensor, generator: torch.Generator | None = None

@@ -1,0 +1,51 @@
+"""Spatial soft-argmax keypoints: *where* things are in the image, as coordinates the decoder can use.
+
+A trace says where points go; the place they go to (a region, a box, a cloth corner) is somewhere else in
+the image. Joint attention can find it only through position codes unrelated to the trace tokens'.
+:class:`SpatialKeypoints` computes K softmax attention maps over the fused visual token grid (Levine et
+al. 2016, "End-to-End Training of Deep Visuomotor Policies"; robomimic's ``SpatialSoftmax``) and returns
+each map's expected position (u/W, v/H) and the features it attends to. TraceGen appends one condition
+token per keypoint (its Fourier-coded position and features) and gives every trace token the offsets
+from its query point to each keypoint in its local condition, so "move to that place" is a difference of
+two inputs the network already has.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+
+def fourier_features(xy: torch.Tensor, num_frequencies: int) -> torch.Tensor:
+    """(..., 2) positions in image fractions -> (..., 2 + 4 F): xy, sin and cos of 2^k pi xy, k < F."""
+    freqs = (2.0 ** torch.arange(num_frequencies, device=xy.device, dtype=torch.float32)) * math.pi
+    angles = xy.float()[..., None] * freqs  # (..., 2, F)
+    return torch.cat([xy.float(), angles.sin().flatten(-2), angles.cos().flatten(-2)], dim=-1)
+
+
+def cell_centres(grid: int) -> torch.Tensor:
+    """(grid², 2) centres of a grid x grid token map in image fractions (u/W, v/H), row-major."""
+    c = (torch.arange(grid, dtype=torch.float32) + 0.5) / grid
+    v, u = torch.meshgrid(c, c, indexing="ij")
+    return torch.stack([u.reshape(-1), v.reshape(-1)], dim=-1)
+
+
+class SpatialKeypoints(nn.Module):
+    """(B, grid², dim) visual tokens -> keypoint positions (B, K, 2) and condition tokens (B, K, width)."""
+
+    def __init__(self, dim: int, grid: int, num_keypoints: int, width: int, num_frequencies: int) -> None:
+        super().__init__()
+        self.num_keypoints = num_keypoints
+        self.num_frequencies = num_frequencies
+        self.logits = nn.Linear(dim, num_keypoints)
+        self.proj = nn.Linear(2 + 4 * num_frequencies + dim, width)
+        self.register_buffer("centres", cell_centres(grid), persistent=False)
+
+    def forward(self, tokens: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        attention = self.logits(tokens).float().softmax(dim=1).transpose(1, 2)  # (B, K, n), sums to 1
+        xy = attention @ self.centres  # (B, K, 2)
+        features = attention @ tokens.float()  # (B, K, dim)
+        code = torch.cat([fourier_features(xy, self.num_frequencies), features], dim=-1)
+        return xy, self.proj(code)

@@ -1,0 +1,88 @@
+"""Spatial soft-argmax keypoints: positions in image fractions, condition tokens, offsets per query point."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+import torch
+
+from tracegen.errors import ConfigError
+from tracegen.model import TraceGen
+from tracegen.model.keypoints import SpatialKeypoints, cell_centres, fourier_features
+
+
+def test_cell_centres_are_row_major_image_fractions():
+    c = cell_centres(4)
+    assert c.shape == (16, 2)
+    # token r * 4 + col of a row-major (flatten(2)) feature map sits at u = (col + .5) / 4, v = (r + .5) / 4
+    assert c[1 * 4 + 3].tolist() == [0.875, 0.375]
+    assert c[0].tolist() == [0.125, 0.125]
+
+
+def test_fourier_features_by_hand():
+    xy = torch.tensor([[0.25, 0.5]])
+    f = fourier_features(xy, 2)
+    expected = [0.25, 0.5, math.sin(math.pi * 0.25), math.sin(2 * math.pi * 0.25)]
+    expected += [math.sin(math.pi * 0.5), math.sin(2 * math.pi * 0.5)]
+    expected += [math.cos(math.pi * 0.25), math.cos(2 * math.pi * 0.25)]
+    expected += [math.cos(math.pi * 0.5), math.cos(2 * math.pi * 0.5)]
+    torch.testing.assert_close(f[0], torch.tensor(expected), atol=1e-6, rtol=0)
+
+
+def test_a_peaked_attention_map_returns_its_cell_and_the_features_there():
+    kp = SpatialKeypoints(dim=3, grid=4, num_keypoints=2, width=8, num_frequencies=1)
+    tokens = torch.zeros(1, 16, 3)
+    tokens[0, 6, 0] = 1.0  # cell (row 1, col 2)
+    tokens[0, 9, 1] = 1.0  # cell (row 2, col 1)
+    with torch.no_grad():
+        kp.logits.weight.zero_()
+        kp.logits.bias.zero_()
+        kp.logits.weight[0, 0] = 60.0  # keypoint 0 looks for channel 0, keypoint 1 for channel 1
+        kp.logits.weight[1, 1] = 60.0
+    xy, tok = kp(tokens)
+    torch.testing.assert_close(xy[0], torch.tensor([[0.625, 0.375], [0.375, 0.625]]), atol=1e-6, rtol=0)
+    assert tok.shape == (1, 2, 8)
+    # uniform attention (no feature) -> the image centre
+    xy0, _ = kp(torch.zeros(1, 16, 3))
+    torch.testing.assert_close(xy0, torch.full((1, 2, 2), 0.5))
+
+
+def test_local_condition_holds_offsets_from_each_query_point_to_each_keypoint(make_small_config, batch):
+    cfg = make_small_config()
+    cfg = dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, keypoints=3))
+    torch.manual_seed(0)
+    m = TraceGen(cfg).eval()
+    assert m.num_cond_tokens == m.fusion.num_visual_tokens + 3 + m.text.num_tokens
+    cond, mask, _ = m.conditions(batch)
+    assert cond.shape[1] == m.num_cond_tokens and mask[:, : m.num_visual_tokens].all()
+    m.local_proj = torch.nn.Identity()  # expose the raw per-point channels
+    keypoints = torch.tensor([[0.5, 0.5], [0.1, 0.9], [0.9, 0.2]]).expand(3, -1, -1)
+    visual = [torch.zeros(3, s.num_tokens, s.dim) for s in m.streams.values()]
+    raw = m._local_condition(batch, visual, keypoints)
+    offsets = raw[..., -6:].reshape(3, -1, 3, 2)
+    g = cfg.trace.grid_size
+    h, w = batch["image"].shape[-2:]
+    # query point 0 is the top-left grid pixel; its centre in image fractions
+    from tracegen.model.preprocessing import grid_fractions
+
+    uv0 = grid_fractions(h, w, g, torch.device("cpu"))[0]
+    centre = (uv0 * torch.tensor([w, h]) + 0.5) / torch.tensor([w, h])
+    torch.testing.assert_close(offsets[0, 0], keypoints[0] - centre, atol=1e-6, rtol=0)
+
+
+def test_keypoints_train_and_need_the_local_condition(make_small_config, batch):
+    cfg = make_small_config()
+    with pytest.raises(ConfigError, match="local_condition_dim"):
+        dataclasses.replace(
+            cfg,
+            fusion=dataclasses.replace(cfg.fusion, keypoints=4),
+            decoder=dataclasses.replace(cfg.decoder, local_condition_dim=0),
+        )
+    cfg = dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, keypoints=4))
+    torch.manual_seed(0)
+    m = TraceGen(cfg).train()
+    m.loss(batch)["loss"].backward()
+    assert m.keypoints.logits.weight.grad.abs().sum() > 0
+    assert m.keypoints.proj.weight.grad.abs().sum() > 0
