@@ -7,7 +7,13 @@ import pytest
 import torch
 
 from tracegen.errors import InputError
-from tracegen.model.normalization import fit_target_scale, moving_points, raw_targets, to_absolute
+from tracegen.model.normalization import (
+    fit_target_scale,
+    hold_after_end,
+    moving_points,
+    raw_targets,
+    to_absolute,
+)
 
 
 def _trace(seed: int = 0, b: int = 2, n: int = 5, steps: int = 7):
@@ -78,3 +84,24 @@ def test_moving_points_measures_motion_from_the_start_for_both_targets():
     for target in ("increments", "displacement"):
         raw, mask = raw_targets(uvz, valid, visible, has_depth, target)
         assert moving_points(raw, mask, 0.05, target).tolist() == [[False, True, False]]
+
+
+def test_hold_end_trains_the_padding_as_staying_at_the_last_valid_step():
+    uvz = torch.zeros(1, 2, 5, 3)
+    uvz[0, :, 1] = 0.1
+    uvz[0, :, 2] = torch.tensor([0.3, 0.2, 1.0])
+    uvz[0, :, 3:] = float("nan")  # whatever a writer left in the padding
+    valid = torch.tensor([[True, True, True, False, False]])
+    visible = torch.ones(1, 2, 5, dtype=torch.bool)
+    visible[0, 1, 2] = False
+    has_depth = torch.tensor([True])
+    held, held_valid, held_vis = hold_after_end(uvz, valid, visible)
+    assert held_valid.all()
+    for t in (3, 4):
+        assert torch.equal(held[0, :, t], uvz[0, :, 2]) and torch.equal(held_vis[0, :, t], visible[0, :, 2])
+    targets, mask = raw_targets(uvz, valid, visible, has_depth, "displacement", hold_end=True)
+    assert mask.all()
+    torch.testing.assert_close(targets[0, 0, 3], torch.tensor([0.3, 0.2, 1.0]))  # step 4 - step 0
+    # without hold_end the padding is masked out, as in the paper
+    _, mask_paper = raw_targets(uvz, valid, visible, has_depth, "displacement")
+    assert mask_paper[0, :, :2].all() and not mask_paper[0, :, 2:].any()

@@ -194,6 +194,10 @@ class FlowConfig:
         from it keeps the checkpoint's.
     moving_weight: loss weight of points whose target moves more than ``moving_threshold`` (image
         fractions, u/v) anywhere in the window; static points weigh 1.
+    hold_end: the steps after a training window's last valid step (padding) count in the loss as
+        "stay at the last position" (:func:`tracegen.model.normalization.hold_after_end`); without it
+        (the paper) they are masked, and a sampled trace, which has no mask, continues with whatever the
+        network makes of steps it was never trained on.
     prediction: what the network outputs: ``"velocity"`` v = noise - x0 (the paper; loss on v) or
         ``"sample"`` the clean target x0 itself (loss on x0; sampling uses v = (x_t - x0_hat) / t, with t
         kept >= ``min_sample_time``). Clean traces lie on a far smaller set than the noise, so a small
@@ -212,6 +216,7 @@ class FlowConfig:
     normalization: Literal["fixed", "data"] = "fixed"
     moving_weight: float = 1.0
     moving_threshold: float = 0.02
+    hold_end: bool = False
     prediction: Literal["velocity", "sample"] = "velocity"
     min_sample_time: float = 0.05
     steps: int = 10

@@ -32,15 +32,23 @@ def raw_targets(
     has_depth: torch.Tensor,
     target: str = "increments",
     mask_invisible: bool = False,
+    hold_end: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Unnormalised targets (B, N, L, 3) and the loss mask (B, N, L, 3) bool.
 
     uvz (B, N, L+1, 3); valid (B, L+1) bool; visible (B, N, L+1) bool; has_depth (B,) bool. A step counts
     when it and its reference step (the previous one, or step 0 for displacements) are valid; z counts
     only with depth; with ``mask_invisible`` both points must also be visible.
+
+    ``hold_end``: the steps after a window's last valid step become that step (the motion has ended, the
+    points stay) and count in the loss. A model trained so predicts a trace that is meaningful at every
+    step: a sampled trace has no validity mask, and whatever the network makes of masked steps would
+    otherwise be executed as motion.
     """
     if target not in ("increments", "displacement"):
         raise InputError(f"flow.target: expected 'increments' or 'displacement', got {target!r}")
+    if hold_end:
+        uvz, valid, visible = hold_after_end(uvz, valid, visible)
     b, n, _, _ = uvz.shape
     if target == "increments":
         ref_uvz, ref_valid, ref_vis = uvz[:, :, :-1], valid[:, :-1], visible[:, :, :-1]
@@ -52,6 +60,20 @@ def raw_targets(
     if mask_invisible:
         mask &= (visible[:, :, 1:] & ref_vis)[..., None]
     return uvz[:, :, 1:] - ref_uvz, mask
+
+
+def hold_after_end(
+    uvz: torch.Tensor, valid: torch.Tensor, visible: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Every step after the last valid one replaced by it: (uvz (B, N, L+1, 3), valid (B, L+1),
+    visible (B, N, L+1)); a window with a valid first step becomes valid throughout."""
+    steps = torch.arange(valid.shape[1], device=valid.device)
+    last = torch.where(valid, steps, torch.zeros_like(steps)).amax(dim=1)  # (B,)
+    index = torch.minimum(steps[None], last[:, None])  # (B, L+1)
+    b, n = uvz.shape[:2]
+    held = torch.gather(uvz, 2, index[:, None, :, None].expand(b, n, -1, uvz.shape[-1]))
+    held_vis = torch.gather(visible, 2, index[:, None, :].expand(b, n, -1))
+    return held, valid[:, :1].expand_as(valid).clone(), held_vis
 
 
 def to_absolute(start: torch.Tensor, targets: torch.Tensor, target: str = "increments") -> torch.Tensor:

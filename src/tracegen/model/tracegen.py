@@ -321,6 +321,7 @@ class TraceGen(nn.Module):
             batch["has_depth"].to(self.device),
             f.target,
             f.mask_invisible,
+            f.hold_end,
         )
 
     def targets(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:

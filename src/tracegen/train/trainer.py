@@ -204,6 +204,7 @@ def fit_normalization(dataset: Any, model_config: Any, max_samples: int) -> Any:
                 item["has_depth"][None],
                 f.target,
                 f.mask_invisible,
+                f.hold_end,
             )
 
     scale = fit_target_scale(pairs())
