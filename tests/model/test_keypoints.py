@@ -86,3 +86,28 @@ def test_keypoints_train_and_need_the_local_condition(make_small_config, batch):
     m.loss(batch)["loss"].backward()
     assert m.keypoints.logits.weight.grad.abs().sum() > 0
     assert m.keypoints.proj.weight.grad.abs().sum() > 0
+
+
+def test_pixel_keypoint_features_are_laid_out_like_the_cell_centres():
+    from tracegen.model.keypoints import PixelKeypointNet
+
+    torch.manual_seed(0)
+    net = PixelKeypointNet(grid=8, channels=4)
+    pixels = torch.zeros(1, 5, 64, 96)
+    changed = pixels.clone()
+    changed[:, :3, 8:16, 72:84] = 1.0  # a bright patch around u = 0.81, v = 0.19
+    delta = (net(changed) - net(pixels)).abs().sum(-1)[0]  # (64,)
+    u, v = cell_centres(8)[int(delta.argmax())].tolist()
+    assert abs(u - 0.81) < 0.1 and abs(v - 0.19) < 0.1
+
+
+def test_pixel_keypoints_train(make_small_config, batch):
+    cfg = make_small_config()
+    cfg = dataclasses.replace(
+        cfg, fusion=dataclasses.replace(cfg.fusion, keypoints=2, keypoint_source="pixels", keypoint_grid=8)
+    )
+    torch.manual_seed(0)
+    m = TraceGen(cfg).train()
+    m.loss(batch)["loss"].backward()
+    assert m.keypoint_net.net[0].weight.grad.abs().sum() > 0
+    assert m.parameter_counts()["keypoints"][1] > 0

@@ -114,15 +114,23 @@ class FusionConfig:
         (:mod:`tracegen.model.keypoints`): K more condition tokens, and the offsets from each query point
         to every keypoint in the local condition (needs ``decoder.local_condition_dim`` > 0).
     keypoint_frequencies: octaves of the Fourier code of a keypoint's position in its condition token.
+    keypoint_source: ``"tokens"`` (the keypoint maps read the fused visual tokens) or ``"pixels"`` (a
+        shallow two-layer conv on the RGB-D image at ``keypoint_grid`` x ``keypoint_grid``, of
+        ``keypoint_channels`` channels).
     """
 
     width: int = 256
     keypoints: int = 0
     keypoint_frequencies: int = 4
+    keypoint_source: Literal["tokens", "pixels"] = "tokens"
+    keypoint_grid: int = 32
+    keypoint_channels: int = 32
 
     def __post_init__(self) -> None:
         if self.width < 1 or self.keypoints < 0 or self.keypoint_frequencies < 0:
             raise ConfigError("fusion: width must be >= 1, keypoints and keypoint_frequencies >= 0")
+        if self.keypoint_grid < 1 or self.keypoint_channels < 1:
+            raise ConfigError("fusion: keypoint_grid and keypoint_channels must be >= 1")
 
 
 @dataclass(frozen=True)

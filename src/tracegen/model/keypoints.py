@@ -2,7 +2,8 @@
 
 A trace says where points go; the place they go to (a region, a box, a cloth corner) is somewhere else in
 the image. Joint attention can find it only through position codes unrelated to the trace tokens'.
-:class:`SpatialKeypoints` computes K softmax attention maps over the fused visual token grid (Levine et
+:class:`SpatialKeypoints` computes K softmax attention maps over a feature grid (the fused visual tokens,
+or a shallow :class:`PixelKeypointNet` on the RGB-D pixels at a finer grid) (Levine et
 al. 2016, "End-to-End Training of Deep Visuomotor Policies"; robomimic's ``SpatialSoftmax``) and returns
 each map's expected position (u/W, v/H) and the features it attends to. TraceGen appends one condition
 token per keypoint (its Fourier-coded position and features) and gives every trace token the offsets
@@ -30,6 +31,29 @@ def cell_centres(grid: int) -> torch.Tensor:
     c = (torch.arange(grid, dtype=torch.float32) + 0.5) / grid
     v, u = torch.meshgrid(c, c, indexing="ij")
     return torch.stack([u.reshape(-1), v.reshape(-1)], dim=-1)
+
+
+class PixelKeypointNet(nn.Module):
+    """RGB-D (B, 5, H, W) (RGB, depth metres, validity) -> a shallow feature map (B, grid², channels).
+
+    Two 3x3 convolutions at ``grid`` x ``grid`` (the image is resized to it first): enough to tell a
+    colour or a depth edge, which is what a place to go to is in table-top scenes, and it learns in far
+    fewer steps than the deep visual stream the keypoints could otherwise read.
+    """
+
+    def __init__(self, grid: int, channels: int) -> None:
+        super().__init__()
+        self.grid = grid
+        self.net = nn.Sequential(
+            nn.Conv2d(5, channels, 3, padding=1),
+            nn.GELU(),
+            nn.Conv2d(channels, channels, 3, padding=1),
+            nn.GELU(),
+        )
+
+    def forward(self, pixels: torch.Tensor) -> torch.Tensor:
+        x = nn.functional.interpolate(pixels.float(), size=(self.grid, self.grid), mode="area")
+        return self.net(x).flatten(2).transpose(1, 2)
 
 
 class SpatialKeypoints(nn.Module):

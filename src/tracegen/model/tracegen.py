@@ -26,7 +26,7 @@ from tracegen.model.config import TraceGenConfig
 from tracegen.model.decoder import TraceDecoder, pack, unpack
 from tracegen.model.encoders import ImageEncoder, TextEncoder, count_parameters, token_grid
 from tracegen.model.fusion import PrismaticFusion
-from tracegen.model.keypoints import SpatialKeypoints
+from tracegen.model.keypoints import PixelKeypointNet, SpatialKeypoints
 from tracegen.model.normalization import moving_points, raw_targets, to_absolute
 from tracegen.model.preprocessing import grid_fractions, sample_grid_depth
 from tracegen.trace import Trace, TraceMeta, denormalize_increments, normalize_increments
@@ -87,11 +87,18 @@ class TraceGen(nn.Module):
         self.fusion = PrismaticFusion(
             [s.dim for s in self.streams.values()], primary.grid, self.text.dim, width
         )
-        num_keypoints = config.fusion.keypoints
+        fc = config.fusion
+        num_keypoints = fc.keypoints
         self.keypoints: SpatialKeypoints | None = None
-        if num_keypoints:
+        self.keypoint_net: PixelKeypointNet | None = None
+        if num_keypoints and fc.keypoint_source == "pixels":
+            self.keypoint_net = PixelKeypointNet(fc.keypoint_grid, fc.keypoint_channels)
             self.keypoints = SpatialKeypoints(
-                width, primary.grid, num_keypoints, width, config.fusion.keypoint_frequencies
+                fc.keypoint_channels, fc.keypoint_grid, num_keypoints, width, fc.keypoint_frequencies
+            )
+        elif num_keypoints:
+            self.keypoints = SpatialKeypoints(
+                width, primary.grid, num_keypoints, width, fc.keypoint_frequencies
             )
         # every condition token before the instruction's (image tokens, then keypoint tokens)
         self.num_visual_tokens = self.fusion.num_visual_tokens + num_keypoints
@@ -154,7 +161,9 @@ class TraceGen(nn.Module):
         parts["text.head"] = count_parameters(self.text.norm)
         parts["fusion"] = count_parameters(self.fusion)
         if self.keypoints is not None:
-            parts["keypoints"] = count_parameters(self.keypoints)
+            nets = [self.keypoints] + ([self.keypoint_net] if self.keypoint_net is not None else [])
+            counts = [count_parameters(m) for m in nets]
+            parts["keypoints"] = (sum(c[0] for c in counts), sum(c[1] for c in counts))
         extra = self.null_condition.numel() + (
             self.depth_mask_token.numel() if self.depth_mask_token is not None else 0
         )
@@ -242,7 +251,10 @@ class TraceGen(nn.Module):
             keypoints = None
             if self.keypoints is not None:
                 n_image = self.fusion.num_visual_tokens
-                keypoints, kp_tokens = self.keypoints(cond[:, :n_image])
+                source = cond[:, :n_image]
+                if self.keypoint_net is not None:
+                    source = self.keypoint_net(self._rgbd_pixels(batch))
+                keypoints, kp_tokens = self.keypoints(source)
                 cond = torch.cat([cond[:, :n_image], kp_tokens.to(cond.dtype), cond[:, n_image:]], dim=1)
             local = None
             if self.local_proj is not None:
@@ -259,6 +271,14 @@ class TraceGen(nn.Module):
         xy = (pixel + 0.5) / size * 2.0 - 1.0
         return xy[None, None].expand(b, 1, -1, 2)
 
+    def _rgbd_pixels(self, batch: Mapping[str, Any]) -> torch.Tensor:
+        """(B, 5, H, W): RGB in [0, 1], depth in metres (0 without depth) and its validity."""
+        image = batch["image"].to(self.device, torch.float32)
+        depth = batch["depth"].to(self.device, torch.float32)
+        has_depth = batch["has_depth"].to(self.device)[:, None, None, None]
+        depth = torch.where(has_depth, depth, torch.zeros_like(depth))
+        return torch.cat([image, depth, (depth > 0).float()], dim=1)
+
     def _local_condition(
         self, batch: Mapping[str, Any], visual: list[torch.Tensor], keypoints: torch.Tensor | None = None
     ) -> torch.Tensor:
@@ -271,11 +291,7 @@ class TraceGen(nn.Module):
             side = token_grid(n)
             fmap = tokens.float().transpose(1, 2).reshape(b, d, side, side)
             feats.append(F.grid_sample(fmap, grid, mode="bilinear", align_corners=False)[:, :, 0])
-        image = batch["image"].to(self.device, torch.float32)
-        depth = batch["depth"].to(self.device, torch.float32)
-        has_depth = batch["has_depth"].to(self.device)[:, None, None, None]
-        depth = torch.where(has_depth, depth, torch.zeros_like(depth))
-        pixels = torch.cat([image, depth, (depth > 0).float()], dim=1)
+        pixels = self._rgbd_pixels(batch)
         feats.append(F.grid_sample(pixels, grid, mode="bilinear", align_corners=False)[:, :, 0])
         per_point = torch.cat(feats, dim=1).transpose(1, 2)  # (B, N, C)
         if keypoints is not None:
