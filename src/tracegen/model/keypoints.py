@@ -19,6 +19,10 @@ import torch
 from torch import nn
 
 
+KEYPOINT_INIT_TEMPERATURE = 0.25
+"""Softmax temperature of the keypoint maps at initialisation (logits of unit scale after a LayerNorm)."""
+
+
 def fourier_features(xy: torch.Tensor, num_frequencies: int) -> torch.Tensor:
     """(..., 2) positions in image fractions -> (..., 2 + 4 F): xy, sin and cos of 2^k pi xy, k < F."""
     freqs = (2.0 ** torch.arange(num_frequencies, device=xy.device, dtype=torch.float32)) * math.pi
@@ -59,16 +63,28 @@ class PixelKeypointNet(nn.Module):
 class SpatialKeypoints(nn.Module):
     """(B, grid², dim) visual tokens -> keypoint positions (B, K, 2) and condition tokens (B, K, width)."""
 
-    def __init__(self, dim: int, grid: int, num_keypoints: int, width: int, num_frequencies: int) -> None:
+    def __init__(
+        self,
+        dim: int,
+        grid: int,
+        num_keypoints: int,
+        width: int,
+        num_frequencies: int,
+        temperature: float = KEYPOINT_INIT_TEMPERATURE,
+    ) -> None:
         super().__init__()
         self.num_keypoints = num_keypoints
         self.num_frequencies = num_frequencies
+        self.norm = nn.LayerNorm(dim)
         self.logits = nn.Linear(dim, num_keypoints)
+        # learnable inverse temperature: maps must sharpen from uniform to one place within few steps
+        self.log_inverse_temperature = nn.Parameter(torch.tensor(math.log(1.0 / temperature)))
         self.proj = nn.Linear(2 + 4 * num_frequencies + dim, width)
         self.register_buffer("centres", cell_centres(grid), persistent=False)
 
     def forward(self, tokens: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        attention = self.logits(tokens).float().softmax(dim=1).transpose(1, 2)  # (B, K, n), sums to 1
+        logits = self.logits(self.norm(tokens)).float() * self.log_inverse_temperature.exp()
+        attention = logits.softmax(dim=1).transpose(1, 2)  # (B, K, n), sums to 1
         xy = attention @ self.centres  # (B, K, 2)
         features = attention @ tokens.float()  # (B, K, dim)
         code = torch.cat([fourier_features(xy, self.num_frequencies), features], dim=-1)
