@@ -12,8 +12,9 @@ Variants (``--variants``, comma separated): ``paper`` (fixed 0.05 scale, increme
 ``local``, ``tokens``, ``disp``, ``weight``; ``full+Y`` (``full`` plus candidate change Y, ``+``-joined), Y in
 ``sample`` (the network predicts the clean trace instead of the velocity), ``keypoints`` (16 spatial
 soft-argmax keypoints: condition tokens and offsets from every query point), ``hold`` (padding after a
-window's end trained as "stay there"), ``pkeypoints`` (the keypoints on a shallow conv of the RGB-D pixels), ``clip20`` (targets
-clamped at 20 instead of 5 of the fitted scale).
+window's end trained as "stay there"), ``pkeypoints`` (the keypoints on a shallow conv of the RGB-D
+pixels), ``clip20`` (targets clamped at 20 instead of 5 of the fitted scale), ``shift5`` / ``shift10``
+(training and sampling times shifted towards noise).
 
     .venv/bin/python benchmarks/learning_ablation.py --train DATA/train --heldout DATA/heldout \
         --steps 1500 --variants paper,full,full-norm,full-local,full-tokens,full-disp,full-weight
@@ -47,6 +48,8 @@ EXTRA = {
     "keypoints": ("fusion.keypoints=16",),
     "hold": ("flow.hold_end=true",),
     "clip20": ("trace.increment_clip=20.0",),
+    "shift5": ("flow.time_shift=5.0",),
+    "shift10": ("flow.time_shift=10.0",),
     "pkeypoints": ("fusion.keypoints=16", "fusion.keypoint_source=pixels"),
 }
 """Candidate changes on top of ``full`` (variant ``full+X``), not (yet) in the ``tiny`` preset."""

@@ -114,3 +114,27 @@ def test_velocity_from_a_perfect_sample_prediction_recovers_the_flow_and_lands_o
     # Near t = 0 the division is clamped (no blow-up from a tiny t).
     v = velocity_from_sample(xt, x0 + 1.0, torch.zeros(3), 0.05)
     assert torch.isfinite(v).all() and v.abs().max() <= (xt - x0 - 1.0).abs().max() / 0.05 + 1e-4
+
+
+def test_time_shift_moves_training_times_and_the_sampling_grid_towards_noise():
+    from tracegen.model.flow import shift_time
+
+    t = torch.linspace(0, 1, 11)
+    torch.testing.assert_close(shift_time(t, 1.0), t)
+    shifted = shift_time(t, 5.0)
+    assert shifted[0] == 0 and shifted[-1] == 1 and (shifted.diff() > 0).all()
+    assert shift_time(torch.tensor(0.5), 5.0).item() == pytest.approx(2.5 / 3.0)  # s t / (1 + (s-1) t)
+    cfg = FlowConfig(time_shift=5.0)
+    draws = sample_time(20000, cfg, torch.device("cpu"), torch.Generator().manual_seed(0))
+    # P(t' > 0.9) = P(t > 0.9 / (5 - 4 * 0.9)) = 1 - 0.643 for uniform t
+    assert (draws > 0.9).float().mean().item() == pytest.approx(1 - 0.9 / 1.4, abs=0.01)
+    seen = []
+
+    def vel(x, tt):
+        seen.append(float(tt[0]))
+        return torch.zeros_like(x)
+
+    solve(vel, torch.zeros(1, 2), 2, "euler", time_shift=5.0)
+    assert seen == pytest.approx([1.0, 2.5 / 3.0])
+    with pytest.raises(Exception, match="time_shift"):
+        FlowConfig(time_shift=0.5)

@@ -202,6 +202,8 @@ class FlowConfig:
         from it keeps the checkpoint's.
     moving_weight: loss weight of points whose target moves more than ``moving_threshold`` (image
         fractions, u/v) anywhere in the window; static points weigh 1.
+    time_shift: s >= 1 maps training times and the sampling grid by t -> s t / (1 + (s - 1) t), towards
+        high noise (SD3's shift); 1 = none.
     hold_end: the steps after a training window's last valid step (padding) count in the loss as
         "stay at the last position" (:func:`tracegen.model.normalization.hold_after_end`); without it
         (the paper) they are masked, and a sampled trace, which has no mask, continues with whatever the
@@ -224,6 +226,7 @@ class FlowConfig:
     normalization: Literal["fixed", "data"] = "fixed"
     moving_weight: float = 1.0
     moving_threshold: float = 0.02
+    time_shift: float = 1.0
     hold_end: bool = False
     prediction: Literal["velocity", "sample"] = "velocity"
     min_sample_time: float = 0.05
@@ -237,6 +240,8 @@ class FlowConfig:
                 raise ConfigError(f"flow.{name}: expected a probability in [0, 1), got {getattr(self, name)}")
         if not 0.0 < self.min_sample_time <= 1.0:
             raise ConfigError(f"flow.min_sample_time: expected in (0, 1], got {self.min_sample_time}")
+        if not self.time_shift >= 1.0:
+            raise ConfigError(f"flow.time_shift: expected >= 1, got {self.time_shift}")
         if self.steps < 1 or self.logit_normal_std <= 0:
             raise ConfigError("flow: steps must be >= 1 and logit_normal_std > 0")
         if not self.moving_weight >= 1.0 or not self.moving_threshold >= 0.0:

@@ -18,14 +18,29 @@ VelocityFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 """v(x (B, ...), t (B,)) -> (B, ...)."""
 
 
+def shift_time(t: torch.Tensor, shift: float) -> torch.Tensor:
+    """t -> s t / (1 + (s - 1) t): with s > 1 more of [0, 1] maps near t = 1 (noise); s = 1 is the identity.
+
+    The timestep shift of Stable Diffusion 3 (Esser et al. 2024) for data whose many values are strongly
+    correlated: a trace's 96 values per point and its neighbouring points reveal the clean trace at noise
+    levels where single values would not, so the noise level that decides the motion is near t = 1.
+    """
+    if shift == 1.0:
+        return t
+    return shift * t / (1.0 + (shift - 1.0) * t)
+
+
 def sample_time(
     batch_size: int, cfg: FlowConfig, device: torch.device, generator: torch.Generator | None = None
 ):
-    """Continuous training times t (B,) in (0, 1): uniform, or logit-normal (``cfg.time_sampling``)."""
+    """Continuous training times t (B,) in (0, 1): uniform, or logit-normal (``cfg.time_sampling``), then
+    shifted by ``cfg.time_shift`` (:func:`shift_time`)."""
     if cfg.time_sampling == "uniform":
-        return torch.rand(batch_size, device=device, generator=generator)
-    z = torch.randn(batch_size, device=device, generator=generator)
-    return torch.sigmoid(cfg.logit_normal_mean + cfg.logit_normal_std * z)
+        t = torch.rand(batch_size, device=device, generator=generator)
+    else:
+        z = torch.randn(batch_size, device=device, generator=generator)
+        t = torch.sigmoid(cfg.logit_normal_mean + cfg.logit_normal_std * z)
+    return shift_time(t, cfg.time_shift)
 
 
 def interpolate(x0: torch.Tensor, noise: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
@@ -78,11 +93,14 @@ def solve(
     solver: str = "euler",
     progress: Callable[[int], None] | None = None,
     euler_last_step: bool = False,
+    time_shift: float = 1.0,
 ) -> torch.Tensor:
     """Integrate dx/dt = v from t = 1 (noise ``x1``) to t = 0 with ``steps`` uniform steps (dt = 1/steps).
 
     ``euler``: one velocity evaluation per step. ``heun``: Heun's second-order method (explicit
     trapezoid), two evaluations per step, including the last (v is defined at t = 0 for flow matching)
+    The time grid is uniform, then shifted by ``time_shift`` (:func:`shift_time`, as in training), so
+    more of the steps fall at high noise. Heun's second evaluation happens at every step,
     unless ``euler_last_step``: a network that predicts the clean sample has no velocity at t = 0
     (x_0 carries no trace of the noise), so its last step is an Euler step, as in EDM's sampler.
     """
@@ -92,7 +110,7 @@ def solve(
         raise InputError(f"solver: expected 'euler' or 'heun', got {solver!r}")
     b = x1.shape[0]
     x = x1
-    times = torch.linspace(1.0, 0.0, steps + 1, device=x1.device, dtype=torch.float64)
+    times = shift_time(torch.linspace(1.0, 0.0, steps + 1, device=x1.device, dtype=torch.float64), time_shift)
     for i in range(steps):
         t, t_next = float(times[i]), float(times[i + 1])
         dt = t_next - t  # negative

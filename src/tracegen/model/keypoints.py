@@ -18,7 +18,6 @@ import math
 import torch
 from torch import nn
 
-
 KEYPOINT_INIT_TEMPERATURE = 0.25
 """Softmax temperature of the keypoint maps at initialisation (logits of unit scale after a LayerNorm)."""
 

@@ -498,7 +498,9 @@ class TraceGen(nn.Module):
             v_cond, v_null = v.chunk(2)
             return v_null + scale * (v_cond - v_null)
 
-        x0 = flow.solve(velocity, x1, steps, solver, euler_last_step=f.prediction == "sample")
+        x0 = flow.solve(
+            velocity, x1, steps, solver, euler_last_step=f.prediction == "sample", time_shift=f.time_shift
+        )
         inc = denormalize_increments(unpack(x0, s), spec.increment_scale)  # (B K, N, L, 3)
         has_depth = batch["has_depth"].to(self.device).repeat_interleave(k)
         inc[..., 2] = torch.where(has_depth[:, None, None], inc[..., 2], torch.zeros_like(inc[..., 2]))
