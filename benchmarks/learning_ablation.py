@@ -7,14 +7,14 @@ conditioning sensitivity (how much the prediction changes when the image changes
 ``--rollouts N``, closed-loop success on the simulated FR3 tasks (seeds ``--eval-seed``..), where the
 held-out set should come from the same seeds.
 
-Variants (``--variants``, comma separated): ``paper`` (fixed 0.05 scale, increments, joint attention only),
-``full`` (every change of issue 11 on), and ``full-X`` (``full`` with change X off), X in ``norm``,
-``local``, ``tokens``, ``disp``, ``weight``; ``full+Y`` (``full`` plus candidate change Y, ``+``-joined), Y in
-``sample`` (the network predicts the clean trace instead of the velocity), ``keypoints`` (16 spatial
-soft-argmax keypoints: condition tokens and offsets from every query point), ``hold`` (padding after a
-window's end trained as "stay there"), ``pkeypoints`` (the keypoints on a shallow conv of the RGB-D
-pixels), ``clip20`` (targets clamped at 20 instead of 5 of the fitted scale), ``shift5`` / ``shift10``
-(training and sampling times shifted towards noise).
+Variants (``--variants``, comma separated): ``paper`` (fixed 0.05 scale, increments, velocity, joint
+attention only), ``full`` (every change of issue 11 on: the ``tiny`` preset), and ``full-X`` (``full`` with
+change X off), X in ``norm`` (data-fitted scale, clip 20), ``local``, ``tokens``, ``disp``, ``weight``,
+``sample`` (the network predicts the clean trace, not the velocity), ``hold`` (padding after a window's end
+trained as "stay there"), ``clip20`` (clip 5 instead of 20); ``full+Y`` (``full`` plus candidate change Y,
+``+``-joined), Y in ``keypoints`` (16 spatial soft-argmax keypoints on the fused tokens: condition tokens
+and offsets from every query point), ``pkeypoints`` (the same on a shallow conv of the RGB-D pixels),
+``shift5`` / ``shift10`` (training and sampling times shifted towards noise).
 
     .venv/bin/python benchmarks/learning_ablation.py --train DATA/train --heldout DATA/heldout \
         --steps 1500 --variants paper,full,full-norm,full-local,full-tokens,full-disp,full-weight
@@ -30,11 +30,13 @@ import time
 from pathlib import Path
 
 FULL = {
-    "norm": ("flow.normalization=data", "trace.increment_clip=5.0"),
+    "norm": ("flow.normalization=data", "trace.increment_clip=20.0"),
     "local": ("decoder.local_condition_dim=64",),
     "tokens": ("decoder.steps_per_frame=0", "decoder.patch_size=1"),
     "disp": ("flow.target=displacement",),
     "weight": ("flow.moving_weight=3.0",),
+    "sample": ("flow.prediction=sample",),
+    "hold": ("flow.hold_end=true",),
 }
 OFF = {
     "norm": ("flow.normalization=fixed", "trace.increment_clip=1.0"),
@@ -42,18 +44,18 @@ OFF = {
     "tokens": ("decoder.steps_per_frame=8", "decoder.patch_size=2"),
     "disp": ("flow.target=increments",),
     "weight": ("flow.moving_weight=1.0",),
+    "sample": ("flow.prediction=velocity",),
+    "hold": ("flow.hold_end=false",),
+    "clip20": ("trace.increment_clip=5.0",),
 }
 EXTRA = {
-    "sample": ("flow.prediction=sample",),
     "keypoints": ("fusion.keypoints=16",),
-    "hold": ("flow.hold_end=true",),
-    "clip20": ("trace.increment_clip=20.0",),
     "shift5": ("flow.time_shift=5.0",),
     "shift10": ("flow.time_shift=10.0",),
     "pkeypoints": ("fusion.keypoints=16", "fusion.keypoint_source=pixels"),
 }
 """Candidate changes on top of ``full`` (variant ``full+X``), not (yet) in the ``tiny`` preset."""
-PAPER = tuple(o for group in OFF.values() for o in group)
+PAPER = tuple(o for name, group in OFF.items() if name != "clip20" for o in group)
 """Every change off: the ``tiny`` model as it was before issue 11."""
 COLUMNS = ("ade_px_moving", "fde_px_moving", "static_drift_px", "ade_px")
 

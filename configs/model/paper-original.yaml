@@ -90,6 +90,11 @@ text:
   output_norm: true
 fusion:
   width: 768
+  keypoints: 0
+  keypoint_frequencies: 4
+  keypoint_source: tokens
+  keypoint_grid: 32
+  keypoint_channels: 32
 decoder:
   num_layers: 6
   num_heads: 12
@@ -113,6 +118,10 @@ flow:
   normalization: fixed
   moving_weight: 1.0
   moving_threshold: 0.02
+  time_shift: 1.0
+  hold_end: false
+  prediction: velocity
+  min_sample_time: 0.05
   steps: 10
   solver: heun
   guidance_scale: 1.0

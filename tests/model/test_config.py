@@ -27,9 +27,11 @@ def test_presets_follow_the_issue():
     # the learning fixes (issue 11): fitted on data, displacements, local condition; the authors' choices stay
     for cfg in (tiny, paper, large):
         assert cfg.flow.normalization == "data" and cfg.flow.target == "displacement"
-        assert cfg.decoder.local_condition_dim > 0 and cfg.trace.increment_clip == 5.0
+        assert cfg.decoder.local_condition_dim > 0 and cfg.trace.increment_clip == 20.0
+        assert cfg.flow.prediction == "sample" and cfg.flow.hold_end
     assert original.flow.normalization == "fixed" and original.flow.target == "increments"
     assert original.decoder.local_condition_dim == 0 and original.trace.increment_clip == 1.0
+    assert original.flow.prediction == "velocity" and not original.flow.hold_end
     assert (tiny.decoder.steps_per_frame, tiny.decoder.patch_size, tiny.num_trace_tokens) == (0, 1, 400)
     assert (
         tiny.text.source == MINILM_SOURCE

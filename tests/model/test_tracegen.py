@@ -52,7 +52,8 @@ def test_frozen_features_replace_recomputation(small_model, batch):
     b = m.loss(batch, frozen=frozen, generator=_gen())["loss"]
     assert torch.allclose(a, b)
     fake = {k: (torch.randn_like(v) if v.is_floating_point() else v) for k, v in frozen.items()}
-    assert not torch.allclose(a, m.loss(batch, frozen=fake, generator=_gen())["loss"])  # it is really used
+    # it is really used: the condition tokens follow the handed-in features
+    assert not torch.allclose(m.conditions(batch, frozen)[0], m.conditions(batch, frozen=fake)[0])
     with pytest.raises(InputError, match="frozen"):
         m.loss(batch, frozen={"text": frozen["text"][:, :3], "text_mask": frozen["text_mask"]})
 
@@ -88,12 +89,20 @@ def test_loss_ignores_padded_steps_and_z_without_depth(small_model, batch):
     assert not torch.allclose(base, m.loss(valid_change, generator=_gen())["loss"])
 
 
-def test_loss_mask_counts(small_model, batch):
+def test_loss_mask_counts(small_model, make_small_config, batch):
     b = _clone(batch)
     b["has_depth"][2] = False
+    n, horizon = small_model.config.trace.num_points, small_model.config.trace.horizon
+    # the preset (hold_end): every step after a window's end counts, as "stay at the last valid position"
     _, mask = small_model.targets(b)
+    assert mask[0].sum() == horizon * n * 3 and mask[2].sum() == horizon * n * 2
+    assert not mask[2, ..., 2].any()
+    # the paper: padded steps are out of the loss
+    cfg = make_small_config()
+    paper = TraceGen(dataclasses.replace(cfg, flow=dataclasses.replace(cfg.flow, hold_end=False)))
+    _, mask = paper.targets(b)
     steps = (b["valid"][:, 1:] & b["valid"][:, :-1]).sum(1)
-    n = small_model.config.trace.num_points
+    assert steps[0] < horizon
     assert mask[0].sum() == steps[0] * n * 3 and mask[2].sum() == steps[2] * n * 2
     assert not mask[2, ..., 2].any()
 
@@ -357,7 +366,8 @@ def test_encoders_run_once_and_cfg_branches_share_one_decoder_call(small_model, 
         for h in hooks:
             h.remove()
     assert calls["encoder"] == 1 and calls["text"] == 1
-    assert calls["decoder"] == [2 * 3 * 2] * 6  # 3 Heun steps x 2 evaluations, cond + null batched together
+    # 3 Heun steps x 2 evaluations, cond + null batched together; a clean-sample network's last step is Euler
+    assert calls["decoder"] == [2 * 3 * 2] * 5
 
 
 def test_mask_invisible_drops_occluded_points_from_the_loss(make_small_config, batch):

@@ -102,12 +102,18 @@ def test_data_normalisation_is_fitted_once_and_kept_by_warmup(datasets, tmp_path
     args = ["train", "--data", str(pre), "--out", str(run), "--val-fraction", "0", *QUICK, *overrides]
     assert main(args) == 0
     scale = json.loads((run / "final" / "config.json").read_text())["trace"]["increment_scale"]
-    # independent of the trainer: every training sample's displacements, RMS without the top 0.1 %
+    # independent of the trainer: every training sample's displacements (the padding held at the last valid
+    # step, as the preset trains it), RMS without the top 0.1 %
     train = open_datasets(DataConfig(paths=(str(pre),), val_fraction=0.0, image_size=48), TraceSpec()).train
     items = [train[i] for i in range(len(train))]
     pairs = [
         raw_targets(
-            it["uvz"][None], it["valid"][None], it["visible"][None], it["has_depth"][None], "displacement"
+            it["uvz"][None],
+            it["valid"][None],
+            it["visible"][None],
+            it["has_depth"][None],
+            "displacement",
+            hold_end=True,
         )
         for it in items
     ]
@@ -116,7 +122,7 @@ def test_data_normalisation_is_fitted_once_and_kept_by_warmup(datasets, tmp_path
     report = json.loads((run / "data_report.json").read_text())["target_normalization"]
     assert report["mode"] == "data" and report["scale"] == scale and report["target"] == "displacement"
     u = torch.cat([x[..., 0][m[..., 0]] for x, m in pairs])
-    assert 0.3 < scale[0] / float(u.pow(2).mean().sqrt()) <= 1.0  # an RMS, trimmed of outliers only
+    assert 0.3 < scale[0] / float(u.pow(2).mean().sqrt()) <= 1.0 + 1e-6  # an RMS, trimmed of outliers only
     args = ["warmup", "--from", str(run / "final"), "--data", str(demos), "--out", str(warm), *QUICK]
     assert main(args) == 0
     assert json.loads((warm / "final" / "config.json").read_text())["trace"]["increment_scale"] == scale

@@ -314,13 +314,20 @@ class TraceGenConfig:
 
 
 LEARNING_FIXES = {
-    "flow": {"target": "displacement", "normalization": "data", "moving_weight": 3.0},
-    "increment_clip": 5.0,
+    "flow": {
+        "target": "displacement",
+        "normalization": "data",
+        "moving_weight": 3.0,
+        "prediction": "sample",
+        "hold_end": True,
+    },
+    "increment_clip": 20.0,
     "local_condition_dim": 64,
 }
 """What makes the model learn on table-top data (docs/training.md, benchmarks/learning_ablation.py):
-displacement targets with a data-fitted scale (clip 5 of that scale), moving points weighted 3x in the loss,
-and a per-point local condition. Both ``tiny`` and ``paper`` use them."""
+displacement targets with a data-fitted scale (clip 20 of that scale), moving points weighted 3x in the loss,
+a per-point local condition, the clean trace as the network's output, and the padding after a window's end
+trained as "stay there". Both ``tiny`` and ``paper`` use them."""
 
 
 def _fixed(decoder: DecoderConfig) -> dict:
