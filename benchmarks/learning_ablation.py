@@ -8,13 +8,13 @@ conditioning sensitivity (how much the prediction changes when the image changes
 held-out set should come from the same seeds.
 
 Variants (``--variants``, comma separated): ``paper`` (fixed 0.05 scale, increments, velocity, joint
-attention only), ``full`` (every change of issue 11 on: the ``tiny`` preset), and ``full-X`` (``full`` with
-change X off), X in ``norm`` (data-fitted scale, clip 20), ``local``, ``tokens``, ``disp``, ``weight``,
-``sample`` (the network predicts the clean trace, not the velocity), ``hold`` (padding after a window's end
-trained as "stay there"), ``clip20`` (clip 5 instead of 20); ``full+Y`` (``full`` plus candidate change Y,
-``+``-joined), Y in ``keypoints`` (16 spatial soft-argmax keypoints on the fused tokens: condition tokens
-and offsets from every query point), ``pkeypoints`` (the same on a shallow conv of the RGB-D pixels),
-``shift5`` / ``shift10`` (training and sampling times shifted towards noise).
+attention only) and ``full`` (every change of issue 11 on: the ``tiny`` preset), followed by any number of
+``-X`` (change X off) and ``+Y`` (candidate change Y on), e.g. ``full-local``, ``full-clip20+shift5``.
+X in ``norm`` (data-fitted scale, clip 20), ``local``, ``tokens``, ``disp``, ``weight``, ``sample`` (the
+network predicts the clean trace, not the velocity), ``hold`` (padding after a window's end trained as "stay
+there"), ``clip20`` (clip 5 instead of 20). Y in ``keypoints`` (16 spatial soft-argmax keypoints on the fused
+tokens: condition tokens and offsets from every query point), ``pkeypoints`` (the same on a shallow conv of
+the RGB-D pixels), ``shift5`` / ``shift10`` (training and sampling times shifted towards noise).
 
     .venv/bin/python benchmarks/learning_ablation.py --train DATA/train --heldout DATA/heldout \
         --steps 1500 --variants paper,full,full-norm,full-local,full-tokens,full-disp,full-weight
@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import time
 from pathlib import Path
 
@@ -65,13 +66,17 @@ def variant_overrides(name: str) -> tuple[str, ...]:
     full = tuple(o for group in FULL.values() for o in group)
     if name == "paper":
         return PAPER
-    if name == "full":
-        return full
-    if name.startswith("full-") and name[5:] in OFF:
-        return full + OFF[name[5:]]
-    if name.startswith("full+") and all(x in EXTRA for x in name[5:].split("+")):
-        return full + tuple(o for x in name[5:].split("+") for o in EXTRA[x])
-    raise SystemExit(f"--variants: unknown variant {name!r}")
+    if not name.startswith("full"):
+        raise SystemExit(f"--variants: unknown variant {name!r}")
+    out = full
+    for sign, change in re.findall(r"([+-])([a-z0-9]+)", name[4:]):
+        table = OFF if sign == "-" else EXTRA
+        if change not in table:
+            raise SystemExit(f"--variants: {name!r}: unknown change {sign}{change}")
+        out += table[change]
+    if "".join(f"{a}{b}" for a, b in re.findall(r"([+-])([a-z0-9]+)", name[4:])) != name[4:]:
+        raise SystemExit(f"--variants: unknown variant {name!r}")
+    return out
 
 
 def run_variant(args, name: str, baselines, heldout) -> dict:
