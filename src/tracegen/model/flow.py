@@ -1,7 +1,8 @@
 """Flow matching with the linear stochastic interpolant, its masked loss, and the ODE samplers.
 
-Convention: t = 0 is data, t = 1 is noise; x_t = (1 - t) x0 + t noise; the network predicts the
-velocity v = noise - x0 (so dx/dt = v), and sampling integrates from t = 1 down to t = 0 with
+Convention: t = 0 is data, t = 1 is noise; x_t = (1 - t) x0 + t noise; the sampler integrates the
+velocity v = noise - x0 (so dx/dt = v), which the network predicts or derives from its clean-sample
+estimate (:func:`velocity_from_sample`), and sampling integrates from t = 1 down to t = 0 with
 dt = 1 / steps for **any** number of steps (the authors' code ties dt to 1/100).
 """
 
