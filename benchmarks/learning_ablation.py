@@ -14,7 +14,8 @@ X in ``norm`` (data-fitted scale, clip 20), ``local``, ``tokens``, ``disp``, ``w
 network predicts the clean trace, not the velocity), ``hold`` (padding after a window's end trained as "stay
 there"), ``clip20`` (clip 5 instead of 20). Y in ``keypoints`` (16 spatial soft-argmax keypoints on the fused
 tokens: condition tokens and offsets from every query point), ``pkeypoints`` (the same on a shallow conv of
-the RGB-D pixels), ``shift5`` / ``shift10`` (training and sampling times shifted towards noise).
+the RGB-D pixels), ``shift5`` / ``shift10`` (training and sampling times shifted towards noise),
+``regress`` (shift 1000: t ~ 1 always, a deterministic regressor from image and instruction; a diagnostic).
 
     .venv/bin/python benchmarks/learning_ablation.py --train DATA/train --heldout DATA/heldout \
         --steps 1500 --variants paper,full,full-norm,full-local,full-tokens,full-disp,full-weight
@@ -53,6 +54,7 @@ EXTRA = {
     "keypoints": ("fusion.keypoints=16",),
     "shift5": ("flow.time_shift=5.0",),
     "shift10": ("flow.time_shift=10.0",),
+    "regress": ("flow.time_shift=1000.0",),
     "pkeypoints": ("fusion.keypoints=16", "fusion.keypoint_source=pixels"),
 }
 """Candidate changes on top of ``full`` (variant ``full+X``), not (yet) in the ``tiny`` preset."""
