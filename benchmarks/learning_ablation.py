@@ -15,7 +15,8 @@ network predicts the clean trace, not the velocity), ``hold`` (padding after a w
 there"), ``clip20`` (clip 5 instead of 20). Y in ``keypoints`` (16 spatial soft-argmax keypoints on the fused
 tokens: condition tokens and offsets from every query point), ``pkeypoints`` (the same on a shallow conv of
 the RGB-D pixels), ``shift5`` / ``shift10`` (training and sampling times shifted towards noise),
-``regress`` (shift 1000: t ~ 1 always, a deterministic regressor from image and instruction; a diagnostic).
+``regress`` (shift 1000: t ~ 1 always, a deterministic regressor from image and instruction; a diagnostic),
+``goalkp`` (``pkeypoints`` with keypoints 0 / 1 supervised to where the moving points end / start).
 
     .venv/bin/python benchmarks/learning_ablation.py --train DATA/train --heldout DATA/heldout \
         --steps 1500 --variants paper,full,full-norm,full-local,full-tokens,full-disp,full-weight
@@ -55,6 +56,11 @@ EXTRA = {
     "shift5": ("flow.time_shift=5.0",),
     "shift10": ("flow.time_shift=10.0",),
     "regress": ("flow.time_shift=1000.0",),
+    "goalkp": (
+        "fusion.keypoints=16",
+        "fusion.keypoint_source=pixels",
+        "fusion.keypoint_supervision=1.0",
+    ),
     "pkeypoints": ("fusion.keypoints=16", "fusion.keypoint_source=pixels"),
 }
 """Candidate changes on top of ``full`` (variant ``full+X``), not (yet) in the ``tiny`` preset."""

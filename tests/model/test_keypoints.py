@@ -111,3 +111,26 @@ def test_pixel_keypoints_train(make_small_config, batch):
     m.loss(batch)["loss"].backward()
     assert m.keypoint_net.net[0].weight.grad.abs().sum() > 0
     assert m.parameter_counts()["keypoints"][1] > 0
+
+
+def test_keypoint_supervision_targets_where_the_moving_points_end_and_start(make_small_config, batch):
+    cfg = make_small_config()
+    cfg = dataclasses.replace(
+        cfg, fusion=dataclasses.replace(cfg.fusion, keypoints=2, keypoint_supervision=1.0)
+    )
+    torch.manual_seed(0)
+    m = TraceGen(cfg)
+    b = {k: (v.clone() if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
+    steps = b["uvz"].shape[2]
+    b["valid"] = torch.ones_like(b["valid"])
+    b["valid"][:, 20:] = False  # the last valid step is 19
+    b["uvz"][..., :2] = 0.5  # everything static ...
+    b["uvz"][:, :3, :, 0] = torch.linspace(0.2, 0.6, steps)  # ... but points 0-2, which move right in u
+    start = torch.tensor([0.2, 0.5])
+    end = torch.tensor([0.2 + 0.4 * 19 / (steps - 1), 0.5])
+    exact = torch.stack([end, start])[None].expand(3, -1, -1)
+    assert m.keypoint_loss(b, exact).item() == pytest.approx(0.0, abs=1e-9)
+    off = exact + torch.tensor([[0.1, 0.0], [0.0, 0.0]])
+    assert m.keypoint_loss(b, off).item() == pytest.approx(100 * 0.01, rel=1e-4)
+    with pytest.raises(ConfigError, match="keypoint_supervision"):
+        dataclasses.replace(cfg.fusion, keypoints=1)

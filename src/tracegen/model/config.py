@@ -117,6 +117,8 @@ class FusionConfig:
     keypoint_source: ``"tokens"`` (the keypoint maps read the fused visual tokens) or ``"pixels"`` (a
         shallow two-layer conv on the RGB-D image at ``keypoint_grid`` x ``keypoint_grid``, of
         ``keypoint_channels`` channels).
+    keypoint_supervision: weight of a loss that puts keypoint 0 where the moving points end (the goal)
+        and keypoint 1 where they start, both read off the training traces (needs ``keypoints`` >= 2).
     """
 
     width: int = 256
@@ -125,12 +127,15 @@ class FusionConfig:
     keypoint_source: Literal["tokens", "pixels"] = "tokens"
     keypoint_grid: int = 32
     keypoint_channels: int = 32
+    keypoint_supervision: float = 0.0
 
     def __post_init__(self) -> None:
         if self.width < 1 or self.keypoints < 0 or self.keypoint_frequencies < 0:
             raise ConfigError("fusion: width must be >= 1, keypoints and keypoint_frequencies >= 0")
         if self.keypoint_grid < 1 or self.keypoint_channels < 1:
             raise ConfigError("fusion: keypoint_grid and keypoint_channels must be >= 1")
+        if self.keypoint_supervision < 0 or (self.keypoint_supervision > 0 and self.keypoints < 2):
+            raise ConfigError("fusion.keypoint_supervision: must be >= 0, and > 0 needs keypoints >= 2")
 
 
 @dataclass(frozen=True)

@@ -222,6 +222,13 @@ class TraceGen(nn.Module):
         stream's token map and the RGB-D pixel sampled (bilinearly) under that point, and with
         ``fusion.keypoints`` the offsets (u/W, v/H) from the point to each keypoint, projected to D.
         """
+        cond, mask, local, _ = self._conditions(batch, frozen)
+        return cond, mask, local
+
+    def _conditions(
+        self, batch: Mapping[str, Any], frozen: Mapping[str, torch.Tensor] | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+        """:meth:`conditions` plus the keypoint positions (B, K, 2) in image fractions (or None)."""
         b = check_observation(batch)
         has_depth = batch["has_depth"].to(self.device)
         visual = []
@@ -260,7 +267,8 @@ class TraceGen(nn.Module):
             if self.local_proj is not None:
                 local = self._local_condition(batch, visual, keypoints)
         full_mask = torch.cat([mask.new_ones(b, self.num_visual_tokens), mask], dim=1)
-        return cond.float(), full_mask, None if local is None else local.float()
+        kp = None if keypoints is None else keypoints.float()
+        return cond.float(), full_mask, None if local is None else local.float(), kp
 
     def _query_grid(self, batch: Mapping[str, Any]) -> torch.Tensor:
         """The query points in ``grid_sample`` coordinates (B, 1, N, 2), x then y in [-1, 1]."""
@@ -379,7 +387,7 @@ class TraceGen(nn.Module):
         check_traces(batch, self.config.trace)
         x0, mask = self.targets(batch)
         weight = self.loss_weights(batch)
-        cond, cmask, local = self.conditions(batch, frozen)
+        cond, cmask, local, keypoints = self._conditions(batch, frozen)
         b = x0.shape[0]
         dropped = torch.zeros(b, dtype=torch.bool, device=self.device)
         if self.training:
@@ -394,6 +402,10 @@ class TraceGen(nn.Module):
         pred = unpack(v.float(), s)
         target = x0 if self.config.flow.prediction == "sample" else flow.velocity_target(x0, noise)
         loss = flow.masked_mse(pred, target, mask, weight)
+        keypoint_loss = torch.zeros((), device=self.device)
+        if keypoints is not None and self.config.fusion.keypoint_supervision > 0:
+            keypoint_loss = self.keypoint_loss(batch, keypoints)
+            loss = loss + self.config.fusion.keypoint_supervision * keypoint_loss
         with torch.no_grad():
             loss_uv = flow.masked_mse(pred[..., :2], target[..., :2], mask[..., :2])
             loss_z = flow.masked_mse(pred[..., 2:], target[..., 2:], mask[..., 2:])
@@ -404,7 +416,28 @@ class TraceGen(nn.Module):
             "t_mean": t.mean().detach(),
             "valid_fraction": mask.float().mean(),
             "cond_dropped": dropped.float().mean(),
+            "loss_keypoints": keypoint_loss.detach(),
         }
+
+    def keypoint_loss(self, batch: Mapping[str, Any], keypoints: torch.Tensor) -> torch.Tensor:
+        """Keypoint supervision from the traces themselves: keypoint 0 should sit where the moving points
+        end (their mean u/W, v/H at the last valid step: the goal), keypoint 1 where they start (the
+        object or tool). Squared distance in image fractions x 100, over samples with moving points."""
+        f = self.config.flow
+        uvz = batch["uvz"].to(self.device, torch.float32)
+        valid = batch["valid"].to(self.device)
+        raw, mask = self.raw_targets(batch)
+        moving = moving_points(raw, mask, f.moving_threshold, f.target).float()  # (B, N)
+        steps = torch.arange(valid.shape[1], device=self.device)
+        last = torch.where(valid, steps, torch.zeros_like(steps)).amax(dim=1)  # (B,)
+        end = uvz[torch.arange(uvz.shape[0], device=self.device), :, last, :2]  # (B, N, 2)
+        count = moving.sum(dim=1)
+        has = count > 0
+        weight = moving / count.clamp_min(1.0)[:, None]
+        goal = (weight[..., None] * end).sum(dim=1)
+        start = (weight[..., None] * uvz[:, :, 0, :2]).sum(dim=1)
+        err = (keypoints[:, 0] - goal).pow(2).sum(-1) + (keypoints[:, 1] - start).pow(2).sum(-1)
+        return 100.0 * torch.where(has, err, torch.zeros_like(err)).sum() / has.sum().clamp_min(1)
 
     def forward(self, batch: Mapping[str, Any], frozen: Mapping[str, torch.Tensor] | None = None):
         """Same as :meth:`loss` (so DDP wrappers see a forward)."""
