@@ -15,7 +15,8 @@
 
 Validation uses its own layouts (``val_seed ..``), disjoint from training and evaluation.
 
-Presets: ``default`` (29 min measured on a 2-core CPU shared with one other job; training is 84 % of it)
+Presets: ``default`` (25 min measured on the 2-core CPU with nothing else heavy running; training is 83 %
+of it)
 and ``smoke`` (seconds; what the test runs).
 """
 
