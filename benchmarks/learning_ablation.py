@@ -12,10 +12,11 @@ attention only) and ``full`` (every change of issue 11 on: the ``tiny`` preset),
 ``-X`` (change X off) and ``+Y`` (candidate change Y on), e.g. ``full-local``, ``full-clip20+shift5``.
 X in ``norm`` (data-fitted scale, clip 20), ``local``, ``tokens``, ``disp``, ``weight``, ``sample`` (the
 network predicts the clean trace, not the velocity), ``hold`` (padding after a window's end trained as "stay
-there"), ``clip20`` (clip 5 instead of 20). Y in ``keypoints`` (16 spatial soft-argmax keypoints on the fused
+there"), ``clip20`` (clip 5 instead of 20), ``regress`` (the generative schedule, shift 1, instead of
+``tiny``'s shift 1000, which puts every time at t ~ 1: a deterministic regressor from image and instruction).
+Y in ``keypoints`` (16 spatial soft-argmax keypoints on the fused
 tokens: condition tokens and offsets from every query point), ``pkeypoints`` (the same on a shallow conv of
-the RGB-D pixels), ``shift5`` / ``shift10`` (training and sampling times shifted towards noise),
-``regress`` (shift 1000: t ~ 1 always, a deterministic regressor from image and instruction; a diagnostic),
+the RGB-D pixels), ``shift5`` / ``shift10`` (training and sampling times shifted by 5 / 10 instead),
 ``goalkp`` (``pkeypoints`` with keypoints 0 / 1 supervised to where the moving points end / start).
 
     .venv/bin/python benchmarks/learning_ablation.py --train DATA/train --heldout DATA/heldout \
@@ -40,6 +41,7 @@ FULL = {
     "weight": ("flow.moving_weight=3.0",),
     "sample": ("flow.prediction=sample",),
     "hold": ("flow.hold_end=true",),
+    "regress": ("flow.time_shift=1000.0",),
 }
 OFF = {
     "norm": ("flow.normalization=fixed", "trace.increment_clip=1.0"),
@@ -50,12 +52,12 @@ OFF = {
     "sample": ("flow.prediction=velocity",),
     "hold": ("flow.hold_end=false",),
     "clip20": ("trace.increment_clip=5.0",),
+    "regress": ("flow.time_shift=1.0",),
 }
 EXTRA = {
     "keypoints": ("fusion.keypoints=16",),
     "shift5": ("flow.time_shift=5.0",),
     "shift10": ("flow.time_shift=10.0",),
-    "regress": ("flow.time_shift=1000.0",),
     "goalkp": (
         "fusion.keypoints=16",
         "fusion.keypoint_source=pixels",

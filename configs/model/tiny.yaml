@@ -72,6 +72,7 @@ fusion:
   keypoint_source: tokens
   keypoint_grid: 32
   keypoint_channels: 32
+  keypoint_supervision: 0.0
 decoder:
   num_layers: 4
   num_heads: 4
@@ -95,7 +96,7 @@ flow:
   normalization: data
   moving_weight: 3.0
   moving_threshold: 0.02
-  time_shift: 1.0
+  time_shift: 1000.0
   hold_end: true
   prediction: sample
   min_sample_time: 0.05

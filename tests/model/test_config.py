@@ -33,6 +33,8 @@ def test_presets_follow_the_issue():
     assert original.decoder.local_condition_dim == 0 and original.trace.increment_clip == 1.0
     assert original.flow.prediction == "velocity" and not original.flow.hold_end
     assert (tiny.decoder.steps_per_frame, tiny.decoder.patch_size, tiny.num_trace_tokens) == (0, 1, 400)
+    # tiny regresses at the noise end; the paper presets keep the generative schedule
+    assert tiny.flow.time_shift == 1000.0 and paper.flow.time_shift == large.flow.time_shift == 1.0
     assert (
         tiny.text.source == MINILM_SOURCE
         and tiny.rgb_primary.backend == "conv"

@@ -335,6 +335,12 @@ a per-point local condition, the clean trace as the network's output, and the pa
 trained as "stay there". Both ``tiny`` and ``paper`` use them."""
 
 
+TINY_TIME_SHIFT = 1000.0
+"""``flow.time_shift`` of the ``tiny`` preset: every training time and sampling step sits at t ~ 1, so the
+network regresses the clean trace from the image and instruction (``benchmarks/learning_ablation.py``
+variant ``full+regress``)."""
+
+
 def _fixed(decoder: DecoderConfig) -> dict:
     return {
         "trace": TraceSpec(increment_clip=LEARNING_FIXES["increment_clip"]),
@@ -348,9 +354,14 @@ def tiny() -> TraceGenConfig:
 
     128 px images -> 8 x 8 = 64 visual tokens, 24 text tokens; decoder 4 layers x 4 heads x 64 (width 256)
     with one token per query point carrying its whole 32-step trace (32 steps per frame, 1 x 1 patches ->
-    400 trace tokens; the paper: 1600 tokens of 2 steps x 2 x 2 points), plus :data:`LEARNING_FIXES`.
+    400 trace tokens; the paper: 1600 tokens of 2 steps x 2 x 2 points), plus :data:`LEARNING_FIXES` and
+    :data:`TINY_TIME_SHIFT`.
     """
-    return TraceGenConfig(**_fixed(DecoderConfig(steps_per_frame=0, patch_size=1)))
+    cfg = TraceGenConfig(**_fixed(DecoderConfig(steps_per_frame=0, patch_size=1)))
+    # At the demo's scale (hundreds of windows, minutes of CPU) the deterministic limit of the flow (all
+    # training and sampling times at the noise end) measured far better than any milder shift
+    # (docs/training.md); the paper presets keep the generative schedule.
+    return replace(cfg, flow=replace(cfg.flow, time_shift=TINY_TIME_SHIFT))
 
 
 def _paper_streams() -> dict[str, ImageEncoderConfig | TextEncoderConfig]:
