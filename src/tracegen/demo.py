@@ -15,8 +15,8 @@
 
 Validation uses its own layouts (``val_seed ..``), disjoint from training and evaluation.
 
-Presets: ``default`` (25 min measured on the 2-core CPU with nothing else heavy running; training is 83 %
-of it)
+Presets: ``default`` (25-26 min measured on the 2-core CPU with nothing else heavy running; training is
+~83 % of it)
 and ``smoke`` (seconds; what the test runs).
 """
 

@@ -24,6 +24,9 @@ def trained():
             "depth.image_size=32", "depth.conv_channels=[8,16,16]", "text.max_length=8",
             "fusion.width=64", "decoder.num_layers=2", "decoder.num_heads=2", "decoder.head_dim=64",
             "decoder.time_embed_dim=64", "trace.grid_size=10", "flow.cond_drop_prob=0",
+            # the generative schedule (the paper presets'): the solver test below compares ODE integrators,
+            # which tiny's regression limit (time_shift 1000) collapses onto one step
+            "flow.time_shift=1.0",
         ],
     )  # fmt: skip
     spec = SyntheticSpec(height=32, width=32, speed=0.04, block=0.5, min_valid=20)

@@ -208,9 +208,13 @@ def test_sampling_without_depth_gives_z_zero(small_model, batch):
     assert (out[1, ..., 2] == 0).all() and (out[0, ..., 2] > 0).all()
 
 
-def test_heun_two_steps_differs_from_euler_two_steps(small_model, batch):
-    e = small_model.sample(batch, steps=2, solver="euler", seed=0)
-    h = small_model.sample(batch, steps=2, solver="heun", seed=0)
+def test_heun_two_steps_differs_from_euler_two_steps(make_small_config, batch):
+    cfg = make_small_config()
+    # the generative schedule: tiny's time shift 1000 puts both solvers' steps at the noise end
+    torch.manual_seed(0)
+    m = TraceGen(dataclasses.replace(cfg, flow=dataclasses.replace(cfg.flow, time_shift=1.0))).eval()
+    e = m.sample(batch, steps=2, solver="euler", seed=0)
+    h = m.sample(batch, steps=2, solver="heun", seed=0)
     assert not torch.allclose(e, h, atol=1e-4)
 
 
