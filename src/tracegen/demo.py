@@ -16,8 +16,7 @@
 Validation uses its own layouts (``val_seed ..``), disjoint from training and evaluation.
 
 Presets: ``default`` (25-26 min measured on the 2-core CPU with nothing else heavy running; training is
-~83 % of it)
-and ``smoke`` (seconds; what the test runs).
+~83 % of it) and ``smoke`` (seconds; what the test runs).
 """
 
 from __future__ import annotations

@@ -337,8 +337,8 @@ trained as "stay there". Both ``tiny`` and ``paper`` use them."""
 
 TINY_TIME_SHIFT = 1000.0
 """``flow.time_shift`` of the ``tiny`` preset: every training time and sampling step sits at t ~ 1, so the
-network regresses the clean trace from the image and instruction (``benchmarks/learning_ablation.py``
-variant ``full+regress``)."""
+network regresses the clean trace from the image and instruction (``benchmarks/learning_ablation.py``:
+``full`` has it, ``full-regress`` is the generative schedule)."""
 
 
 def _fixed(decoder: DecoderConfig) -> dict:

@@ -96,14 +96,14 @@ def solve(
     euler_last_step: bool = False,
     time_shift: float = 1.0,
 ) -> torch.Tensor:
-    """Integrate dx/dt = v from t = 1 (noise ``x1``) to t = 0 with ``steps`` uniform steps (dt = 1/steps).
+    """Integrate dx/dt = v from t = 1 (noise ``x1``) to t = 0 in ``steps`` steps.
 
-    ``euler``: one velocity evaluation per step. ``heun``: Heun's second-order method (explicit
-    trapezoid), two evaluations per step, including the last (v is defined at t = 0 for flow matching)
-    The time grid is uniform, then shifted by ``time_shift`` (:func:`shift_time`, as in training), so
-    more of the steps fall at high noise. Heun's second evaluation happens at every step,
-    unless ``euler_last_step``: a network that predicts the clean sample has no velocity at t = 0
-    (x_0 carries no trace of the noise), so its last step is an Euler step, as in EDM's sampler.
+    The time grid is uniform (dt = 1/steps), then shifted by ``time_shift`` (:func:`shift_time`, as in
+    training), so that more steps fall at high noise. ``euler``: one velocity evaluation per step.
+    ``heun``: Heun's second-order method (explicit trapezoid), two evaluations per step, including the last
+    (v is defined at t = 0 for flow matching) unless ``euler_last_step``: a network that predicts the clean
+    sample has no velocity at t = 0 (x_0 carries no trace of the noise), so its last step is an Euler step,
+    as in EDM's sampler.
     """
     if steps < 1:
         raise InputError(f"steps: expected >= 1, got {steps}")

@@ -27,7 +27,7 @@ from tracegen.model.decoder import TraceDecoder, pack, unpack
 from tracegen.model.encoders import ImageEncoder, TextEncoder, count_parameters, token_grid
 from tracegen.model.fusion import PrismaticFusion
 from tracegen.model.keypoints import PixelKeypointNet, SpatialKeypoints
-from tracegen.model.normalization import moving_points, raw_targets, to_absolute
+from tracegen.model.normalization import hold_after_end, moving_points, raw_targets, to_absolute
 from tracegen.model.preprocessing import grid_fractions, sample_grid_depth
 from tracegen.trace import Trace, TraceMeta, denormalize_increments, normalize_increments
 
@@ -425,12 +425,10 @@ class TraceGen(nn.Module):
         object or tool). Squared distance in image fractions x 100, over samples with moving points."""
         f = self.config.flow
         uvz = batch["uvz"].to(self.device, torch.float32)
-        valid = batch["valid"].to(self.device)
         raw, mask = self.raw_targets(batch)
         moving = moving_points(raw, mask, f.moving_threshold, f.target).float()  # (B, N)
-        steps = torch.arange(valid.shape[1], device=self.device)
-        last = torch.where(valid, steps, torch.zeros_like(steps)).amax(dim=1)  # (B,)
-        end = uvz[torch.arange(uvz.shape[0], device=self.device), :, last, :2]  # (B, N, 2)
+        held, _, _ = hold_after_end(uvz, batch["valid"].to(self.device), batch["visible"].to(self.device))
+        end = held[:, :, -1, :2]  # (B, N, 2): the last valid step
         count = moving.sum(dim=1)
         has = count > 0
         weight = moving / count.clamp_min(1.0)[:, None]
@@ -510,17 +508,11 @@ class TraceGen(nn.Module):
             x1 = torch.randn(shape, device=self.device, generator=gen)
 
         def network(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-            if not guided:
-                out = self.decoder(x, t, cond, cmask, local).float()
-            else:
-                out = self.decoder(torch.cat([x, x]), torch.cat([t, t]), cond, cmask, local).float()
+            if guided:  # conditional and null branches in one decoder call
+                x, t = torch.cat([x, x]), torch.cat([t, t])
+            out = self.decoder(x, t, cond, cmask, local).float()
             if f.prediction == "sample":
-                out = flow.velocity_from_sample(
-                    torch.cat([x, x]) if guided else x,
-                    out,
-                    torch.cat([t, t]) if guided else t,
-                    f.min_sample_time,
-                )
+                out = flow.velocity_from_sample(x, out, t, f.min_sample_time)
             return out
 
         def velocity(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
