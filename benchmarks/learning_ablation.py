@@ -17,7 +17,9 @@ there"), ``clip20`` (clip 5 instead of 20), ``regress`` (the generative schedule
 Y in ``keypoints`` (16 spatial soft-argmax keypoints on the fused
 tokens: condition tokens and offsets from every query point), ``pkeypoints`` (the same on a shallow conv of
 the RGB-D pixels), ``shift5`` / ``shift10`` (training and sampling times shifted by 5 / 10 instead),
-``goalkp`` (``pkeypoints`` with keypoints 0 / 1 supervised to where the moving points end / start).
+``goalkp`` (``pkeypoints`` with keypoints 0 / 1 supervised to where the moving points end / start),
+``goalhm`` (``goalkp`` with the heatmap loss instead of the position loss), ``goalhm2`` (the same with only
+the two supervised keypoints).
 
     .venv/bin/python benchmarks/learning_ablation.py --train DATA/train --heldout DATA/heldout \
         --steps 1500 --variants paper,full,full-norm,full-local,full-tokens,full-disp,full-weight
@@ -64,6 +66,18 @@ EXTRA = {
         "fusion.keypoint_supervision=1.0",
     ),
     "pkeypoints": ("fusion.keypoints=16", "fusion.keypoint_source=pixels"),
+    "goalhm": (
+        "fusion.keypoints=16",
+        "fusion.keypoint_source=pixels",
+        "fusion.keypoint_supervision=1.0",
+        "fusion.keypoint_loss=heatmap",
+    ),
+    "goalhm2": (
+        "fusion.keypoints=2",
+        "fusion.keypoint_source=pixels",
+        "fusion.keypoint_supervision=1.0",
+        "fusion.keypoint_loss=heatmap",
+    ),
 }
 """Candidate changes on top of ``full`` (variant ``full+X``), not (yet) in the ``tiny`` preset."""
 PAPER = tuple(o for name, group in OFF.items() if name != "clip20" for o in group)

@@ -119,3 +119,45 @@ def test_evaluate_heldout_reports_the_model_and_every_baseline_and_sensitivity()
     # swapping images changes the copycat's prediction exactly as much as the ground truths differ
     assert out["tracegen"]["sensitivity_px"] == pytest.approx(out["tracegen"]["gt_sensitivity_px"], rel=1e-5)
     assert out["zero_motion"]["ade_px"] > 10
+
+
+class _Locator(_Copycat):
+    """A copycat with supervised keypoints: the goal keypoint 0.1 image widths right of the goal."""
+
+    def __init__(self, base):
+        super().__init__(base)
+        from types import SimpleNamespace
+
+        self.config = SimpleNamespace(fusion=SimpleNamespace(keypoint_supervision=1.0))
+
+    def keypoint_places(self, batch):
+        b = batch["uvz"].shape[0]
+        places = torch.tensor([[0.3, 0.4], [0.6, 0.6]]).expand(b, -1, -1)
+        return places, torch.tensor([True] * (b - 1) + [False])
+
+    def locate(self, batch):
+        from tracegen.model.keypoints import Keypoints
+
+        places, _ = self.keypoint_places(batch)
+        return Keypoints(places + torch.tensor([[0.1, 0.0], [0.0, 0.0]]), torch.zeros(len(places), 2, 4))
+
+
+def test_evaluate_heldout_measures_supervised_keypoints_in_px_on_samples_that_move():
+    train = [_item(s) for s in range(4)]
+    for it in train:
+        it.update(
+            {
+                "K": torch.eye(3, dtype=torch.float64),
+                "has_K": torch.tensor(False),
+                "image_wh": torch.tensor([32.0, 32.0], dtype=torch.float64),
+                "sample_id": "x",
+                "instruction": "go",
+                "episode_id": "e",
+                "source": "s",
+            }
+        )
+    base = TrainingSetBaselines.fit(train)
+    out = evaluate_heldout(_Locator(base), train, base, batch_size=4)["tracegen"]
+    assert out["goal_keypoint_px"] == pytest.approx(25.6, rel=1e-5)  # 0.1 of 256 px
+    assert out["start_keypoint_px"] == pytest.approx(0.0, abs=1e-6)
+    assert "goal_keypoint_px" not in evaluate_heldout(_Copycat(base), train, base, batch_size=4)["tracegen"]

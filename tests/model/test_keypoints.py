@@ -10,7 +10,7 @@ import torch
 
 from tracegen.errors import ConfigError
 from tracegen.model import TraceGen
-from tracegen.model.keypoints import SpatialKeypoints, cell_centres, fourier_features
+from tracegen.model.keypoints import Keypoints, SpatialKeypoints, cell_centres, fourier_features
 
 
 def test_cell_centres_are_row_major_image_fractions():
@@ -41,11 +41,12 @@ def test_a_peaked_attention_map_returns_its_cell_and_the_features_there():
         kp.logits.bias.zero_()
         kp.logits.weight[0, 0] = 60.0  # keypoint 0 looks for channel 0, keypoint 1 for channel 1
         kp.logits.weight[1, 1] = 60.0
-    xy, tok = kp(tokens)
+    xy, tok, logits = kp(tokens)
     torch.testing.assert_close(xy[0], torch.tensor([[0.625, 0.375], [0.375, 0.625]]), atol=1e-6, rtol=0)
     assert tok.shape == (1, 2, 8)
+    assert logits.shape == (1, 2, 16) and int(logits[0, 0].argmax()) == 6 and int(logits[0, 1].argmax()) == 9
     # uniform attention (no feature) -> the image centre
-    xy0, _ = kp(torch.zeros(1, 16, 3))
+    xy0, _, _ = kp(torch.zeros(1, 16, 3))
     torch.testing.assert_close(xy0, torch.full((1, 2, 2), 0.5))
 
 
@@ -61,7 +62,8 @@ def test_local_condition_holds_offsets_from_each_query_point_to_each_keypoint(ma
     keypoints = torch.tensor([[0.5, 0.5], [0.1, 0.9], [0.9, 0.2]]).expand(3, -1, -1)
     visual = [torch.zeros(3, s.num_tokens, s.dim) for s in m.streams.values()]
     raw = m._local_condition(batch, visual, keypoints)
-    offsets = raw[..., -6:].reshape(3, -1, 3, 2)
+    per_keypoint = raw[..., -9:].reshape(3, -1, 3, 3)
+    offsets = per_keypoint[..., :2]
     g = cfg.trace.grid_size
     h, w = batch["image"].shape[-2:]
     # query point 0 is the top-left grid pixel; its centre in image fractions
@@ -70,6 +72,39 @@ def test_local_condition_holds_offsets_from_each_query_point_to_each_keypoint(ma
     uv0 = grid_fractions(h, w, g, torch.device("cpu"))[0]
     centre = (uv0 * torch.tensor([w, h]) + 0.5) / torch.tensor([w, h])
     torch.testing.assert_close(offsets[0, 0], keypoints[0] - centre, atol=1e-6, rtol=0)
+
+
+def test_local_condition_holds_the_depth_step_to_each_keypoint(make_small_config, batch):
+    cfg = make_small_config()
+    cfg = dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, keypoints=2))
+    m = TraceGen(cfg).eval()
+    m.local_proj = torch.nn.Identity()
+    b = dict(batch)
+    h, w = b["image"].shape[-2:]
+    depth = torch.full((3, 1, h, w), 1.0)
+    depth[:, :, : h // 2] = 0.6  # the top half is 0.4 m nearer
+    b["depth"], b["has_depth"] = depth, torch.ones(3, dtype=torch.bool)
+    keypoints = torch.tensor([[0.5, 0.25], [0.5, 0.75]]).expand(3, -1, -1)  # one in each half
+    visual = [torch.zeros(3, s.num_tokens, s.dim) for s in m.streams.values()]
+    dz = m._local_condition(b, visual, keypoints)[..., -6:].reshape(3, -1, 2, 3)[..., 2]
+    last = dz.shape[1] - 1  # the bottom-right query point, on the 1.0 m half
+    torch.testing.assert_close(dz[0, last], torch.tensor([-0.4, 0.0]), atol=1e-5, rtol=0)
+    torch.testing.assert_close(dz[0, 0], torch.tensor([0.0, 0.4]), atol=1e-5, rtol=0)
+    b["has_depth"] = torch.zeros(3, dtype=torch.bool)  # no depth: no depth step
+    assert m._local_condition(b, visual, keypoints)[..., -6:].reshape(3, -1, 2, 3)[..., 2].abs().max() == 0
+
+
+def test_heatmap_divergence_is_zero_on_the_target_and_prefers_the_right_cell():
+    from tracegen.model.keypoints import heatmap_divergence
+
+    place = torch.tensor([[0.625, 0.375]])  # the centre of cell (row 1, col 2) of a 4 x 4 grid
+    d2 = (cell_centres(4) - place[:, None]).pow(2).sum(-1) * 16
+    exact = -0.5 * d2 / 0.7**2
+    assert heatmap_divergence(exact, place, 0.7).item() == pytest.approx(0.0, abs=1e-6)
+    right, wrong = torch.full((1, 16), -5.0), torch.full((1, 16), -5.0)
+    right[0, 6], wrong[0, 9] = 5.0, 5.0
+    assert heatmap_divergence(right, place, 0.7) < heatmap_divergence(wrong, place, 0.7)
+    assert heatmap_divergence(torch.zeros(1, 16), place, 0.7).item() > 0
 
 
 def test_keypoints_train_and_need_the_local_condition(make_small_config, batch):
@@ -129,8 +164,27 @@ def test_keypoint_supervision_targets_where_the_moving_points_end_and_start(make
     start = torch.tensor([0.2, 0.5])
     end = torch.tensor([0.2 + 0.4 * 19 / (steps - 1), 0.5])
     exact = torch.stack([end, start])[None].expand(3, -1, -1)
-    assert m.keypoint_loss(b, exact).item() == pytest.approx(0.0, abs=1e-9)
+    no_logits = torch.zeros(3, 2, 16)
+    assert m.keypoint_loss(b, Keypoints(exact, no_logits)).item() == pytest.approx(0.0, abs=1e-9)
     off = exact + torch.tensor([[0.1, 0.0], [0.0, 0.0]])
-    assert m.keypoint_loss(b, off).item() == pytest.approx(100 * 0.01, rel=1e-4)
+    assert m.keypoint_loss(b, Keypoints(off, no_logits)).item() == pytest.approx(100 * 0.01, rel=1e-4)
+    # the heatmap loss reads the maps: peaked on the goal's and the start's cells beats peaked elsewhere
+    heat = dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, keypoint_loss="heatmap"))
+    mh = TraceGen(heat)
+    cells = (exact * 4).long().clamp(0, 3)  # (3, 2, 2) cell column, row on a 4 x 4 grid
+    good, bad = torch.full((3, 2, 16), -8.0), torch.full((3, 2, 16), -8.0)
+    for k in range(2):
+        good[:, k, cells[0, k, 1] * 4 + cells[0, k, 0]] = 8.0
+        bad[:, k, (cells[0, k, 1] * 4 + cells[0, k, 0] + 8) % 16] = 8.0
+    assert mh.keypoint_loss(b, Keypoints(exact, good)) < mh.keypoint_loss(b, Keypoints(exact, bad))
     with pytest.raises(ConfigError, match="keypoint_supervision"):
         dataclasses.replace(cfg.fusion, keypoints=1)
+
+
+def test_locate_returns_the_keypoints_of_an_observation(make_small_config, small_model, batch):
+    cfg = make_small_config()
+    cfg = dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, keypoints=2, keypoint_grid=8))
+    found = TraceGen(cfg).eval().locate(batch)
+    assert found.positions.shape == (3, 2, 2) and found.logits.shape[:2] == (3, 2)
+    assert ((found.positions >= 0) & (found.positions <= 1)).all()
+    assert small_model.locate(batch) is None  # no keypoints configured

@@ -6,7 +6,9 @@ model and each baseline of :mod:`tracegen.bench.baselines`, the metrics of
 
 - ``sensitivity_px``: the mean 2D change (px at 256) of the model's prediction when each sample's image
   and depth are replaced by those of another sample of the batch (same instruction, same noise seed).
-  A model that ignores the image scores 0; the ground truth's own change is ``gt_sensitivity_px``.
+  A model that ignores the image scores 0; the ground truth's own change is ``gt_sensitivity_px``;
+- ``goal_keypoint_px`` / ``start_keypoint_px`` (models with supervised keypoints): the mean 2D distance
+  (px at 256) of keypoints 0 and 1 from where the moving points end and start.
 """
 
 from __future__ import annotations
@@ -79,6 +81,8 @@ def evaluate_heldout(
         accs[kind] = TraceErrorAccumulator(moving_threshold_px=moving_threshold_px)
     fallback = TrainingSetBaselines()
     sens_sum, gt_sens_sum, sens_n = 0.0, 0.0, 0
+    supervised = getattr(getattr(getattr(model, "config", None), "fusion", None), "keypoint_supervision", 0)
+    kp_sum, kp_n = torch.zeros(2, dtype=torch.float64), 0
     was_training = model.training
     model.eval()
     try:
@@ -89,6 +93,12 @@ def evaluate_heldout(
             batch = collate([dataset[i] for i in range(start, min(start + batch_size, len(dataset)))])
             pred = model.sample(batch, num_samples=num_samples, steps=steps, solver=solver, seed=seed + index)
             _update(accs["tracegen"], pred, batch)
+            if supervised:
+                places, has = model.keypoint_places(batch)
+                found = model.locate(batch).positions[:, :2]
+                dist = torch.linalg.vector_norm(found - places, dim=-1)[has] * REFERENCE_PX  # (B', 2)
+                kp_sum += dist.sum(0).double().cpu()
+                kp_n += int(has.sum())
             for kind in kinds:
                 _update(accs[kind], (baselines or fallback).predict(batch, kind), batch)
             if len(batch["sample_id"]) > 1:
@@ -108,6 +118,9 @@ def evaluate_heldout(
     if sens_n:
         out["tracegen"]["sensitivity_px"] = sens_sum / sens_n
         out["tracegen"]["gt_sensitivity_px"] = gt_sens_sum / sens_n
+    if kp_n:
+        out["tracegen"]["goal_keypoint_px"] = float(kp_sum[0]) / kp_n
+        out["tracegen"]["start_keypoint_px"] = float(kp_sum[1]) / kp_n
     return out
 
 

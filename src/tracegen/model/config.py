@@ -119,6 +119,11 @@ class FusionConfig:
         ``keypoint_channels`` channels).
     keypoint_supervision: weight of a loss that puts keypoint 0 where the moving points end (the goal)
         and keypoint 1 where they start, both read off the training traces (needs ``keypoints`` >= 2).
+    keypoint_loss: how that loss compares a keypoint with its place: ``"position"`` (squared distance of
+        the soft-argmax, x 100) or ``"heatmap"`` (the KL divergence from a Gaussian of
+        ``keypoint_sigma`` cells around the place to the keypoint's attention map: every cell gets a
+        gradient, so the maps sharpen where a position loss lets them stay diffuse around the mean).
+    keypoint_sigma: standard deviation of that Gaussian, in cells of the keypoint grid.
     """
 
     width: int = 256
@@ -128,6 +133,8 @@ class FusionConfig:
     keypoint_grid: int = 32
     keypoint_channels: int = 32
     keypoint_supervision: float = 0.0
+    keypoint_loss: Literal["position", "heatmap"] = "position"
+    keypoint_sigma: float = 1.0
 
     def __post_init__(self) -> None:
         if self.width < 1 or self.keypoints < 0 or self.keypoint_frequencies < 0:
@@ -136,6 +143,8 @@ class FusionConfig:
             raise ConfigError("fusion: keypoint_grid and keypoint_channels must be >= 1")
         if self.keypoint_supervision < 0 or (self.keypoint_supervision > 0 and self.keypoints < 2):
             raise ConfigError("fusion.keypoint_supervision: must be >= 0, and > 0 needs keypoints >= 2")
+        if self.keypoint_loss not in ("position", "heatmap") or self.keypoint_sigma <= 0:
+            raise ConfigError("fusion: keypoint_loss must be 'position' or 'heatmap', keypoint_sigma > 0")
 
 
 @dataclass(frozen=True)

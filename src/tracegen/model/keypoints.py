@@ -7,19 +7,34 @@ or a shallow :class:`PixelKeypointNet` on the RGB-D pixels at a finer grid) (Lev
 al. 2016, "End-to-End Training of Deep Visuomotor Policies"; robomimic's ``SpatialSoftmax``) and returns
 each map's expected position (u/W, v/H) and the features it attends to. TraceGen appends one condition
 token per keypoint (its Fourier-coded position and features) and gives every trace token the offsets
-from its query point to each keypoint in its local condition, so "move to that place" is a difference of
-two inputs the network already has.
+from its query point to each keypoint in its local condition (du, dv and, from the depth image, dz), so
+"move to that place" is a difference of two inputs the network already has. With supervision the maps
+are told where the moving points of the training traces end and start (:func:`heatmap_divergence`).
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import torch
 from torch import nn
 
+from tracegen.model.encoders import token_grid
+
 KEYPOINT_INIT_TEMPERATURE = 0.25
 """Softmax temperature of the keypoint maps at initialisation (logits of unit scale after a LayerNorm)."""
+
+
+class Keypoints(NamedTuple):
+    """positions (B, K, 2) in image fractions (u/W, v/H); logits (B, K, grid²) of their attention maps."""
+
+    positions: torch.Tensor
+    logits: torch.Tensor
+
+
+KEYPOINT_OFFSET_CHANNELS = 3
+"""Per keypoint in the local condition: du, dv (image fractions) and dz (metres) from the query point."""
 
 
 def fourier_features(xy: torch.Tensor, num_frequencies: int) -> torch.Tensor:
@@ -60,7 +75,8 @@ class PixelKeypointNet(nn.Module):
 
 
 class SpatialKeypoints(nn.Module):
-    """(B, grid², dim) visual tokens -> keypoint positions (B, K, 2) and condition tokens (B, K, width)."""
+    """(B, grid², dim) visual tokens -> keypoint positions (B, K, 2), condition tokens (B, K, width) and
+    the attention maps' logits (B, K, grid²)."""
 
     def __init__(
         self,
@@ -81,10 +97,22 @@ class SpatialKeypoints(nn.Module):
         self.proj = nn.Linear(2 + 4 * num_frequencies + dim, width)
         self.register_buffer("centres", cell_centres(grid), persistent=False)
 
-    def forward(self, tokens: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        logits = self.logits(self.norm(tokens)).float() * self.log_inverse_temperature.exp()
-        attention = logits.softmax(dim=1).transpose(1, 2)  # (B, K, n), sums to 1
+    def forward(self, tokens: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        logits = (self.logits(self.norm(tokens)).float() * self.log_inverse_temperature.exp()).transpose(1, 2)
+        attention = logits.softmax(dim=-1)  # (B, K, n), sums to 1
         xy = attention @ self.centres  # (B, K, 2)
         features = attention @ tokens.float()  # (B, K, dim)
         code = torch.cat([fourier_features(xy, self.num_frequencies), features], dim=-1)
-        return xy, self.proj(code)
+        return xy, self.proj(code), logits
+
+
+def heatmap_divergence(logits: torch.Tensor, place: torch.Tensor, sigma_cells: float) -> torch.Tensor:
+    """KL(target || softmax(logits)) per map: logits (..., grid²) over a row-major grid, place (..., 2) in
+    image fractions; the target is a Gaussian of ``sigma_cells`` cells around ``place``, normalised over
+    the cells. 0 when the map equals the target. Returns (...)."""
+    grid = token_grid(logits.shape[-1])
+    centres = cell_centres(grid).to(logits.device)
+    d2 = (centres - place[..., None, :].float()).pow(2).sum(-1) * grid**2  # squared distance in cells
+    target = (-0.5 * d2 / sigma_cells**2).softmax(dim=-1)
+    log_q = logits.float().log_softmax(dim=-1)
+    return (target * (target.clamp_min(1e-12).log() - log_q)).sum(-1)

@@ -26,7 +26,13 @@ from tracegen.model.config import TraceGenConfig
 from tracegen.model.decoder import TraceDecoder, pack, unpack
 from tracegen.model.encoders import ImageEncoder, TextEncoder, count_parameters, token_grid
 from tracegen.model.fusion import PrismaticFusion
-from tracegen.model.keypoints import PixelKeypointNet, SpatialKeypoints
+from tracegen.model.keypoints import (
+    KEYPOINT_OFFSET_CHANNELS,
+    Keypoints,
+    PixelKeypointNet,
+    SpatialKeypoints,
+    heatmap_divergence,
+)
 from tracegen.model.normalization import hold_after_end, moving_points, raw_targets, to_absolute
 from tracegen.model.preprocessing import grid_fractions, sample_grid_depth
 from tracegen.trace import Trace, TraceMeta, denormalize_increments, normalize_increments
@@ -36,9 +42,9 @@ WEIGHTS_NAME = "model.safetensors"
 CHECKPOINT_FORMAT = 1
 PICKLE_SUFFIXES = (".bin", ".pt", ".pth", ".ckpt", ".pkl", ".pickle")
 INIT_STD = 0.02
+"""Standard deviation of the learned null condition and depth-mask token at initialisation."""
 LOCAL_PIXEL_CHANNELS = 5
 """RGB, depth (metres) and its validity sampled under each query point (part of the local condition)."""
-"""Standard deviation of the learned null condition and depth-mask token at initialisation."""
 
 
 def config_digest(config: TraceGenConfig | Mapping[str, Any]) -> str:
@@ -113,7 +119,7 @@ class TraceGen(nn.Module):
         self.local_proj: nn.Module | None = None
         if local_dim:
             visual_width = sum(st.dim for st in self.streams.values())
-            local_in = visual_width + LOCAL_PIXEL_CHANNELS + 2 * num_keypoints
+            local_in = visual_width + LOCAL_PIXEL_CHANNELS + KEYPOINT_OFFSET_CHANNELS * num_keypoints
             self.local_proj = nn.Sequential(
                 nn.Linear(local_in, width), nn.GELU(), nn.Linear(width, local_dim)
             )
@@ -220,15 +226,16 @@ class TraceGen(nn.Module):
 
         The local condition (``decoder.local_condition_dim`` > 0) is, per query point, every visual
         stream's token map and the RGB-D pixel sampled (bilinearly) under that point, and with
-        ``fusion.keypoints`` the offsets (u/W, v/H) from the point to each keypoint, projected to D.
+        ``fusion.keypoints`` the offsets (u/W, v/H and depth in metres) from the point to each keypoint,
+        projected to D.
         """
         cond, mask, local, _ = self._conditions(batch, frozen)
         return cond, mask, local
 
     def _conditions(
         self, batch: Mapping[str, Any], frozen: Mapping[str, torch.Tensor] | None = None
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
-        """:meth:`conditions` plus the keypoint positions (B, K, 2) in image fractions (or None)."""
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, Keypoints | None]:
+        """:meth:`conditions` plus the keypoints (positions and map logits; None without keypoints)."""
         b = check_observation(batch)
         has_depth = batch["has_depth"].to(self.device)
         visual = []
@@ -261,14 +268,16 @@ class TraceGen(nn.Module):
                 source = cond[:, :n_image]
                 if self.keypoint_net is not None:
                     source = self.keypoint_net(self._rgbd_pixels(batch))
-                keypoints, kp_tokens = self.keypoints(source)
+                positions, kp_tokens, kp_logits = self.keypoints(source)
+                keypoints = Keypoints(positions.float(), kp_logits.float())
                 cond = torch.cat([cond[:, :n_image], kp_tokens.to(cond.dtype), cond[:, n_image:]], dim=1)
             local = None
             if self.local_proj is not None:
-                local = self._local_condition(batch, visual, keypoints)
+                local = self._local_condition(
+                    batch, visual, None if keypoints is None else keypoints.positions
+                )
         full_mask = torch.cat([mask.new_ones(b, self.num_visual_tokens), mask], dim=1)
-        kp = None if keypoints is None else keypoints.float()
-        return cond.float(), full_mask, None if local is None else local.float(), kp
+        return cond.float(), full_mask, None if local is None else local.float(), keypoints
 
     def _query_grid(self, batch: Mapping[str, Any]) -> torch.Tensor:
         """The query points in ``grid_sample`` coordinates (B, 1, N, 2), x then y in [-1, 1]."""
@@ -291,7 +300,8 @@ class TraceGen(nn.Module):
         self, batch: Mapping[str, Any], visual: list[torch.Tensor], keypoints: torch.Tensor | None = None
     ) -> torch.Tensor:
         """(B, N, local_condition_dim): features under each query point and, given keypoints (B, K, 2),
-        the offsets to them (see :meth:`conditions`)."""
+        the offsets to them: du, dv in image fractions, dz in metres from the depth image (0 where
+        either point has no depth) (see :meth:`conditions`)."""
         grid = self._query_grid(batch)
         feats = []
         for tokens in visual:
@@ -305,7 +315,12 @@ class TraceGen(nn.Module):
         if keypoints is not None:
             query = (grid[:, 0] + 1.0) / 2.0  # (B, N, 2) image fractions, as the keypoints
             offsets = keypoints.float()[:, None, :, :] - query[:, :, None, :]  # (B, N, K, 2)
-            per_point = torch.cat([per_point, offsets.flatten(2)], dim=-1)
+            depth = pixels[:, 3:4]
+            at_kp = F.grid_sample(depth, keypoints.float()[:, None] * 2.0 - 1.0, align_corners=False)
+            z_kp, z_query = at_kp[:, 0, 0], feats[-1][:, 3]  # (B, K), (B, N)
+            dz = z_kp[:, None, :] - z_query[:, :, None]  # (B, N, K)
+            dz = torch.where((z_kp[:, None, :] > 0) & (z_query[:, :, None] > 0), dz, torch.zeros_like(dz))
+            per_point = torch.cat([per_point, torch.cat([offsets, dz[..., None]], -1).flatten(2)], dim=-1)
         return self.local_proj(per_point)
 
     def drop_condition(
@@ -419,10 +434,10 @@ class TraceGen(nn.Module):
             "loss_keypoints": keypoint_loss.detach(),
         }
 
-    def keypoint_loss(self, batch: Mapping[str, Any], keypoints: torch.Tensor) -> torch.Tensor:
-        """Keypoint supervision from the traces themselves: keypoint 0 should sit where the moving points
-        end (their mean u/W, v/H at the last valid step: the goal), keypoint 1 where they start (the
-        object or tool). Squared distance in image fractions x 100, over samples with moving points."""
+    def keypoint_places(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Where supervised keypoints belong, read off the traces: (B, 2, 2) in image fractions — the
+        moving points' mean u/W, v/H at their last valid step (the goal), then at step 0 (the object or
+        tool) — and (B,) bool, whether the sample has moving points at all."""
         f = self.config.flow
         uvz = batch["uvz"].to(self.device, torch.float32)
         raw, mask = self.raw_targets(batch)
@@ -430,12 +445,27 @@ class TraceGen(nn.Module):
         held, _, _ = hold_after_end(uvz, batch["valid"].to(self.device), batch["visible"].to(self.device))
         end = held[:, :, -1, :2]  # (B, N, 2): the last valid step
         count = moving.sum(dim=1)
-        has = count > 0
         weight = moving / count.clamp_min(1.0)[:, None]
         goal = (weight[..., None] * end).sum(dim=1)
         start = (weight[..., None] * uvz[:, :, 0, :2]).sum(dim=1)
-        err = (keypoints[:, 0] - goal).pow(2).sum(-1) + (keypoints[:, 1] - start).pow(2).sum(-1)
-        return 100.0 * torch.where(has, err, torch.zeros_like(err)).sum() / has.sum().clamp_min(1)
+        return torch.stack([goal, start], dim=1), count > 0
+
+    def keypoint_loss(self, batch: Mapping[str, Any], keypoints: Keypoints) -> torch.Tensor:
+        """Keypoint supervision from the traces themselves (:meth:`keypoint_places`): keypoint 0 at the
+        goal, keypoint 1 at the start. ``fusion.keypoint_loss``: squared distance in image fractions
+        x 100, or the heatmap divergence of each map; mean over samples with moving points."""
+        places, has = self.keypoint_places(batch)
+        fc = self.config.fusion
+        if fc.keypoint_loss == "heatmap":
+            err = heatmap_divergence(keypoints.logits[:, :2], places, fc.keypoint_sigma).sum(-1)
+        else:
+            err = 100.0 * (keypoints.positions[:, :2] - places).pow(2).sum(-1).sum(-1)
+        return torch.where(has, err, torch.zeros_like(err)).sum() / has.sum().clamp_min(1)
+
+    @torch.no_grad()
+    def locate(self, batch: Mapping[str, Any]) -> Keypoints | None:
+        """The keypoints of an observation (positions (B, K, 2) in image fractions; None without them)."""
+        return self._conditions(batch)[3]
 
     def forward(self, batch: Mapping[str, Any], frozen: Mapping[str, torch.Tensor] | None = None):
         """Same as :meth:`loss` (so DDP wrappers see a forward)."""
