@@ -501,11 +501,14 @@ class TraceGen(nn.Module):
         steps: int | None = None,
         solver: str | None = None,
         guidance_scale: float | None = None,
-        seed: int | None = None,
+        seed: int | Sequence[int] | None = None,
         frozen: Mapping[str, torch.Tensor] | None = None,
     ) -> torch.Tensor:
         """Absolute traces (B, num_samples, N, L+1, 3) from the query grid, the depth there and the
         sampled, denormalised targets (summed increments, or displacements from step 0).
+
+        ``seed``: one int seeds the whole batch's noise; a sequence of B ints seeds each observation's own
+        noise, so observation i gets the same traces as a batch of one with ``seed[i]`` (dynamic batching).
 
         Encoders run once; with ``guidance_scale != 1`` the conditional and null branches run in one
         batched decoder call per evaluation: v = v_null + s (v_cond - v_null). dt = 1 / steps.
@@ -533,9 +536,14 @@ class TraceGen(nn.Module):
         shape = (b * k, self.decoder.num_frames, self.decoder.channels, g, g)
         if seed is None:
             x1 = torch.randn(shape, device=self.device)
-        else:
+        elif isinstance(seed, int | np.integer):
             gen = torch.Generator(device=self.device).manual_seed(int(seed))
             x1 = torch.randn(shape, device=self.device, generator=gen)
+        else:  # one seed per observation: row i's noise is what a batch of one with seed[i] draws
+            if len(seed) != b:
+                raise InputError(f"seed: expected one seed per observation ({b}), got {len(seed)}")
+            gens = [torch.Generator(device=self.device).manual_seed(int(s)) for s in seed]
+            x1 = torch.cat([torch.randn((k, *shape[1:]), device=self.device, generator=g_) for g_ in gens])
 
         def network(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
             if guided:  # conditional and null branches in one decoder call
