@@ -42,6 +42,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     e.add_argument("--checkpoint", default="", help="TraceGen checkpoint folder for --policy tracegen")
     e.add_argument(
+        "--server",
+        default="",
+        metavar="URL",
+        help="or a `tracegen serve` URL for --policy tracegen (token from $TRACEGEN_TOKEN)",
+    )
+    e.add_argument(
         "--replan-every", type=int, default=0, help="re-plan every k frames (tracegen policy; 0: never)"
     )
     e.add_argument("--episodes", type=int, default=20)
@@ -119,12 +125,15 @@ def _eval(args, config) -> int:
     from tracegen.sim.eval import evaluate, format_table
 
     if not args.policy:
-        args.policy = "tracegen" if args.checkpoint else "expert"
-    if args.checkpoint or args.replan_every:
+        args.policy = "tracegen" if args.checkpoint or args.server else "expert"
+    if args.checkpoint and args.server:
+        raise InputError("--checkpoint/--server: pass one (a local checkpoint or a server)")
+    if args.checkpoint or args.server or args.replan_every:
         if args.policy != "tracegen":
-            raise InputError("--checkpoint/--replan-every: only for --policy tracegen")
+            raise InputError("--checkpoint/--server/--replan-every: only for --policy tracegen")
         # Worker processes build the policy by name, so the settings travel in the environment.
         os.environ["TRACEGEN_CHECKPOINT"] = args.checkpoint
+        os.environ["TRACEGEN_SERVER"] = args.server
         os.environ["TRACEGEN_REPLAN_EVERY"] = str(args.replan_every)
     names = list(TASKS) if args.task == "all" else [t.strip() for t in args.task.split(",") if t.strip()]
     unknown = [n for n in names if n not in TASKS]

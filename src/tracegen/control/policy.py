@@ -228,11 +228,19 @@ def ground_truth_policy() -> TracePolicy:
 
 def tracegen_policy() -> TracePolicy:
     """``tracegen sim eval --policy tracegen.control.policy:tracegen_policy`` with the checkpoint folder
-    in the environment variable ``TRACEGEN_CHECKPOINT`` (and optionally ``TRACEGEN_REPLAN_EVERY``)."""
+    in the environment variable ``TRACEGEN_CHECKPOINT``, or a ``tracegen serve`` URL in
+    ``TRACEGEN_SERVER`` (token in ``TRACEGEN_TOKEN``), and optionally ``TRACEGEN_REPLAN_EVERY``."""
     import os
 
     checkpoint = os.environ.get("TRACEGEN_CHECKPOINT", "")
-    if not checkpoint:
-        raise InputError("tracegen_policy: set TRACEGEN_CHECKPOINT to a checkpoint folder")
+    server = os.environ.get("TRACEGEN_SERVER", "")
+    if not checkpoint and not server:
+        raise InputError("tracegen_policy: set TRACEGEN_CHECKPOINT to a checkpoint folder or TRACEGEN_SERVER")
     every = int(os.environ.get("TRACEGEN_REPLAN_EVERY", "0"))
-    return TracePolicy(ModelPredictor.from_pretrained(checkpoint), PolicyConfig(replan_every_frames=every))
+    if server:
+        from tracegen.control.remote import RemotePredictor
+
+        predictor: TracePredictor = RemotePredictor.from_url(server, os.environ.get("TRACEGEN_TOKEN") or None)
+    else:
+        predictor = ModelPredictor.from_pretrained(checkpoint)
+    return TracePolicy(predictor, PolicyConfig(replan_every_frames=every))

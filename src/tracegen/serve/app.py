@@ -48,6 +48,17 @@ class ClientGoneError(Exception):
     """The client disconnected before its answer was ready."""
 
 
+def _source_name(source: str) -> str:
+    """A hub id as it is; a local folder by its last component only (no server paths in answers)."""
+    return source.rstrip("/").rsplit("/", 1)[-1] if source.startswith(("/", ".", "~")) else source
+
+
+def _encoder(enc: Any) -> str | None:
+    if enc is None:
+        return None
+    return "conv (trained)" if enc.backend == "conv" else _source_name(enc.source)
+
+
 def model_card(model: Any, checkpoint: str, config: ServeConfig) -> dict[str, Any]:
     """What the served model is: version, config digest, trace spec, normalisation, defaults, limits."""
     from tracegen.model.tracegen import config_digest
@@ -61,10 +72,10 @@ def model_card(model: Any, checkpoint: str, config: ServeConfig) -> dict[str, An
         "config_sha256": config_digest(cfg),
         "device": str(model.device),
         "encoders": {
-            "rgb_primary": cfg.rgb_primary.source or cfg.rgb_primary.kind,
-            "rgb_secondary": None if cfg.rgb_secondary is None else cfg.rgb_secondary.source,
-            "depth": None if cfg.depth is None else (cfg.depth.source or cfg.depth.kind),
-            "text": cfg.text.source,
+            "rgb_primary": _encoder(cfg.rgb_primary),
+            "rgb_secondary": _encoder(cfg.rgb_secondary),
+            "depth": _encoder(cfg.depth),
+            "text": _source_name(cfg.text.source),
         },
         "trace": {
             "grid_size": spec.grid_size,
