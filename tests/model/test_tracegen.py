@@ -257,7 +257,7 @@ def test_predict_returns_traces(small_model):
 
 def test_save_load_round_trip_gives_identical_samples(small_model, batch, tmp_path):
     path = small_model.save_pretrained(tmp_path / "ckpt")
-    assert sorted(p.name for p in path.iterdir()) == ["config.json", "model.safetensors"]
+    assert sorted(p.name for p in path.iterdir()) == ["README.md", "config.json", "model.safetensors"]
     from safetensors import safe_open
 
     with safe_open(str(path / "model.safetensors"), "pt") as f:

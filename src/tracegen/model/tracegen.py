@@ -679,6 +679,9 @@ class TraceGen(nn.Module):
         }
         with atomic_path(directory / CONFIG_NAME) as tmp:
             tmp.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+        from tracegen.model.card import write_model_card
+
+        write_model_card(directory, self.config)
         return directory
 
     @classmethod
@@ -698,7 +701,9 @@ class TraceGen(nn.Module):
         """
         from safetensors import SafetensorError, safe_open
 
-        directory = Path(directory)
+        from tracegen.model.hub import resolve_checkpoint
+
+        directory = resolve_checkpoint(directory)  # a folder, or a Hub id (offline: the local cache)
         if not directory.is_dir():
             raise InputError(f"{directory}: checkpoint folder not found")
         weights = directory / WEIGHTS_NAME

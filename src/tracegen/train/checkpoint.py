@@ -146,6 +146,11 @@ def save_checkpoint(
             **(extra or {}),
         }
         atomic_write_text(tmp / TRAINER_FILE, json.dumps(payload, indent=2) + "\n")
+        from tracegen.model.card import write_model_card
+        from tracegen.model.config import TraceGenConfig
+
+        if isinstance(getattr(model, "config", None), TraceGenConfig):  # again, with data and metrics
+            write_model_card(tmp, model.config)
         if directory.exists():
             old = directory.parent / f".{directory.name}.old-{os.getpid()}"
             os.replace(directory, old)
