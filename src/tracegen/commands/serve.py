@@ -43,11 +43,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import logging
     from dataclasses import replace
 
     from tracegen.serve.config import BatchingConfig, Limits, ServeConfig
     from tracegen.serve.server import serve
 
+    logging.basicConfig(level=getattr(logging, args.log_level.upper()), format="tracegen serve: %(message)s")
     token = args.token if args.token is not None else os.environ.get(TOKEN_ENV, "")
     config = ServeConfig(
         host=args.host,

@@ -78,13 +78,8 @@ def serve(checkpoint: str, config: ServeConfig, log_level: str = "info") -> None
     model = load_model(checkpoint, config.device, config.torch_threads)
     app = create_app(model, config, checkpoint=str(checkpoint).rstrip("/").rsplit("/", 1)[-1])
     host, port = sock.getsockname()[:2]
-    log.warning(
-        "tracegen serve: %s on http://%s:%d/v1 (token %s)",
-        checkpoint,
-        host,
-        port,
-        "required" if config.token else "off, loopback only",
-    )
+    auth = "bearer token required" if config.token else "no token: loopback only"
+    log.info("%s on http://%s:%d/v1 (%s, %s)", checkpoint, host, port, config.device, auth)
     _uvicorn_server(app, log_level).run(sockets=[sock])
 
 
