@@ -57,6 +57,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--previews", type=int, default=0, metavar="N", help="write N trace-overlay PNGs to OUTPUT/previews"
     )
+    parser.add_argument(
+        "--report", action="store_true", help="write OUTPUT/report.html (counts, rejections, overlays)"
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -109,4 +112,11 @@ def run(args: argparse.Namespace) -> int:
 
         paths = write_previews(args.output, Path(args.output) / "previews", args.previews)
         print(f"previews: {len(paths)} PNG(s) in {Path(args.output) / 'previews'}")
+    if args.report:
+        from pathlib import Path
+
+        from tracegen.viz.report import write_report
+
+        if (Path(args.output) / "dataset.json").is_file():
+            print(f"report: {write_report(args.output, Path(args.output) / 'report.html', summary)}")
     return 0 if summary.samples or summary.episodes_resumed or not summary.failed else 1
