@@ -1,0 +1,166 @@
+"""Load test of ``tracegen serve`` on loopback: N concurrent clients, requests/s, latency, errors, and the
+gain of dynamic batching over the same load with batching off.
+
+The model is the ``tiny`` preset with random weights (speed does not depend on them), saved to a temporary
+folder and loaded back through ``TraceGen.from_pretrained``, served in-process by ``BackgroundServer``.
+Each client sends ``--requests`` requests one after another (RGB-D, ``--size`` px, ``--steps`` sampler
+steps, its own seed per request); every client count runs twice, batching on (``--max-batch``) and off
+(max batch 1), on the same loaded model. A run stops sending when ``--time-limit`` seconds have passed.
+p50/p99 are over all requests of the run (with few requests p99 is close to the maximum).
+Errors must be 0; the script exits 1 otherwise.
+
+    nice -n 19 .venv/bin/python benchmarks/serve_load.py                  # 1, 4, 16 clients
+    nice -n 19 .venv/bin/python benchmarks/serve_load.py --clients 1,8 --requests 4
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from tracegen.client import TraceGenClient
+from tracegen.model import TraceGen, load_config
+from tracegen.serve.config import BatchingConfig, ServeConfig
+from tracegen.serve.server import BackgroundServer
+
+
+@dataclass
+class RunResult:
+    clients: int
+    batching: bool
+    latencies_s: list[float]
+    errors: int
+    wall_s: float
+    batch_sizes: list[int]
+
+    @property
+    def rps(self) -> float:
+        return len(self.latencies_s) / self.wall_s if self.wall_s > 0 else 0.0
+
+    def percentile_ms(self, q: float) -> float:
+        return 1000 * float(np.percentile(self.latencies_s, q)) if self.latencies_s else float("nan")
+
+
+def observation(size: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    rgb = rng.integers(0, 256, (size, size, 3), dtype=np.uint8)
+    depth = rng.uniform(0.6, 1.2, (size, size)).astype(np.float32)
+    K = np.array([[size, 0, size / 2], [0, size, size / 2], [0, 0, 1.0]])
+    return rgb, depth, K
+
+
+def run_load(model: TraceGen, args: argparse.Namespace, clients: int, batching: bool) -> RunResult:
+    """``clients`` threads, each with its own client, sending ``args.requests`` requests in a row."""
+    config = ServeConfig(
+        port=0,
+        batching=BatchingConfig(
+            max_batch=args.max_batch if batching else 1, max_wait_s=args.max_wait_ms / 1000 if batching else 0
+        ),
+    )
+    latencies: list[float] = []
+    batch_sizes: list[int] = []
+    errors = [0]
+    first_error: list[str] = []
+    lock = threading.Lock()
+    with BackgroundServer(model, config) as server:
+        rgb, depth, K = observation(args.size, 0)
+        TraceGenClient(server.url).predict(
+            rgb, "warm up", depth=depth, K=K, steps=args.steps, sampler=args.sampler
+        )
+        barrier = threading.Barrier(clients + 1)
+        deadline = [0.0]
+
+        def client_loop(index: int) -> None:
+            client = TraceGenClient(server.url, retries=0)
+            rgb, depth, K = observation(args.size, index)
+            barrier.wait()
+            for r in range(args.requests):
+                if time.monotonic() > deadline[0]:
+                    return
+                t0 = time.perf_counter()
+                try:
+                    answer = client.predict_samples(
+                        rgb,
+                        "put the block on the plate",
+                        depth=depth,
+                        K=K,
+                        samples=args.samples,
+                        steps=args.steps,
+                        sampler=args.sampler,
+                        seed=1000 * index + r,
+                    )
+                except Exception as err:  # counted; the table reports it
+                    with lock:
+                        errors[0] += 1
+                        first_error.append(f"{type(err).__name__}: {err}")
+                    continue
+                with lock:
+                    latencies.append(time.perf_counter() - t0)
+                    batch_sizes.append(int(answer.timing["batch_size"]))
+
+        threads = [threading.Thread(target=client_loop, args=(i,)) for i in range(clients)]
+        for t in threads:
+            t.start()
+        deadline[0] = time.monotonic() + args.time_limit
+        barrier.wait()
+        start = time.perf_counter()
+        for t in threads:
+            t.join()
+        wall = time.perf_counter() - start
+    if first_error:
+        print(f"first error ({clients} clients, batching {batching}): {first_error[0]}")
+    return RunResult(clients, batching, latencies, errors[0], wall, batch_sizes)
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--clients", default="1,4,16", help="comma-separated concurrent client counts")
+    p.add_argument("--requests", type=int, default=8, help="requests per client")
+    p.add_argument("--size", type=int, default=128, help="image side in pixels")
+    p.add_argument("--steps", type=int, default=4, help="sampler steps per request")
+    p.add_argument("--sampler", default="euler", choices=("euler", "heun"))
+    p.add_argument("--samples", type=int, default=1, help="traces per request")
+    p.add_argument("--max-batch", type=int, default=8)
+    p.add_argument("--max-wait-ms", type=float, default=5.0)
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    p.add_argument("--time-limit", type=float, default=60.0, help="seconds per run before clients stop")
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    with tempfile.TemporaryDirectory() as tmp:
+        TraceGen(load_config("tiny")).save_pretrained(tmp)
+        model = TraceGen.from_pretrained(tmp).eval()
+    counts = [int(c) for c in args.clients.split(",") if c.strip()]
+    print(
+        f"tiny preset (random weights), {args.size}x{args.size} RGB-D, {args.steps} {args.sampler} steps, "
+        f"{args.samples} sample(s), {args.requests} requests per client, torch threads {args.threads}, "
+        f"batching: max {args.max_batch}, wait {args.max_wait_ms:g} ms"
+    )
+    print()
+    print("| clients | batching | requests | errors | req/s | p50 ms | p99 ms | mean batch | batching gain |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    total_errors = 0
+    for n in counts:
+        off = run_load(model, args, n, batching=False)
+        on = run_load(model, args, n, batching=True)
+        for r in (off, on):
+            total_errors += r.errors
+            gain = f"**{on.rps / off.rps:.2f}x**" if r is on and off.rps > 0 else ""
+            mode = "on" if r.batching else "off"
+            print(
+                f"| {n} | {mode} | {len(r.latencies_s)} | {r.errors} | {r.rps:.2f} | "
+                f"{r.percentile_ms(50):.0f} | {r.percentile_ms(99):.0f} | "
+                f"{np.mean(r.batch_sizes) if r.batch_sizes else 0:.2f} | {gain} |",
+                flush=True,
+            )
+    return 1 if total_errors else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
