@@ -101,7 +101,10 @@ class TraceGenClient:
 
     # ------------------------------------------------------------------ HTTP
 
-    def _call(self, method: str, path: str, body: dict[str, Any] | None = None) -> dict[str, Any]:
+    def _call(
+        self, method: str, path: str, body: dict[str, Any] | None = None, retries: int | None = None
+    ) -> dict[str, Any]:
+        retries = self.retries if retries is None else retries
         data = None if body is None else dumps(body, self.media)
         headers = {"Accept": self.media}
         if data is not None:
@@ -109,14 +112,14 @@ class TraceGenClient:
         if self.token:
             headers["Authorization"] = f"Bearer {self.token}"
         url = f"{self.url}/v1/{path}"
-        for attempt in range(self.retries + 1):
+        for attempt in range(retries + 1):
             request = urllib.request.Request(url, data=data, headers=headers, method=method)
             try:
                 with urllib.request.urlopen(request, timeout=self.timeout_s) as response:
                     return self._decode(response.read(), response.headers.get("Content-Type", ""))
             except urllib.error.HTTPError as err:
                 status, payload = err.code, self._error_payload(err)
-                if status in RETRY_STATUS and attempt < self.retries:
+                if status in RETRY_STATUS and attempt < retries:
                     time.sleep(self.backoff_s * 2**attempt)
                     continue
                 message = str(payload.get("error") or err.reason)
@@ -126,7 +129,7 @@ class TraceGenClient:
             except (urllib.error.URLError, ConnectionError) as err:
                 reason = getattr(err, "reason", err)
                 retriable = isinstance(reason, ConnectionError) or isinstance(err, ConnectionError)
-                if retriable and attempt < self.retries:
+                if retriable and attempt < retries:
                     time.sleep(self.backoff_s * 2**attempt)
                     continue
                 raise ServerError(f"{url}: cannot reach the server ({reason})") from None
@@ -153,12 +156,9 @@ class TraceGenClient:
     def ready(self) -> bool:
         """Whether the server answers ``ready`` (False while it starts or when unreachable)."""
         try:
-            saved, self.retries = self.retries, 0
-            return bool(self._call("GET", "ready").get("ready"))
+            return bool(self._call("GET", "ready", retries=0).get("ready"))
         except (ServerError, RequestRejectedError):
             return False
-        finally:
-            self.retries = saved
 
     def card(self) -> dict[str, Any]:
         """The model card: version, config digest, trace spec, normalisation, defaults, limits."""

@@ -45,3 +45,12 @@ def test_cli_reports_a_missing_checkpoint_in_one_line(monkeypatch, capsys, tmp_p
     assert cli.main(["serve", "--checkpoint", str(tmp_path / "nope"), "--port", "0"]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "checkpoint folder not found" in err
+
+
+def test_cli_without_cuda_says_so_in_one_line(monkeypatch, capsys, checkpoint):
+    import torch
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert cli.main(["serve", "--checkpoint", str(checkpoint), "--device", "cuda", "--port", "0"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no CUDA device" in err

@@ -59,7 +59,8 @@ def test_round_trip_equals_in_process_predict_for_the_same_seed(
         assert np.array_equal(a.meta.K, b.meta.K) and a.meta.extra == b.meta.extra
         assert a.meta.image_size == b.meta.image_size and a.has_depth
     assert got.disagreement == sample_disagreement(ref) and got.medoid == got.disagreement["medoid"]
-    assert set(got.timing) >= {"decode_s", "inference_s", "batch_size", "total_s"}
+    assert set(got.timing) >= {"decode_s", "queue_s", "inference_s", "batch_size", "total_s"}
+    assert got.timing["total_s"] >= got.timing["inference_s"] > 0
     assert np.array_equal(
         client.predict(rgb, "put it on the plate", depth=depth, K=K, samples=3, seed=7).uvz,
         ref[got.medoid].uvz,

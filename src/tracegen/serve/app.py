@@ -24,7 +24,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 import tracegen
 from tracegen import config as config_lib
-from tracegen.errors import BackendUnavailableError, InputError
+from tracegen.errors import BackendUnavailableError, ConfigError, InputError
 from tracegen.serve.batching import DynamicBatcher, QueueFullError
 from tracegen.serve.config import ServeConfig
 from tracegen.serve.inference import Prediction, predict_batch
@@ -212,7 +212,7 @@ def create_app(model: Any, config: ServeConfig, checkpoint: str = "") -> FastAPI
             return _error(request, 503, str(err))
         except BackendUnavailableError as err:
             return _error(request, 501, str(err))
-        except InputError as err:
+        except (InputError, ConfigError) as err:
             return _error(request, 422, str(err))
         except ClientGoneError:
             log.info("client left before its answer (%s %s)", request.method, request.url.path)
@@ -232,6 +232,7 @@ def create_app(model: Any, config: ServeConfig, checkpoint: str = "") -> FastAPI
         total = time.perf_counter() - t0
         return {
             "decode_s": round(t_parsed - t0, 6),
+            "queue_s": round(max(prediction.started_at - t_parsed, 0.0), 6),
             "inference_s": round(prediction.inference_s, 6),
             "batch_size": prediction.batch_size,
             "total_s": round(total, 6),

@@ -22,11 +22,13 @@ from tracegen.trace import Trace, TraceMeta
 
 @dataclass(frozen=True)
 class Prediction:
-    """The traces of one request, the model time of its batch (s) and that batch's size."""
+    """The traces of one request, the model time of its batch (s), that batch's size and when it started
+    (``time.perf_counter()`` seconds)."""
 
     traces: list[Trace]
     inference_s: float
     batch_size: int
+    started_at: float = 0.0
 
 
 def resolve_sampling(model: Any, request: PredictRequest) -> tuple[int, str, float]:
@@ -90,5 +92,5 @@ def predict_batch(model: Any, requests: Sequence[PredictRequest]) -> list[Predic
             valid = np.ones(spec.num_steps, bool)
             visible = np.ones((spec.num_points, spec.num_steps), bool)
             traces.append(Trace(row[i], valid, visible, has_depth, meta))
-        out.append(Prediction(traces, elapsed, len(requests)))
+        out.append(Prediction(traces, elapsed, len(requests), start))
     return out

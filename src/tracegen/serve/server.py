@@ -75,7 +75,11 @@ def serve(checkpoint: str, config: ServeConfig, log_level: str = "info") -> None
     from tracegen.serve.app import create_app
 
     sock = _bind(config.host, config.port)  # fail fast, before the model loads
-    model = load_model(checkpoint, config.device, config.torch_threads)
+    try:
+        model = load_model(checkpoint, config.device, config.torch_threads)
+    except BaseException:
+        sock.close()
+        raise
     app = create_app(model, config, checkpoint=str(checkpoint).rstrip("/").rsplit("/", 1)[-1])
     host, port = sock.getsockname()[:2]
     auth = "bearer token required" if config.token else "no token: loopback only"

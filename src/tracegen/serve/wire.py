@@ -156,7 +156,7 @@ def loads(raw: bytes, content_type: str) -> dict[str, Any]:
     elif media == JSON:
         try:
             obj = json.loads(raw)
-        except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as err:
             raise WireError("body", f"not valid JSON ({err.__class__.__name__})", 400) from None
     else:
         raise WireError(
