@@ -18,8 +18,9 @@ Y in ``keypoints`` (16 spatial soft-argmax keypoints on the fused
 tokens: condition tokens and offsets from every query point), ``pkeypoints`` (the same on a shallow conv of
 the RGB-D pixels), ``shift5`` / ``shift10`` (training and sampling times shifted by 5 / 10 instead),
 ``goalkp`` (``pkeypoints`` with keypoints 0 / 1 supervised to where the moving points end / start),
-``goalhm`` (``goalkp`` with the heatmap loss instead of the position loss), ``goalhm2`` (the same with only
-the two supervised keypoints).
+``goalhm`` (``goalkp`` with the heatmap loss instead of the position loss, weight 0.05: at weight 1 its
+gradient is ~25x the trace loss's and the global gradient clipping starves the decoder), ``goalhm2`` (the
+same with only the two supervised keypoints).
 
     .venv/bin/python benchmarks/learning_ablation.py --train DATA/train --heldout DATA/heldout \
         --steps 1500 --variants paper,full,full-norm,full-local,full-tokens,full-disp,full-weight
@@ -69,13 +70,13 @@ EXTRA = {
     "goalhm": (
         "fusion.keypoints=16",
         "fusion.keypoint_source=pixels",
-        "fusion.keypoint_supervision=1.0",
+        "fusion.keypoint_supervision=0.05",
         "fusion.keypoint_loss=heatmap",
     ),
     "goalhm2": (
         "fusion.keypoints=2",
         "fusion.keypoint_source=pixels",
-        "fusion.keypoint_supervision=1.0",
+        "fusion.keypoint_supervision=0.05",
         "fusion.keypoint_loss=heatmap",
     ),
 }
