@@ -81,3 +81,31 @@ def test_unknown_source_is_one_clear_error(tmp_path):
         load_items(tmp_path)
     with pytest.raises(InputError, match="no such file"):
         load_items(tmp_path / "missing")
+
+
+@pytest.fixture(scope="module")
+def sim_episode(tmp_path_factory):
+    pytest.importorskip("mujoco")
+    from tracegen import cli
+
+    out = tmp_path_factory.mktemp("view_sim")
+    assert (
+        cli.main(
+            ["sim", "generate", "--task", "block", "--episodes", "1", "--out", str(out), "--config", "tiny"]
+        )
+        == 0
+    )
+    return next(out.iterdir())
+
+
+def test_sim_episode_gives_ground_truth_traces_and_the_robot(sim_episode):
+    items = load_items(sim_episode, ViewConfig(episode_query_stride=20))
+    first = items[0]
+    assert first.traces and first.traces[0].num_points == 400  # the exact ground truth on the 20x20 grid
+    assert first.info["trace"] == "simulator ground truth"
+    assert first.robot_path is not None and first.robot_path.shape[1] == 3
+    assert len(first.robot_path) == len(first.T_query_cam)  # one hand position per window frame
+    assert (first.robot_links[:, 2] > 0).all(), "the arm lies in front of the query camera"
+    # the hand is where the ground-truth depth says something is: within the cloud's depth range
+    z = first.depth[first.depth > 0]
+    assert z.min() - 0.5 < first.robot_path[0, 2] < z.max() + 0.5

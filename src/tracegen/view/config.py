@@ -15,7 +15,8 @@ class ViewConfig:
     moving_threshold_px: a trace point counts as moving if its path leaves a circle of this many pixels
         (the overlays' rule, :class:`tracegen.viz.overlay.OverlayStyle`).
     static_alpha: opacity (0-255) of static points' tracks.  colormap: matplotlib colormap over time.
-    frustum_every: draw the camera of every k-th later frame of a window.  frustum_depth_m: frustum size.
+    frustum_every: draw the camera of every k-th later frame of a window.  frustum_depth_fraction:
+        frustum length as a share of the sample's median depth (1 m without depth).
     max_samples: scrub through at most this many samples.  samples_shown: prediction samples drawn beside
         the main trace.  episode_query_stride: query frames of an RGB-D/sim episode, every k-th frame.
     eye_offset: (back, up) of the 3D view's eye behind and above the query camera, in multiples of the
@@ -32,7 +33,7 @@ class ViewConfig:
     static_alpha: int = 90
     colormap: str = "turbo"
     frustum_every: int = 4
-    frustum_depth_m: float = 0.05
+    frustum_depth_fraction: float = 0.1
     max_samples: int = 200
     samples_shown: int = 4
     episode_query_stride: int = 10

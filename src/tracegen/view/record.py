@@ -26,6 +26,7 @@ from tracegen.view.items import ViewItem
 
 TIMELINE = "sample"
 WORLD = "world"
+CLEARED = ("cloud", "trace", "samples", "frames", "robot", "camera/tracks")
 
 
 def _rr():
@@ -92,11 +93,13 @@ def log_item(rec: Any, index: int, item: ViewItem, config: ViewConfig) -> None:
     """Log one item at step ``index`` of the ``sample`` timeline (previous items' entities are cleared)."""
     rr = _rr()
     rec.set_time(TIMELINE, sequence=index)
-    rec.log(WORLD, rr.Clear(recursive=True))
-    rec.log(WORLD, rr.ViewCoordinates.RDF)
+    for sub in CLEARED:  # what the previous sample drew and this one may not
+        rec.log(f"{WORLD}/{sub}", rr.Clear(recursive=True))
+    rec.log(WORLD, rr.ViewCoordinates.RDF, static=True)
     h, w = item.rgb.shape[:2]
     K = item.K if item.K is not None else geometry.intrinsics_from_fov(w, h, fovy_rad=1.0)
     cam = f"{WORLD}/camera"
+    frustum = config.frustum_depth_fraction * scene_depth([item])
     rec.log(cam, rr.Transform3D(translation=[0.0, 0.0, 0.0]))
     rec.log(
         cam,
@@ -104,7 +107,7 @@ def log_item(rec: Any, index: int, item: ViewItem, config: ViewConfig) -> None:
             image_from_camera=np.asarray(K, np.float32),
             resolution=[w, h],
             camera_xyz=rr.ViewCoordinates.RDF,
-            image_plane_distance=config.frustum_depth_m,
+            image_plane_distance=frustum,
         ),
     )
     rec.log(f"{cam}/image", rr.Image(item.rgb))
@@ -124,7 +127,7 @@ def log_item(rec: Any, index: int, item: ViewItem, config: ViewConfig) -> None:
                     image_from_camera=np.asarray(K, np.float32),
                     resolution=[w, h],
                     camera_xyz=rr.ViewCoordinates.RDF,
-                    image_plane_distance=config.frustum_depth_m,
+                    image_plane_distance=frustum,
                 ),
             )
     if item.robot_path is not None:
