@@ -74,7 +74,7 @@ def test_2d_prediction_without_depth(client, model, make_observation):
     assert not got.has_depth and np.array_equal(got.uvz, ref.uvz)
 
 
-def test_health_and_ready_are_open_the_card_needs_the_token(server, client, model):
+def test_health_and_ready_are_open_the_card_needs_the_token(server, client, model, checkpoint):
     assert raw_call(server.url, "GET", "/v1/health")[0] == 200
     status, answer, _ = raw_call(server.url, "GET", "/v1/ready")
     assert status == 200 and answer["ready"] is True
@@ -87,6 +87,7 @@ def test_health_and_ready_are_open_the_card_needs_the_token(server, client, mode
     assert card["normalization"]["target"] == model.config.flow.target
     assert card["sampling_defaults"]["steps"] == 3 and card["limits"]["max_image_pixels"] == 256 * 256
     assert "/" not in card["encoders"]["text"]  # local folders by name only, no server paths
+    assert str(checkpoint.parent) not in json.dumps(card) and card["config"]["text"]["source"] == "bert"
 
 
 @pytest.mark.parametrize(

@@ -53,6 +53,15 @@ def _source_name(source: str) -> str:
     return source.rstrip("/").rsplit("/", 1)[-1] if source.startswith(("/", ".", "~")) else source
 
 
+def _scrub_paths(value: Any) -> Any:
+    """``value`` with every local path (a string starting with /, . or ~) cut to its last component."""
+    if isinstance(value, dict):
+        return {k: _scrub_paths(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_scrub_paths(v) for v in value]
+    return _source_name(value) if isinstance(value, str) else value
+
+
 def _encoder(enc: Any) -> str | None:
     if enc is None:
         return None
@@ -98,7 +107,7 @@ def model_card(model: Any, checkpoint: str, config: ServeConfig) -> dict[str, An
         "batching": config_lib.to_dict(config.batching),
         "limits": config_lib.to_dict(config.limits),
         "fields": {"predict": PREDICT_FIELDS, "plan": PLAN_FIELDS},
-        "config": config_lib.to_dict(cfg),
+        "config": _scrub_paths(config_lib.to_dict(cfg)),
     }
 
 
