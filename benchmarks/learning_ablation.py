@@ -20,7 +20,9 @@ the RGB-D pixels), ``shift5`` / ``shift10`` (training and sampling times shifted
 ``goalkp`` (``pkeypoints`` with keypoints 0 / 1 supervised to where the moving points end / start),
 ``goalhm`` (``goalkp`` with the heatmap loss instead of the position loss, weight 0.05: at weight 1 its
 gradient is ~25x the trace loss's and the global gradient clipping starves the decoder), ``goalhm2`` (the
-same with only the two supervised keypoints).
+same with only the two supervised keypoints), ``ends`` (the end-point head: per query point a distribution
+over image cells of where it ends, its expected end in the local condition; loss weight 0.05), ``ends02``
+(weight 0.2).
 
     .venv/bin/python benchmarks/learning_ablation.py --train DATA/train --heldout DATA/heldout \
         --steps 1500 --variants paper,full,full-norm,full-local,full-tokens,full-disp,full-weight
@@ -73,6 +75,8 @@ EXTRA = {
         "fusion.keypoint_supervision=0.05",
         "fusion.keypoint_loss=heatmap",
     ),
+    "ends": ("fusion.endpoints=true",),
+    "ends02": ("fusion.endpoints=true", "fusion.endpoint_supervision=0.2"),
     "goalhm2": (
         "fusion.keypoints=2",
         "fusion.keypoint_source=pixels",

@@ -137,9 +137,11 @@ class _Locator(_Copycat):
 
     def locate(self, batch):
         from tracegen.model.keypoints import Keypoints
+        from tracegen.model.tracegen import Located
 
         places, _ = self.keypoint_places(batch)
-        return Keypoints(places + torch.tensor([[0.1, 0.0], [0.0, 0.0]]), torch.zeros(len(places), 2, 4))
+        kp = Keypoints(places + torch.tensor([[0.1, 0.0], [0.0, 0.0]]), torch.zeros(len(places), 2, 4))
+        return Located(kp, None)
 
 
 def test_evaluate_heldout_measures_supervised_keypoints_in_px_on_samples_that_move():

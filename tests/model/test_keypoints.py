@@ -61,7 +61,7 @@ def test_local_condition_holds_offsets_from_each_query_point_to_each_keypoint(ma
     m.local_proj = torch.nn.Identity()  # expose the raw per-point channels
     keypoints = torch.tensor([[0.5, 0.5], [0.1, 0.9], [0.9, 0.2]]).expand(3, -1, -1)
     visual = [torch.zeros(3, s.num_tokens, s.dim) for s in m.streams.values()]
-    raw = m._local_condition(batch, visual, keypoints)
+    raw, _ = m._local_condition(batch, visual, keypoints)
     per_keypoint = raw[..., -9:].reshape(3, -1, 3, 3)
     offsets = per_keypoint[..., :2]
     g = cfg.trace.grid_size
@@ -86,12 +86,12 @@ def test_local_condition_holds_the_depth_step_to_each_keypoint(make_small_config
     b["depth"], b["has_depth"] = depth, torch.ones(3, dtype=torch.bool)
     keypoints = torch.tensor([[0.5, 0.25], [0.5, 0.75]]).expand(3, -1, -1)  # one in each half
     visual = [torch.zeros(3, s.num_tokens, s.dim) for s in m.streams.values()]
-    dz = m._local_condition(b, visual, keypoints)[..., -6:].reshape(3, -1, 2, 3)[..., 2]
+    dz = m._local_condition(b, visual, keypoints)[0][..., -6:].reshape(3, -1, 2, 3)[..., 2]
     last = dz.shape[1] - 1  # the bottom-right query point, on the 1.0 m half
     torch.testing.assert_close(dz[0, last], torch.tensor([-0.4, 0.0]), atol=1e-5, rtol=0)
     torch.testing.assert_close(dz[0, 0], torch.tensor([0.0, 0.4]), atol=1e-5, rtol=0)
     b["has_depth"] = torch.zeros(3, dtype=torch.bool)  # no depth: no depth step
-    assert m._local_condition(b, visual, keypoints)[..., -6:].reshape(3, -1, 2, 3)[..., 2].abs().max() == 0
+    assert m._local_condition(b, visual, keypoints)[0][..., -6:].reshape(3, -1, 2, 3)[..., 2].abs().max() == 0
 
 
 def test_heatmap_divergence_is_zero_on_the_target_and_prefers_the_right_cell():
@@ -184,7 +184,7 @@ def test_keypoint_supervision_targets_where_the_moving_points_end_and_start(make
 def test_locate_returns_the_keypoints_of_an_observation(make_small_config, small_model, batch):
     cfg = make_small_config()
     cfg = dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, keypoints=2, keypoint_grid=8))
-    found = TraceGen(cfg).eval().locate(batch)
+    found = TraceGen(cfg).eval().locate(batch).keypoints
     assert found.positions.shape == (3, 2, 2) and found.logits.shape[:2] == (3, 2)
     assert ((found.positions >= 0) & (found.positions <= 1)).all()
-    assert small_model.locate(batch) is None  # no keypoints configured
+    assert small_model.locate(batch) == (None, None)  # no keypoints or end points configured

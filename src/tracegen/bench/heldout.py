@@ -8,7 +8,9 @@ model and each baseline of :mod:`tracegen.bench.baselines`, the metrics of
   and depth are replaced by those of another sample of the batch (same instruction, same noise seed).
   A model that ignores the image scores 0; the ground truth's own change is ``gt_sensitivity_px``;
 - ``goal_keypoint_px`` / ``start_keypoint_px`` (models with supervised keypoints): the mean 2D distance
-  (px at 256) of keypoints 0 and 1 from where the moving points end and start.
+  (px at 256) of keypoints 0 and 1 from where the moving points end and start;
+- ``endpoint_px_moving`` (models with an end-point head): the mean 2D distance (px at 256) of each moving
+  point's expected end from where its trace ends.
 """
 
 from __future__ import annotations
@@ -83,6 +85,8 @@ def evaluate_heldout(
     sens_sum, gt_sens_sum, sens_n = 0.0, 0.0, 0
     supervised = getattr(getattr(getattr(model, "config", None), "fusion", None), "keypoint_supervision", 0)
     kp_sum, kp_n = torch.zeros(2, dtype=torch.float64), 0
+    has_ends = getattr(model, "endpoint_head", None) is not None
+    end_sum, end_n = 0.0, 0
     was_training = model.training
     model.eval()
     try:
@@ -93,9 +97,15 @@ def evaluate_heldout(
             batch = collate([dataset[i] for i in range(start, min(start + batch_size, len(dataset)))])
             pred = model.sample(batch, num_samples=num_samples, steps=steps, solver=solver, seed=seed + index)
             _update(accs["tracegen"], pred, batch)
+            located = model.locate(batch) if (supervised or has_ends) else None
+            if has_ends:
+                ends, moving = model.trace_ends(batch)
+                dist = torch.linalg.vector_norm(located.endpoints.positions - ends, dim=-1)[moving]
+                end_sum += float(dist.sum()) * REFERENCE_PX
+                end_n += int(moving.sum())
             if supervised:
                 places, has = model.keypoint_places(batch)
-                found = model.locate(batch).positions[:, :2]
+                found = located.keypoints.positions[:, :2]
                 dist = torch.linalg.vector_norm(found - places, dim=-1)[has] * REFERENCE_PX  # (B', 2)
                 kp_sum += dist.sum(0).double().cpu()
                 kp_n += int(has.sum())
@@ -118,6 +128,8 @@ def evaluate_heldout(
     if sens_n:
         out["tracegen"]["sensitivity_px"] = sens_sum / sens_n
         out["tracegen"]["gt_sensitivity_px"] = gt_sens_sum / sens_n
+    if end_n:
+        out["tracegen"]["endpoint_px_moving"] = end_sum / end_n
     if kp_n:
         out["tracegen"]["goal_keypoint_px"] = float(kp_sum[0]) / kp_n
         out["tracegen"]["start_keypoint_px"] = float(kp_sum[1]) / kp_n

@@ -124,6 +124,13 @@ class FusionConfig:
         ``keypoint_sigma`` cells around the place to the keypoint's attention map: every cell gets a
         gradient, so the maps sharpen where a position loss lets them stay diffuse around the mean).
     keypoint_sigma: standard deviation of that Gaussian, in cells of the keypoint grid.
+    endpoints: an :class:`tracegen.model.endpoints.EndpointHead`: per query point a distribution over the
+        cells of a shallow pixel feature grid (``keypoint_grid``, ``keypoint_channels``) of where the point
+        ends; its expected end (du, dv, dz) joins the point's local condition (needs
+        ``decoder.local_condition_dim`` > 0).
+    endpoint_dim: width of the head's query and key vectors.
+    endpoint_supervision: weight of its loss (the heatmap divergence from where each training trace ends,
+        moving points weighted by ``flow.moving_weight``); 0 leaves it to the trace loss alone.
     """
 
     width: int = 256
@@ -135,6 +142,9 @@ class FusionConfig:
     keypoint_supervision: float = 0.0
     keypoint_loss: Literal["position", "heatmap"] = "position"
     keypoint_sigma: float = 1.0
+    endpoints: bool = False
+    endpoint_dim: int = 64
+    endpoint_supervision: float = 0.05
 
     def __post_init__(self) -> None:
         if self.width < 1 or self.keypoints < 0 or self.keypoint_frequencies < 0:
@@ -145,6 +155,8 @@ class FusionConfig:
             raise ConfigError("fusion.keypoint_supervision: must be >= 0, and > 0 needs keypoints >= 2")
         if self.keypoint_loss not in ("position", "heatmap") or self.keypoint_sigma <= 0:
             raise ConfigError("fusion: keypoint_loss must be 'position' or 'heatmap', keypoint_sigma > 0")
+        if self.endpoint_dim < 1 or self.endpoint_supervision < 0:
+            raise ConfigError("fusion: endpoint_dim must be >= 1 and endpoint_supervision >= 0")
 
 
 @dataclass(frozen=True)
@@ -308,6 +320,8 @@ class TraceGenConfig:
             raise ConfigError("depth: modality must be 'depth'")
         if self.fusion.keypoints and not self.decoder.local_condition_dim:
             raise ConfigError("fusion.keypoints needs decoder.local_condition_dim > 0 (the offsets go there)")
+        if self.fusion.endpoints and not self.decoder.local_condition_dim:
+            raise ConfigError("fusion.endpoints needs decoder.local_condition_dim > 0 (the end goes there)")
 
     @property
     def num_trace_tokens(self) -> int:

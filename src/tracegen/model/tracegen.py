@@ -10,7 +10,7 @@ import hashlib
 import json
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -25,6 +25,7 @@ from tracegen.model.batch import check_observation, check_traces
 from tracegen.model.config import TraceGenConfig
 from tracegen.model.decoder import TraceDecoder, pack, unpack
 from tracegen.model.encoders import ImageEncoder, TextEncoder, count_parameters, token_grid
+from tracegen.model.endpoints import ENDPOINT_CHANNELS, EndpointHead, Endpoints
 from tracegen.model.fusion import PrismaticFusion
 from tracegen.model.keypoints import (
     KEYPOINT_OFFSET_CHANNELS,
@@ -36,6 +37,15 @@ from tracegen.model.keypoints import (
 from tracegen.model.normalization import hold_after_end, moving_points, raw_targets, to_absolute
 from tracegen.model.preprocessing import grid_fractions, sample_grid_depth
 from tracegen.trace import Trace, TraceMeta, denormalize_increments, normalize_increments
+
+
+class Located(NamedTuple):
+    """What a model locates in an observation: its keypoints and each query point's expected end (None
+    where the model has no such head)."""
+
+    keypoints: Keypoints | None
+    endpoints: Endpoints | None
+
 
 CONFIG_NAME = "config.json"
 WEIGHTS_NAME = "model.safetensors"
@@ -116,10 +126,22 @@ class TraceGen(nn.Module):
             else None
         )
         local_dim = config.decoder.local_condition_dim
+        visual_width = sum(st.dim for st in self.streams.values())
+        self.endpoint_net: PixelKeypointNet | None = None
+        self.endpoint_head: EndpointHead | None = None
+        if fc.endpoints:
+            self.endpoint_net = PixelKeypointNet(fc.keypoint_grid, fc.keypoint_channels)
+            self.endpoint_head = EndpointHead(
+                visual_width + LOCAL_PIXEL_CHANNELS + self.text.dim,
+                fc.keypoint_channels,
+                fc.keypoint_grid,
+                fc.endpoint_dim,
+                fc.keypoint_frequencies,
+            )
         self.local_proj: nn.Module | None = None
         if local_dim:
-            visual_width = sum(st.dim for st in self.streams.values())
             local_in = visual_width + LOCAL_PIXEL_CHANNELS + KEYPOINT_OFFSET_CHANNELS * num_keypoints
+            local_in += ENDPOINT_CHANNELS * int(fc.endpoints)
             self.local_proj = nn.Sequential(
                 nn.Linear(local_in, width), nn.GELU(), nn.Linear(width, local_dim)
             )
@@ -234,8 +256,8 @@ class TraceGen(nn.Module):
 
     def _conditions(
         self, batch: Mapping[str, Any], frozen: Mapping[str, torch.Tensor] | None = None
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, Keypoints | None]:
-        """:meth:`conditions` plus the keypoints (positions and map logits; None without keypoints)."""
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, Located]:
+        """:meth:`conditions` plus what the model located (keypoints, end points)."""
         b = check_observation(batch)
         has_depth = batch["has_depth"].to(self.device)
         visual = []
@@ -261,7 +283,8 @@ class TraceGen(nn.Module):
             else:
                 with torch.no_grad() if self.text.cacheable else contextlib.nullcontext():
                     text, mask = self.text.backbone_tokens(list(batch["instruction"]), self.device)
-            cond = self.fusion(visual, self.text.head(text.float()))
+            text_tokens = self.text.head(text.float())
+            cond = self.fusion(visual, text_tokens)
             keypoints = None
             if self.keypoints is not None:
                 n_image = self.fusion.num_visual_tokens
@@ -271,13 +294,16 @@ class TraceGen(nn.Module):
                 positions, kp_tokens, kp_logits = self.keypoints(source)
                 keypoints = Keypoints(positions.float(), kp_logits.float())
                 cond = torch.cat([cond[:, :n_image], kp_tokens.to(cond.dtype), cond[:, n_image:]], dim=1)
-            local = None
+            local, endpoints = None, None
             if self.local_proj is not None:
-                local = self._local_condition(
-                    batch, visual, None if keypoints is None else keypoints.positions
+                valid = mask.float()[..., None]
+                instruction = (text_tokens.float() * valid).sum(1) / valid.sum(1).clamp_min(1.0)
+                local, endpoints = self._local_condition(
+                    batch, visual, None if keypoints is None else keypoints.positions, instruction
                 )
         full_mask = torch.cat([mask.new_ones(b, self.num_visual_tokens), mask], dim=1)
-        return cond.float(), full_mask, None if local is None else local.float(), keypoints
+        located = Located(keypoints, endpoints)
+        return cond.float(), full_mask, None if local is None else local.float(), located
 
     def _query_grid(self, batch: Mapping[str, Any]) -> torch.Tensor:
         """The query points in ``grid_sample`` coordinates (B, 1, N, 2), x then y in [-1, 1]."""
@@ -297,11 +323,17 @@ class TraceGen(nn.Module):
         return torch.cat([image, depth, (depth > 0).float()], dim=1)
 
     def _local_condition(
-        self, batch: Mapping[str, Any], visual: list[torch.Tensor], keypoints: torch.Tensor | None = None
-    ) -> torch.Tensor:
+        self,
+        batch: Mapping[str, Any],
+        visual: list[torch.Tensor],
+        keypoints: torch.Tensor | None = None,
+        instruction: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, Endpoints | None]:
         """(B, N, local_condition_dim): features under each query point and, given keypoints (B, K, 2),
         the offsets to them: du, dv in image fractions, dz in metres from the depth image (0 where
-        either point has no depth) (see :meth:`conditions`)."""
+        either point has no depth); with ``fusion.endpoints`` the same to each point's expected end,
+        which the head computes from those features and the pooled ``instruction`` (B, text dim)
+        (see :meth:`conditions`). Also returns the end points (or None)."""
         grid = self._query_grid(batch)
         feats = []
         for tokens in visual:
@@ -312,16 +344,32 @@ class TraceGen(nn.Module):
         pixels = self._rgbd_pixels(batch)
         feats.append(F.grid_sample(pixels, grid, mode="bilinear", align_corners=False)[:, :, 0])
         per_point = torch.cat(feats, dim=1).transpose(1, 2)  # (B, N, C)
+        query = (grid[:, 0] + 1.0) / 2.0  # (B, N, 2) image fractions, as the keypoints
+        depth, z_query = pixels[:, 3:4], feats[-1][:, 3]  # (B, 1, H, W), (B, N)
+
+        def depth_at(places: torch.Tensor) -> torch.Tensor:
+            """(B, M) depth image (metres, 0 = none) at places (B, M, 2) in image fractions."""
+            return F.grid_sample(depth, places.float()[:, None] * 2.0 - 1.0, align_corners=False)[:, 0, 0]
+
+        def steps(offsets: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+            """(B, N, M, 2) offsets + depth at the places (broadcast to (B, N, M)) -> (B, N, M, 3)."""
+            zq = z_query[:, :, None]
+            dz = torch.where((z > 0) & (zq > 0), z - zq, torch.zeros_like(z - zq))
+            return torch.cat([offsets, dz[..., None]], dim=-1)
+
+        parts = [per_point]
         if keypoints is not None:
-            query = (grid[:, 0] + 1.0) / 2.0  # (B, N, 2) image fractions, as the keypoints
-            offsets = keypoints.float()[:, None, :, :] - query[:, :, None, :]  # (B, N, K, 2)
-            depth = pixels[:, 3:4]
-            at_kp = F.grid_sample(depth, keypoints.float()[:, None] * 2.0 - 1.0, align_corners=False)
-            z_kp, z_query = at_kp[:, 0, 0], feats[-1][:, 3]  # (B, K), (B, N)
-            dz = z_kp[:, None, :] - z_query[:, :, None]  # (B, N, K)
-            dz = torch.where((z_kp[:, None, :] > 0) & (z_query[:, :, None] > 0), dz, torch.zeros_like(dz))
-            per_point = torch.cat([per_point, torch.cat([offsets, dz[..., None]], -1).flatten(2)], dim=-1)
-        return self.local_proj(per_point)
+            kp = keypoints.float()
+            parts.append(steps(kp[:, None] - query[:, :, None], depth_at(kp)[:, None, :]).flatten(2))
+        endpoints = None
+        if self.endpoint_head is not None and self.endpoint_net is not None:
+            if instruction is None:
+                raise ValueError("TraceGen: the end-point head needs the pooled instruction")
+            point_in = torch.cat([per_point, instruction[:, None].expand(-1, per_point.shape[1], -1)], -1)
+            endpoints = self.endpoint_head(point_in, query, self.endpoint_net(pixels))
+            end = endpoints.positions
+            parts.append(steps((end - query)[:, :, None], depth_at(end)[:, :, None]).flatten(2))
+        return self.local_proj(torch.cat(parts, dim=-1)), endpoints
 
     def drop_condition(
         self, cond: torch.Tensor, mask: torch.Tensor, generator: torch.Generator | None = None
@@ -402,7 +450,7 @@ class TraceGen(nn.Module):
         check_traces(batch, self.config.trace)
         x0, mask = self.targets(batch)
         weight = self.loss_weights(batch)
-        cond, cmask, local, keypoints = self._conditions(batch, frozen)
+        cond, cmask, local, located = self._conditions(batch, frozen)
         b = x0.shape[0]
         dropped = torch.zeros(b, dtype=torch.bool, device=self.device)
         if self.training:
@@ -417,10 +465,15 @@ class TraceGen(nn.Module):
         pred = unpack(v.float(), s)
         target = x0 if self.config.flow.prediction == "sample" else flow.velocity_target(x0, noise)
         loss = flow.masked_mse(pred, target, mask, weight)
+        fc = self.config.fusion
         keypoint_loss = torch.zeros((), device=self.device)
-        if keypoints is not None and self.config.fusion.keypoint_supervision > 0:
-            keypoint_loss = self.keypoint_loss(batch, keypoints)
-            loss = loss + self.config.fusion.keypoint_supervision * keypoint_loss
+        if located.keypoints is not None and fc.keypoint_supervision > 0:
+            keypoint_loss = self.keypoint_loss(batch, located.keypoints)
+            loss = loss + fc.keypoint_supervision * keypoint_loss
+        endpoint_loss = torch.zeros((), device=self.device)
+        if located.endpoints is not None and fc.endpoint_supervision > 0:
+            endpoint_loss = self.endpoint_loss(batch, located.endpoints)
+            loss = loss + fc.endpoint_supervision * endpoint_loss
         with torch.no_grad():
             loss_uv = flow.masked_mse(pred[..., :2], target[..., :2], mask[..., :2])
             loss_z = flow.masked_mse(pred[..., 2:], target[..., 2:], mask[..., 2:])
@@ -432,18 +485,16 @@ class TraceGen(nn.Module):
             "valid_fraction": mask.float().mean(),
             "cond_dropped": dropped.float().mean(),
             "loss_keypoints": keypoint_loss.detach(),
+            "loss_endpoints": endpoint_loss.detach(),
         }
 
     def keypoint_places(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
         """Where supervised keypoints belong, read off the traces: (B, 2, 2) in image fractions — the
         moving points' mean u/W, v/H at their last valid step (the goal), then at step 0 (the object or
         tool) — and (B,) bool, whether the sample has moving points at all."""
-        f = self.config.flow
+        end, is_moving = self.trace_ends(batch)
+        moving = is_moving.float()  # (B, N)
         uvz = batch["uvz"].to(self.device, torch.float32)
-        raw, mask = self.raw_targets(batch)
-        moving = moving_points(raw, mask, f.moving_threshold, f.target).float()  # (B, N)
-        held, _, _ = hold_after_end(uvz, batch["valid"].to(self.device), batch["visible"].to(self.device))
-        end = held[:, :, -1, :2]  # (B, N, 2): the last valid step
         count = moving.sum(dim=1)
         weight = moving / count.clamp_min(1.0)[:, None]
         goal = (weight[..., None] * end).sum(dim=1)
@@ -462,9 +513,28 @@ class TraceGen(nn.Module):
             err = 100.0 * (keypoints.positions[:, :2] - places).pow(2).sum(-1).sum(-1)
         return torch.where(has, err, torch.zeros_like(err)).sum() / has.sum().clamp_min(1)
 
+    def trace_ends(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Where each training trace ends: (B, N, 2) u/W, v/H at the last valid step, and (B, N) bool,
+        whether the point moves (``flow.moving_threshold``)."""
+        f = self.config.flow
+        uvz = batch["uvz"].to(self.device, torch.float32)
+        raw, mask = self.raw_targets(batch)
+        moving = moving_points(raw, mask, f.moving_threshold, f.target)
+        held, _, _ = hold_after_end(uvz, batch["valid"].to(self.device), batch["visible"].to(self.device))
+        return held[:, :, -1, :2], moving
+
+    def endpoint_loss(self, batch: Mapping[str, Any], endpoints: Endpoints) -> torch.Tensor:
+        """Heatmap divergence of each query point's end distribution from where its trace ends
+        (``fusion.keypoint_sigma`` cells), moving points weighted by ``flow.moving_weight``."""
+        ends, moving = self.trace_ends(batch)
+        err = heatmap_divergence(endpoints.logits, ends, self.config.fusion.keypoint_sigma)  # (B, N)
+        weight = torch.where(moving, self.config.flow.moving_weight, 1.0)
+        return (weight * err).sum() / weight.sum()
+
     @torch.no_grad()
-    def locate(self, batch: Mapping[str, Any]) -> Keypoints | None:
-        """The keypoints of an observation (positions (B, K, 2) in image fractions; None without them)."""
+    def locate(self, batch: Mapping[str, Any]) -> Located:
+        """What the model locates in an observation: keypoints (B, K, 2) and expected ends (B, N, 2), in
+        image fractions (each None without its head)."""
         return self._conditions(batch)[3]
 
     def forward(self, batch: Mapping[str, Any], frozen: Mapping[str, torch.Tensor] | None = None):

@@ -1,0 +1,63 @@
+"""Where each trace point ends, as a distribution over image cells: a classification the decoder reads.
+
+A regressor of positions is pulled to the mean of what it has seen (predicted traces "stop short of the
+goal"). :class:`EndpointHead` instead scores, for every query point n, every cell c of a pixel feature
+grid: logit(n, c) = q_n · k_c / sqrt(d) - s_n |c - p_n|² (cells²), with q_n from the features under the
+point and the instruction, k_c from the image at the cell and its position, and a "stay" strength
+s_n >= 0 that lets a static point keep its own cell. Trained with :func:`tracegen.model.keypoints.
+heatmap_divergence` against where the point's training trace ends; the expected end (soft-argmax) and the
+depth step to it enter the point's local condition, so the decoder only has to draw the path there.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import torch
+from torch import nn
+
+from tracegen.model.keypoints import cell_centres, fourier_features
+
+ENDPOINT_CHANNELS = 3
+"""Per query point in the local condition: du, dv (image fractions) and dz (metres) to its expected end."""
+
+
+class Endpoints(NamedTuple):
+    """positions (B, N, 2): expected end per query point (u/W, v/H); logits (B, N, grid²) over cells."""
+
+    positions: torch.Tensor
+    logits: torch.Tensor
+
+
+class EndpointHead(nn.Module):
+    """(point features (B, N, P), query points (B, N, 2), cell features (B, grid², C)) -> Endpoints."""
+
+    def __init__(self, point_dim: int, cell_dim: int, grid: int, dim: int, num_frequencies: int) -> None:
+        super().__init__()
+        self.num_frequencies = num_frequencies
+        self.dim = dim
+        code = 2 + 4 * num_frequencies
+        width = point_dim + code
+        self.query = nn.Sequential(nn.LayerNorm(width), nn.Linear(width, dim), nn.GELU())
+        self.q_out = nn.Linear(dim, dim)
+        self.stay = nn.Linear(dim, 1)
+        self.key = nn.Sequential(nn.LayerNorm(cell_dim + code), nn.Linear(cell_dim + code, dim))
+        self.register_buffer("centres", cell_centres(grid), persistent=False)
+        self.grid = grid
+
+    def forward(self, points: torch.Tensor, query_xy: torch.Tensor, cells: torch.Tensor) -> Endpoints:
+        with torch.autocast(points.device.type, enabled=False):  # logits of up to ~grid² need fp32
+            return self._forward(points.float(), query_xy.float(), cells.float())
+
+    def _forward(self, points: torch.Tensor, query_xy: torch.Tensor, cells: torch.Tensor) -> Endpoints:
+        f = self.num_frequencies
+        h = self.query(torch.cat([points.float(), fourier_features(query_xy, f)], dim=-1))
+        q = self.q_out(h)  # (B, N, d)
+        b = cells.shape[0]
+        pos = fourier_features(self.centres, f)[None].expand(b, -1, -1)
+        k = self.key(torch.cat([cells.float(), pos], dim=-1))  # (B, C, d)
+        d2 = (self.centres[None, None] - query_xy.float()[:, :, None]).pow(2).sum(-1) * self.grid**2
+        stay = nn.functional.softplus(self.stay(h))  # (B, N, 1)
+        logits = q @ k.transpose(1, 2) / math.sqrt(self.dim) - stay * d2
+        return Endpoints(logits.softmax(dim=-1) @ self.centres, logits)
