@@ -41,6 +41,8 @@ def test_the_serve_verb_answers_and_stops_on_ctrl_c(checkpoint, token, make_obse
         client = TraceGenClient(url, token, retries=5, backoff_s=0.2)
         rgb, depth, K = make_observation()
         assert client.predict(rgb, "pick", depth=depth, K=K).uvz.shape == (100, 33, 3)
+        card = client.card()
+        assert card["checkpoint"] == checkpoint.name and card["preset"].startswith("tiny")
     finally:
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)

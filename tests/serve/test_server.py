@@ -83,6 +83,7 @@ def test_health_and_ready_are_open_the_card_needs_the_token(server, client, mode
     from tracegen.model.tracegen import config_digest
 
     assert card["config_sha256"] == config_digest(model.config)
+    assert card["preset"].startswith("tiny (+") and card["checkpoint"] == "in-memory"
     assert card["trace"]["grid_size"] == 10 and card["trace"]["num_steps"] == 33
     assert card["normalization"]["target"] == model.config.flow.target
     assert card["sampling_defaults"]["steps"] == 3 and card["limits"]["max_image_pixels"] == 256 * 256

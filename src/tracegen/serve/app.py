@@ -16,6 +16,7 @@ import logging
 import time
 import uuid
 from collections.abc import Awaitable, Callable
+from pathlib import Path
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -68,16 +69,25 @@ def _encoder(enc: Any) -> str | None:
     return "conv (trained)" if enc.backend == "conv" else _source_name(enc.source)
 
 
-def model_card(model: Any, checkpoint: str, config: ServeConfig) -> dict[str, Any]:
-    """What the served model is: version, config digest, trace spec, normalisation, defaults, limits."""
+def model_card(model: Any, checkpoint: str | Path | None, config: ServeConfig) -> dict[str, Any]:
+    """What the served model is: version, preset, config digest, trace spec, normalisation, defaults, limits.
+
+    checkpoint: the folder (or Hub id) it was loaded from; its training record names the preset and the
+    validation metrics when present (``tracegen.model.card``), else the preset is the nearest one.
+    """
+    from tracegen.model.card import CardInfo, card_metadata
     from tracegen.model.tracegen import config_digest
 
     cfg = model.config
+    local = checkpoint is not None and Path(checkpoint).is_dir()
+    trained = card_metadata(cfg, CardInfo(), checkpoint if local else None)["tracegen"]
     spec, flow = cfg.trace, cfg.flow
     counts = model.parameter_counts()
     return {
         "tracegen_version": tracegen.__version__,
-        "checkpoint": checkpoint,
+        "checkpoint": (Path(checkpoint).name if local else str(checkpoint)) if checkpoint else "in-memory",
+        "preset": trained["preset"],
+        "metrics": trained["metrics"],
         "config_sha256": config_digest(cfg),
         "device": str(model.device),
         "encoders": {
@@ -169,8 +179,8 @@ async def _await(request: Request, future: asyncio.Future, deadline: float) -> A
             future.cancel()
 
 
-def create_app(model: Any, config: ServeConfig, checkpoint: str = "") -> FastAPI:
-    """The application serving ``model`` (already loaded, in eval mode) under ``config``."""
+def create_app(model: Any, config: ServeConfig, checkpoint: str | Path | None = None) -> FastAPI:
+    """The application serving ``model`` (loaded, in eval mode, from ``checkpoint``) under ``config``."""
     limits = config.limits
     state: dict[str, Any] = {"batcher": None, "ready": False}
     planner = Planner()

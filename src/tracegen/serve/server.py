@@ -80,7 +80,7 @@ def serve(checkpoint: str, config: ServeConfig, log_level: str = "info") -> None
     except BaseException:
         sock.close()
         raise
-    app = create_app(model, config, checkpoint=str(checkpoint).rstrip("/").rsplit("/", 1)[-1])
+    app = create_app(model, config, checkpoint=checkpoint)
     host, port = sock.getsockname()[:2]
     auth = "bearer token required" if config.token else "no token: loopback only"
     log.info("%s on http://%s:%d/v1 (%s, %s)", checkpoint, host, port, config.device, auth)
@@ -95,7 +95,7 @@ class BackgroundServer:
         from tracegen.serve.app import create_app
 
         self.config = config or ServeConfig(port=0)
-        self.app = create_app(model, self.config, checkpoint="in-memory")
+        self.app = create_app(model, self.config)
         self._server = _uvicorn_server(self.app, log_level)
         self._sock: socket.socket | None = None
         self._thread: threading.Thread | None = None
