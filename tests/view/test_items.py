@@ -109,3 +109,25 @@ def test_sim_episode_gives_ground_truth_traces_and_the_robot(sim_episode):
     # the hand is where the ground-truth depth says something is: within the cloud's depth range
     z = first.depth[first.depth > 0]
     assert z.min() - 0.5 < first.robot_path[0, 2] < z.max() + 0.5
+
+
+def test_prediction_folder_takes_its_input_image_and_samples(forged_root, tmp_path):
+    import json
+
+    import cv2
+
+    sample = load_items(forged_root)[0]
+    trace = sample.traces[0]
+    pred = tmp_path / "pred"
+    (pred / "samples").mkdir(parents=True)
+    trace.save(pred / "trace.npz")
+    for i in range(2):
+        trace.save(pred / "samples" / f"sample_{i:02d}.npz")
+    (pred / "summary.json").write_text(json.dumps({"instruction": "slide the card"}))
+    cv2.imwrite(str(tmp_path / "rgb.png"), sample.rgb[..., ::-1])
+    (item,) = load_items(pred, rgb=tmp_path / "rgb.png")
+    np.testing.assert_array_equal(item.rgb, sample.rgb)
+    assert len(item.traces) == 3 and item.instructions == ("slide the card",)
+    with pytest.raises(InputError, match="the trace's is"):
+        cv2.imwrite(str(tmp_path / "small.png"), sample.rgb[:10, :10])
+        load_items(pred, rgb=tmp_path / "small.png")

@@ -35,9 +35,18 @@ def test_save_writes_an_rrd_that_rerun_verifies_with_every_layer(forged_root, tm
     path = save_view(load_items(forged_root), tmp_path / "forged.rrd")
     subprocess.run([str(RERUN), "rrd", "verify", str(path)], check=True, capture_output=True)
     text = _rrd_entities(path)
-    layers = ("/world/cloud", "/world/camera/image", "/world/trace/moving", "/world/frames/", "instruction")
-    for entity in layers:
-        assert entity in text, entity
+    layers = {
+        "/world/cloud": "Points3D",
+        "/world/camera": "Pinhole",
+        "/world/camera/image": "Image",
+        "/world/camera/tracks/main/moving": "LineStrips2D",
+        "/world/trace/moving": "LineStrips3D",
+        "/world/trace/end": "Points3D",
+        "/world/frames/004": "Pinhole",
+        "/instruction": "TextDocument",
+    }
+    for entity, archetype in layers.items():
+        assert f" - {entity} - data columns: [{archetype}" in text, entity
     assert not list(tmp_path.glob(".*tmp*")), "the temporary file is renamed, not left behind"
 
 
@@ -106,3 +115,18 @@ def test_served_viewer_renders_the_scene_in_headless_chromium(forged_root, tmp_p
     finally:
         proc.kill()
         proc.wait()
+
+
+@pytest.mark.skipif(not RERUN.is_file(), reason="the rerun CLI of rerun-sdk is not installed")
+def test_2d_trace_is_drawn_on_the_image_only(tmp_path):
+    from tracegen.trace import Trace, TraceMeta, query_grid
+    from tracegen.view import ViewItem
+
+    grid = query_grid(32, 24, 4)
+    uv = grid[:, None] + np.linspace(0, 8, 5)[None, :, None]  # every point moves 8 px diagonally
+    trace = Trace.from_pixels(uv, None, TraceMeta(image_size=(32, 24)))
+    item = ViewItem("clip/000000", np.zeros((24, 32, 3), np.uint8), None, None, (trace,), ("wave",))
+    text = _rrd_entities(save_view([item], tmp_path / "2d.rrd"))
+    assert "/world/camera/tracks/main/moving" in text
+    assert "/world/trace/moving" not in text  # no depth: nothing to lift
+    assert "/world/cloud - data columns: [Points3D" not in text
