@@ -130,3 +130,22 @@ def test_2d_trace_is_drawn_on_the_image_only(tmp_path):
     assert "/world/camera/tracks/main/moving" in text
     assert "/world/trace/moving" not in text  # no depth: nothing to lift
     assert "/world/cloud - data columns: [Points3D" not in text
+
+
+def test_no_flag_without_a_display_asks_for_save_or_serve(forged_root, monkeypatch, capsys):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setattr(sys, "platform", "linux")
+    assert cli.main(["view", str(forged_root)]) == 1
+    err = capsys.readouterr().err
+    assert "use --save FILE.rrd or --serve" in err and "Traceback" not in err
+
+
+def test_serve_on_a_taken_port_is_one_clear_error(forged_root):
+    from tracegen.view import serve_view
+
+    with socket.socket() as taken:
+        taken.bind(("0.0.0.0", 0))
+        port = taken.getsockname()[1]
+        with pytest.raises(InputError, match=f"port {port} .*already in use"):
+            serve_view(load_items(forged_root), grpc_port=port, web_port=_free_port())

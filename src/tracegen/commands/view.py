@@ -43,12 +43,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"serving {len(items)} sample(s): open {server.url}  (Ctrl-C stops)", flush=True)
         while True:
             time.sleep(3600)
-    from tracegen.view.record import _rr, blueprint, log_items, new_recording
+    from tracegen.view import spawn_view
 
-    rec = new_recording(config)
-    _rr()
-    rec.spawn(default_blueprint=blueprint(items, config))
-    log_items(rec, items, config)
-    rec.flush()
+    spawn_view(items, config)
     print(f"sent {len(items)} sample(s) to the Rerun viewer")
     return 0
