@@ -51,7 +51,7 @@ def test_layout_and_info_follow_the_v3_spec(exported, forged_root):
         assert feats[key] == {"dtype": dtype, "shape": [1], "names": None}
     video = feats[IMAGE_KEY]
     assert video["dtype"] == "video" and video["shape"] == [72, 96, 3]
-    assert video["info"]["video.fps"] == info["fps"]
+    assert video["info"]["video.fps"] == info["fps"] and video["info"]["video.codec"] == "h264"
     data = exported / info["data_path"].format(chunk_index=0, file_index=0)
     table = pq.read_table(data)
     assert set(table.column_names) == {k for k, f in feats.items() if f["dtype"] != "video"}

@@ -41,6 +41,8 @@ HAS_DEPTH_KEY = "observation.trace.has_depth"
 K_KEY = "observation.camera.K"
 QUERY_FRAME_KEY = "observation.query_frame"
 META_KEY = "trace.meta_json"
+CODEC_NAMES = {"libx264": "h264", "h264": "h264", "libsvtav1": "av1", "libaom-av1": "av1", "libx265": "hevc"}
+"""Encoder -> the codec name info.json records (what LeRobot writes for its encoders)."""
 
 
 @dataclass(frozen=True)
@@ -126,7 +128,7 @@ def features(num_points: int, num_steps: int, width: int, height: int, fps: int,
             "info": {
                 "video.height": height,
                 "video.width": width,
-                "video.codec": "h264" if config.codec in ("libx264", "h264") else config.codec,
+                "video.codec": CODEC_NAMES.get(config.codec, config.codec),
                 "video.pix_fmt": config.pix_fmt,
                 "video.is_depth_map": False,
                 "video.fps": fps,
@@ -199,7 +201,7 @@ def _encode_video(path: Path, frames: Iterator[np.ndarray], width: int, height: 
         stream.width, stream.height, stream.pix_fmt = width, height, config.pix_fmt
         stream.codec_context.color_range = ColorRange.MPEG
         stream.codec_context.gop_size = config.gop
-        stream.options = {"crf": str(config.crf)} if config.codec == "libx264" else {}
+        stream.options = {"crf": str(config.crf)} if config.codec in ("libx264", "libsvtav1") else {}
         for rgb in frames:
             frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
             frame = frame.reformat(
