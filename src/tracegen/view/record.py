@@ -26,7 +26,6 @@ from tracegen.view.items import ViewItem
 
 TIMELINE = "sample"
 WORLD = "world"
-CLEARED = ("cloud", "trace", "samples", "frames", "robot", "camera/tracks")
 
 
 def _rr():
@@ -89,13 +88,37 @@ def _trace_points(trace: Trace, K: np.ndarray | None) -> np.ndarray | None:
     return trace.to_camera_xyz()
 
 
-def log_item(rec: Any, index: int, item: ViewItem, config: ViewConfig) -> None:
-    """Log one item at step ``index`` of the ``sample`` timeline (previous items' entities are cleared)."""
+class _Collector:
+    """Collects ``log(path, archetype)`` calls, so an item's entities are known before anything is logged."""
+
+    def __init__(self) -> None:
+        self.records: list[tuple[str, Any]] = []
+
+    def log(self, path: str, archetype: Any) -> None:
+        self.records.append((path, archetype))
+
+
+def log_item(
+    rec: Any, index: int, item: ViewItem, config: ViewConfig, previous: frozenset[str] = frozenset()
+) -> frozenset[str]:
+    """Log one item at step ``index`` of the ``sample`` timeline; returns the entity paths it drew.
+
+    Entities of ``previous`` (the last item's) that this item does not draw are cleared. (Clearing
+    everything and drawing again at the same time breaks Rerun's pinhole frames.)
+    """
     rr = _rr()
     rec.set_time(TIMELINE, sequence=index)
-    for sub in CLEARED:  # what the previous sample drew and this one may not
-        rec.log(f"{WORLD}/{sub}", rr.Clear(recursive=True))
-    rec.log(WORLD, rr.ViewCoordinates.RDF, static=True)
+    out = _Collector()
+    _draw(out, rr, item, config)
+    paths = frozenset(path for path, _ in out.records)
+    for path in sorted(previous - paths):
+        rec.log(path, rr.Clear(recursive=False))
+    for path, archetype in out.records:
+        rec.log(path, archetype)
+    return paths
+
+
+def _draw(rec: _Collector, rr: Any, item: ViewItem, config: ViewConfig) -> None:
     h, w = item.rgb.shape[:2]
     K = item.K if item.K is not None else geometry.intrinsics_from_fov(w, h, fovy_rad=1.0)
     cam = f"{WORLD}/camera"
@@ -213,6 +236,8 @@ def new_recording(config: ViewConfig):
 
 
 def log_items(rec: Any, items: list[ViewItem], config: ViewConfig) -> None:
-    """Log every item on the ``sample`` timeline."""
+    """Log every item on the ``sample`` timeline (the world frame is the query camera's: OpenCV RDF)."""
+    rec.log(WORLD, _rr().ViewCoordinates.RDF, static=True)
+    previous: frozenset[str] = frozenset()
     for index, item in enumerate(items):
-        log_item(rec, index, item, config)
+        previous = log_item(rec, index, item, config, previous)
