@@ -131,3 +131,30 @@ def test_prediction_folder_takes_its_input_image_and_samples(forged_root, tmp_pa
     with pytest.raises(InputError, match="the trace's is"):
         cv2.imwrite(str(tmp_path / "small.png"), sample.rgb[:10, :10])
         load_items(pred, rgb=tmp_path / "small.png")
+
+
+def test_a_sample_clears_only_what_the_previous_one_drew_and_it_does_not(forged_root):
+    import dataclasses
+
+    from tracegen.view.record import log_item
+
+    class Recorder:
+        def __init__(self):
+            self.logged = []
+
+        def set_time(self, *args, **kwargs):
+            pass
+
+        def log(self, path, archetype, static=False):
+            self.logged.append((path, type(archetype).__name__))
+
+    first = load_items(forged_root)[0]
+    without_frames = dataclasses.replace(first, T_query_cam=None)
+    rec, config = Recorder(), ViewConfig()
+    drawn = log_item(rec, 0, first, config)
+    assert any(p.startswith("world/frames/") for p in drawn)
+    rec.logged.clear()
+    log_item(rec, 1, without_frames, config, drawn)
+    cleared = {p for p, kind in rec.logged if kind == "Clear"}
+    assert cleared == {p for p in drawn if p.startswith("world/frames/")}
+    assert "world/camera" not in cleared  # redrawn, never cleared (that breaks Rerun's pinhole frames)
