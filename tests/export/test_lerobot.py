@@ -118,11 +118,17 @@ def test_traces_depth_and_intrinsics_round_trip_exactly(exported, forged_root):
     np.testing.assert_allclose(depth * 0.001, forged[0].depth, atol=1e-6)
 
 
-def test_stats_cover_every_numeric_feature(exported):
+def test_stats_cover_every_numeric_feature(exported, forged_root):
+    info = json.loads((exported / "meta" / "info.json").read_text())
     stats = json.loads((exported / "meta" / "stats.json").read_text())
-    assert {"timestamp", "index", UVZ_KEY, IMAGE_KEY} <= set(stats)
-    assert np.asarray(stats[IMAGE_KEY]["mean"]).shape == (3, 1, 1)
+    numeric = {k for k, f in info["features"].items() if f["dtype"] not in ("string",)}
+    assert numeric == set(stats)  # a LeRobot policy normalises every observation feature by these
     assert np.asarray(stats[UVZ_KEY]["std"]).shape == (64, 9, 3)
+    # images: per channel over all pixels, RGB in [0, 1] as LeRobot computes them
+    pixels = np.concatenate([s.rgb.reshape(-1, 3) / 255.0 for s in iter_samples(forged_root)])
+    np.testing.assert_allclose(np.asarray(stats[IMAGE_KEY]["mean"]).ravel(), pixels.mean(0), rtol=1e-9)
+    np.testing.assert_allclose(np.asarray(stats[IMAGE_KEY]["std"]).ravel(), pixels.std(0), rtol=1e-6)
+    assert np.asarray(stats["observation.depth"]["max"]).shape == (1, 1, 1)
 
 
 def test_forge_runs_on_the_export(exported, tmp_path):

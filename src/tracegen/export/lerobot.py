@@ -224,9 +224,24 @@ class _Stats:
 
     def __init__(self) -> None:
         self.acc: dict[str, list[np.ndarray]] = {}
+        self.pixels: dict[str, list[Any]] = {}
 
     def add(self, key: str, value: np.ndarray) -> None:
-        self.acc.setdefault(key, []).append(np.asarray(value, np.float64))
+        """One frame's value of a numeric feature (stats per element over frames)."""
+        self.acc.setdefault(key, []).append(np.nan_to_num(np.asarray(value, np.float64)))
+
+    def add_pixels(self, key: str, image: np.ndarray) -> None:
+        """One frame of an image feature (H, W, C) in its stats unit (stats per channel over all pixels)."""
+        x = np.asarray(image, np.float64).reshape(-1, image.shape[-1] if image.ndim == 3 else 1)
+        if key not in self.pixels:
+            self.pixels[key] = [0, 0, np.zeros(x.shape[1]), np.zeros(x.shape[1]), x.min(0), x.max(0)]
+        acc = self.pixels[key]
+        acc[0] += 1
+        acc[1] += len(x)
+        acc[2] += x.sum(0)
+        acc[3] += (x * x).sum(0)
+        acc[4] = np.minimum(acc[4], x.min(0))
+        acc[5] = np.maximum(acc[5], x.max(0))
 
     def result(self) -> dict[str, dict[str, Any]]:
         out = {}
@@ -239,12 +254,15 @@ class _Stats:
                 "std": data.std(axis=0).tolist(),
                 "count": [len(values)],
             }
+        for key, (frames, n, total, squares, low, high) in self.pixels.items():
+            mean = total / n
+            std = np.sqrt(np.maximum(squares / n - mean * mean, 0.0))
+            out[key] = {
+                name: value[:, None, None].tolist()
+                for name, value in (("min", low), ("max", high), ("mean", mean), ("std", std))
+            }
+            out[key]["count"] = [frames]
         return out
-
-
-def _image_stats(rgb: np.ndarray) -> np.ndarray:
-    """(3, 1, 1) per-channel mean in [0, 1], LeRobot's per-frame image statistic."""
-    return (rgb.reshape(-1, 3).mean(axis=0) / 255.0)[:, None, None]
 
 
 # --------------------------------------------------------------------------- the export
@@ -257,7 +275,7 @@ def export_lerobot(
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from tracegen.dataset_format import read_card
+    from tracegen.dataset_format import DEPTH_PNG_UNIT_M, read_card
     from tracegen.forge.writer import decode_png
 
     config = config or LeRobotExportConfig()
@@ -344,8 +362,11 @@ def export_lerobot(
                     values[DEPTH_KEY] = {"bytes": r["depth_png"] or blank_depth, "path": None}
                 for key, value in values.items():
                     columns[key].append(value)
-                stats.add(IMAGE_KEY, _image_stats(decode_png(r["image_png"])))
-                for key in (UVZ_KEY, VALID_KEY, VISIBLE_KEY, HAS_DEPTH_KEY, QUERY_FRAME_KEY):
+                stats.add_pixels(IMAGE_KEY, decode_png(r["image_png"]) / 255.0)  # LeRobot: RGB in [0, 1]
+                if has_depth:
+                    depth_mm = decode_png(values[DEPTH_KEY]["bytes"])
+                    stats.add_pixels(DEPTH_KEY, depth_mm[..., None] * DEPTH_PNG_UNIT_M)  # metres
+                for key in (UVZ_KEY, VALID_KEY, VISIBLE_KEY, HAS_DEPTH_KEY, K_KEY, QUERY_FRAME_KEY):
                     stats.add(key, np.atleast_1d(np.asarray(values[key], np.float64)))
                 for key in ("timestamp", "frame_index", "episode_index", "index", "task_index"):
                     stats.add(key, np.atleast_1d(values[key]))
@@ -396,7 +417,7 @@ def export_lerobot(
             "features": feats,
         }
         (tmp / "meta" / "info.json").write_text(json.dumps(info, indent=4) + "\n")
-        (tmp / "meta" / "stats.json").write_text(json.dumps(stats.result()) + "\n")
+        (tmp / "meta" / "stats.json").write_text(json.dumps(stats.result(), allow_nan=False) + "\n")
         provenance = {
             "created_by": f"tracegen {tracegen.__version__}",
             "source_format": card.get("format"),
