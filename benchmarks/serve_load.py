@@ -46,6 +46,7 @@ class RunResult:
     errors: int
     wall_s: float
     batch_sizes: list[int]
+    model_s_per_obs: list[float]
 
     @property
     def rps(self) -> float:
@@ -93,6 +94,7 @@ def run_load(url: str, args: argparse.Namespace, clients: int, batching: bool) -
     """``clients`` threads, each with its own client, sending ``args.requests`` requests in a row."""
     latencies: list[float] = []
     batch_sizes: list[int] = []
+    model_s: list[float] = []
     errors: list[str] = []
     lock = threading.Lock()
     barrier = threading.Barrier(clients + 1)
@@ -124,6 +126,7 @@ def run_load(url: str, args: argparse.Namespace, clients: int, batching: bool) -
             with lock:
                 latencies.append(time.perf_counter() - t0)
                 batch_sizes.append(int(answer.timing["batch_size"]))
+                model_s.append(answer.timing["inference_s"] / answer.timing["batch_size"])
 
     threads = [threading.Thread(target=client_loop, args=(i,)) for i in range(clients)]
     for t in threads:
@@ -136,7 +139,7 @@ def run_load(url: str, args: argparse.Namespace, clients: int, batching: bool) -
     wall = time.perf_counter() - start
     if errors:
         print(f"first error ({clients} clients, batching {batching}): {errors[0]}")
-    return RunResult(clients, batching, latencies, len(errors), wall, batch_sizes)
+    return RunResult(clients, batching, latencies, len(errors), wall, batch_sizes, model_s)
 
 
 def main() -> int:
@@ -162,8 +165,11 @@ def main() -> int:
         f"batching: max {args.max_batch}, wait {args.max_wait_ms:g} ms"
     )
     print()
-    print("| clients | batching | requests | errors | req/s | p50 ms | p99 ms | mean batch | batching gain |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print(
+        "| clients | batching | requests | errors | req/s | p50 ms | p99 ms | mean batch | model ms/obs "
+        "| batching gain |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
     results: dict[tuple[int, bool], RunResult] = {}
     # Both servers up at once (the idle one only waits), runs interleaved so that load drift on a shared
     # machine hits both sides of each comparison alike.
@@ -182,7 +188,8 @@ def main() -> int:
             print(
                 f"| {n} | {mode} | {len(r.latencies_s)} | {r.errors} | {r.rps:.2f} | "
                 f"{r.percentile_ms(50):.0f} | {r.percentile_ms(99):.0f} | "
-                f"{np.mean(r.batch_sizes) if r.batch_sizes else 0:.2f} | {gain} |",
+                f"{np.mean(r.batch_sizes) if r.batch_sizes else 0:.2f} | "
+                f"{1000 * np.mean(r.model_s_per_obs) if r.model_s_per_obs else 0:.0f} | {gain} |",
                 flush=True,
             )
     return 1 if total_errors else 0

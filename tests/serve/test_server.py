@@ -222,3 +222,33 @@ def test_the_server_survives_clients_that_leave_mid_request(server, client, toke
     got = client.predict(rgb, "pick", depth=depth, K=K, seed=0)
     assert np.array_equal(got.uvz, model.predict(rgb, depth, "pick", K=K, seed=0)[0].uvz)
     assert client.ready()
+
+
+def test_a_running_prediction_does_not_block_other_requests(
+    model, make_serve_config, token, make_observation
+):
+    import threading
+
+    started = threading.Event()
+
+    def slow(*args, **kwargs):
+        started.set()
+        time.sleep(1.5)
+        return model.sample(*args, **kwargs)
+
+    with BackgroundServer(Proxy(model, slow), make_serve_config()) as server:
+        body = dumps(predict_body(make_observation()), MSGPACK)
+        answers = []
+        worker = threading.Thread(
+            target=lambda: answers.append(
+                raw_call(server.url, "POST", "/v1/predict", body, {"Content-Type": MSGPACK}, token)[0]
+            )
+        )
+        worker.start()
+        assert started.wait(10)
+        t0 = time.monotonic()
+        assert raw_call(server.url, "GET", "/v1/card", token=token)[0] == 200  # answered while the model runs
+        status = raw_call(server.url, "POST", "/v1/predict", b"\xc1", {"Content-Type": MSGPACK}, token)[0]
+        assert status == 400 and time.monotonic() - t0 < 1.0
+        worker.join(30)
+    assert answers == [200]
