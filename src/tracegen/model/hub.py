@@ -54,7 +54,8 @@ def resolve_checkpoint(name_or_path: str | Path, cache_dir: str | Path | None = 
             f"(hf download {repo_id}) or pass a checkpoint folder"
         ) from None
     except (HfHubHTTPError, OSError, ValueError) as err:
-        raise InputError(f"{name_or_path}: cannot fetch from the Hub ({type(err).__name__}: {err})") from None
+        first = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise InputError(f"{name_or_path}: not a folder, and not fetched from the Hub ({first})") from None
     return Path(folder)
 
 
