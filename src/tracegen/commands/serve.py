@@ -13,7 +13,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
     d, b, lim = ServeConfig(), BatchingConfig(), Limits()
     parser.add_argument(
-        "--checkpoint", required=True, help="checkpoint folder (config.json + model.safetensors)"
+        "--checkpoint", required=True, help="checkpoint folder (config.json + model.safetensors) or Hub id"
     )
     parser.add_argument("--host", default=d.host, help=f"address to listen on (default {d.host}, loopback)")
     parser.add_argument(
