@@ -42,7 +42,15 @@ def test_training_checkpoint_card_has_data_summary_and_metrics(small_model, tmp_
     write_model_card(ckpt, small_model.config, CardInfo(license="cc-by-4.0", tags=("sim",)))
     tg = read_card_metadata(ckpt)["tracegen"]
     assert tg["preset"] == "tiny"
-    assert tg["training_data"]["datasets"][0]["samples"] == 40
+    assert tg["training_data"]["datasets"][0] == {
+        "name": "forged",  # by name: a public card shows no local paths
+        "samples": 40,
+        "episodes": 3,
+        "samples_with_depth": 40,
+        "sources": ["sim"],
+    }
+    text = (ckpt / "README.md").read_text()
+    assert str(tmp_path) not in text and small_model.config.text.source not in text  # local folders by name
     assert tg["training_data"]["steps"] == 120
     assert tg["metrics"] == {"val/ade_px": 4.5, "val/fde_px": 7.25, "best/ade_px": 4.5, "best/step": 100.0}
     meta = read_card_metadata(ckpt)

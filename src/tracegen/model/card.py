@@ -61,11 +61,21 @@ def _flatten(data: Any, prefix: str = "") -> dict[str, Any]:
     return {prefix[:-1]: data}
 
 
+def _public_source(source: str) -> str:
+    """An encoder's Hub id as is; a local folder by its last component (no local paths in a public card)."""
+    if not source:
+        return "(trained from scratch)"
+    path = Path(source)
+    if path.is_absolute() or path.exists():
+        return f"{path.name} (local folder)"
+    return source
+
+
 def _dataset_summary(path: str) -> dict[str, Any]:
     """Counts and sources of a forged dataset's card, or just its path when it is not readable here."""
     from tracegen.dataset_format import CARD_NAME as DATASET_CARD
 
-    entry: dict[str, Any] = {"path": str(path)}
+    entry: dict[str, Any] = {"name": Path(path).name}  # not the local path: the card is meant for the Hub
     card_path = Path(path) / DATASET_CARD
     try:
         card = json.loads(card_path.read_text())
@@ -100,7 +110,7 @@ def training_summary(
     summary = {
         "datasets": [_dataset_summary(p) for p in data.get("paths", [])],
         "validation_datasets": [_dataset_summary(p) for p in data.get("val_paths", [])],
-        "init_from": train.get("init_from"),
+        "init_from": _public_source(train["init_from"]) if train.get("init_from") else None,
         "steps": progress.get("step"),
         "samples_seen": progress.get("samples_seen"),
         "batch_size": train.get("batch_size"),
@@ -145,7 +155,7 @@ def card_metadata(
                 "prediction": config.flow.prediction,
             },
             "encoders": {
-                name: {"backend": enc.backend, "source": enc.source or "(trained from scratch)"}
+                name: {"backend": enc.backend, "source": _public_source(enc.source)}
                 for name, enc in (
                     ("rgb_primary", config.rgb_primary),
                     ("rgb_secondary", config.rgb_secondary),
@@ -153,7 +163,7 @@ def card_metadata(
                 )
                 if enc is not None
             }
-            | {"text": {"source": config.text.source}},
+            | {"text": {"source": _public_source(config.text.source)}},
             "training_data": info.training_data if info.training_data is not None else data,
             "metrics": info.metrics if info.metrics is not None else metrics,
         },
@@ -212,7 +222,7 @@ def render_model_card(
     if training:
         for ds in training.get("datasets", []):
             counts = ", ".join(f"{k} {ds[k]}" for k in ("samples", "episodes") if ds.get(k) is not None)
-            lines.append(f"- `{ds['path']}`" + (f": {counts}" if counts else ""))
+            lines.append(f"- `{ds['name']}`" + (f": {counts}" if counts else ""))
         for key in ("init_from", "steps", "samples_seen", "batch_size"):
             if training.get(key) is not None:
                 lines.append(f"- {key.replace('_', ' ')}: {training[key]}")
