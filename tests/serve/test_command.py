@@ -15,18 +15,8 @@ STARTUP_S = 120
 
 def test_the_serve_verb_answers_and_stops_on_ctrl_c(checkpoint, token, make_observation):
     env = {**os.environ, "TRACEGEN_TOKEN": token, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
-    cmd = [
-        sys.executable,
-        "-m",
-        "tracegen",
-        "serve",
-        "--checkpoint",
-        str(checkpoint),
-        "--port",
-        "0",
-        "--threads",
-        "1",
-    ]
+    cmd = [sys.executable, "-m", "tracegen", "serve", "--checkpoint", str(checkpoint), "--port", "0"]
+    cmd += ["--threads", "1", "--set", "flow.steps=2"]
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
     try:
         url, seen, end = None, [], time.monotonic() + STARTUP_S
@@ -43,6 +33,7 @@ def test_the_serve_verb_answers_and_stops_on_ctrl_c(checkpoint, token, make_obse
         assert client.predict(rgb, "pick", depth=depth, K=K).uvz.shape == (100, 33, 3)
         card = client.card()
         assert card["checkpoint"] == checkpoint.name and card["preset"].startswith("tiny")
+        assert card["sampling_defaults"]["steps"] == 2  # the --set override reached the model
     finally:
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)

@@ -39,6 +39,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="seconds one request may take (504 beyond)",
     )
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="model config override after loading, e.g. autocast_bf16=false (repeatable)",
+    )
     parser.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"))
 
 
@@ -60,5 +68,5 @@ def run(args: argparse.Namespace) -> int:
         batching=BatchingConfig(max_batch=args.max_batch, max_wait_s=args.max_wait_ms / 1000),
         limits=replace(Limits(), request_timeout_s=args.timeout),
     )
-    serve(args.checkpoint, config, log_level=args.log_level)
+    serve(args.checkpoint, config, log_level=args.log_level, overrides=args.overrides)
     return 0

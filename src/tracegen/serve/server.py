@@ -14,6 +14,7 @@ import logging
 import socket
 import threading
 import time
+from collections.abc import Sequence
 from typing import Any
 
 from tracegen.errors import BackendUnavailableError, InputError
@@ -35,8 +36,13 @@ def _require_server_stack() -> None:
         ) from None
 
 
-def load_model(checkpoint: str, device: str = "cpu", torch_threads: int = 0) -> Any:
-    """The checkpoint on ``device``, in eval mode (one clear error for a missing CUDA device)."""
+def load_model(
+    checkpoint: str, device: str = "cpu", torch_threads: int = 0, overrides: Sequence[str] = ()
+) -> Any:
+    """The checkpoint on ``device``, in eval mode (one clear error for a missing CUDA device).
+
+    overrides: model config ``key=value`` settings applied after loading (``autocast_bf16=false``).
+    """
     import torch
 
     from tracegen.model import TraceGen
@@ -45,7 +51,7 @@ def load_model(checkpoint: str, device: str = "cpu", torch_threads: int = 0) -> 
         raise InputError(f"--device {device}: no CUDA device is available to torch")
     if torch_threads > 0:
         torch.set_num_threads(torch_threads)
-    return TraceGen.from_pretrained(checkpoint, device=device).eval()
+    return TraceGen.from_pretrained(checkpoint, overrides=list(overrides), device=device).eval()
 
 
 def _bind(host: str, port: int) -> socket.socket:
@@ -69,14 +75,17 @@ def _uvicorn_server(app: Any, log_level: str) -> Any:
     return uvicorn.Server(config)
 
 
-def serve(checkpoint: str, config: ServeConfig, log_level: str = "info") -> None:
-    """Load ``checkpoint`` and serve it at ``config.host:config.port`` until interrupted."""
+def serve(
+    checkpoint: str, config: ServeConfig, log_level: str = "info", overrides: Sequence[str] = ()
+) -> None:
+    """Load ``checkpoint`` (with model config ``overrides``) and serve it at ``config.host:config.port``
+    until interrupted."""
     _require_server_stack()
     from tracegen.serve.app import create_app
 
     sock = _bind(config.host, config.port)  # fail fast, before the model loads
     try:
-        model = load_model(checkpoint, config.device, config.torch_threads)
+        model = load_model(checkpoint, config.device, config.torch_threads, overrides)
     except BaseException:
         sock.close()
         raise
