@@ -157,3 +157,9 @@ def test_existing_output_and_bad_input_are_one_line_errors_without_output(forged
     assert "not a forged dataset" in err and "Traceback" not in err
     assert not (tmp_path / "o").exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")], "no temporary folder left"
+
+
+def test_unknown_codec_is_one_clear_error_without_output(forged_root, tmp_path, capsys):
+    assert cli.main(["export", "lerobot", str(forged_root), str(tmp_path / "o"), "--codec", "nope"]) == 1
+    assert "codec 'nope': not available" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []

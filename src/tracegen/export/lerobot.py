@@ -195,24 +195,31 @@ def _encode_video(path: Path, frames: Iterator[np.ndarray], width: int, height: 
     import av
     from av.video.reformatter import ColorRange
 
+    if config.codec not in av.codecs_available:
+        raise InputError(
+            f"codec {config.codec!r}: not available in this PyAV build (e.g. libx264, libsvtav1)"
+        )
     count = 0
-    with av.open(str(path), "w") as container:
-        stream = container.add_stream(config.codec, rate=fps)
-        stream.width, stream.height, stream.pix_fmt = width, height, config.pix_fmt
-        stream.codec_context.color_range = ColorRange.MPEG
-        stream.codec_context.gop_size = config.gop
-        stream.options = {"crf": str(config.crf)} if config.codec in ("libx264", "libsvtav1") else {}
-        for rgb in frames:
-            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
-            frame = frame.reformat(
-                format=config.pix_fmt, src_color_range=ColorRange.JPEG, dst_color_range=ColorRange.MPEG
-            )
-            frame.pts = count
-            for packet in stream.encode(frame):
+    try:
+        with av.open(str(path), "w") as container:
+            stream = container.add_stream(config.codec, rate=fps)
+            stream.width, stream.height, stream.pix_fmt = width, height, config.pix_fmt
+            stream.codec_context.color_range = ColorRange.MPEG
+            stream.codec_context.gop_size = config.gop
+            stream.options = {"crf": str(config.crf)} if config.codec in ("libx264", "libsvtav1") else {}
+            for rgb in frames:
+                frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
+                frame = frame.reformat(
+                    format=config.pix_fmt, src_color_range=ColorRange.JPEG, dst_color_range=ColorRange.MPEG
+                )
+                frame.pts = count
+                for packet in stream.encode(frame):
+                    container.mux(packet)
+                count += 1
+            for packet in stream.encode():
                 container.mux(packet)
-            count += 1
-        for packet in stream.encode():
-            container.mux(packet)
+    except (av.FFmpegError, ValueError, TypeError) as err:
+        raise InputError(f"{path.name}: {config.codec} encoding failed ({err})") from None
     return count
 
 
