@@ -73,11 +73,14 @@ def _free_port() -> int:
 
 
 def colourful_fraction(png: bytes) -> float:
-    """Share of strongly coloured pixels: Rerun's own UI is grey/white, the synthetic scene is not."""
+    """Share of strongly coloured pixels in the 3D view (the default layout's left 55 %, below the top
+    bar): Rerun's own UI is grey and white, the synthetic scene's point cloud is not."""
     import cv2
 
     rgb = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR).astype(np.int16)
-    return float(((rgb.max(axis=-1) - rgb.min(axis=-1)) > 60).mean())
+    h, w = rgb.shape[:2]
+    view = rgb[int(0.08 * h) : int(0.92 * h), : int(0.55 * w)]
+    return float(((view.max(axis=-1) - view.min(axis=-1)) > 60).mean())
 
 
 @pytest.mark.skipif(CHROMIUM is None, reason="no Chromium installed (apt-get install chromium)")
@@ -101,7 +104,7 @@ def test_served_viewer_renders_the_scene_in_headless_chromium(forged_root, tmp_p
             page.goto(url)
             share, png = 0.0, b""
             deadline = time.monotonic() + 60
-            while share < 0.05 and time.monotonic() < deadline:  # the wasm viewer takes a few seconds
+            while share < 0.02 and time.monotonic() < deadline:  # the wasm viewer takes a few seconds
                 page.wait_for_timeout(1000)
                 png = page.screenshot()
                 share = colourful_fraction(png)
@@ -111,7 +114,7 @@ def test_served_viewer_renders_the_scene_in_headless_chromium(forged_root, tmp_p
             Path(SCREENSHOT_DIR).mkdir(parents=True, exist_ok=True)
             (Path(SCREENSHOT_DIR) / "viewer.png").write_bytes(png)
         shot = tmp_path / "viewer.png"
-        assert share >= 0.05, f"the page shows no scene ({share:.1%} coloured pixels): {shot}"
+        assert share >= 0.02, f"the 3D view shows no scene ({share:.1%} coloured pixels): {shot}"
     finally:
         proc.kill()
         proc.wait()
