@@ -196,10 +196,12 @@ def build_report(root: str | Path, summary: Any = None, config: ReportConfig | N
     backend = card.get("forge_config", {}).get("instructions", {}).get("backend", "")
     parts.append(f"<p>Backend: <code>{html.escape(str(backend) or 'unknown')}</code>.</p>")
     if summary is not None and getattr(summary, "instruction_sources", None):
-        parts.append("<p>Where this run's instructions came from (episodes):</p>")
+        parts.append(
+            "<p>Where this run's instructions came from (per chunk: chunks get the instructions):</p>"
+        )
         parts.append(
             _table(
-                ["source", "episodes"], [[k, int(v)] for k, v in sorted(summary.instruction_sources.items())]
+                ["source", "chunks"], [[k, int(v)] for k, v in sorted(summary.instruction_sources.items())]
             )
         )
     else:
