@@ -17,7 +17,7 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
-from tracegen.model.keypoints import cell_centres, fourier_features
+from tracegen.model.keypoints import cell_centres, fourier_features, squared_cell_distance
 
 ENDPOINT_CHANNELS = 3
 """Per query point in the local condition: du, dv (image fractions) and dz (metres) to its expected end."""
@@ -57,7 +57,10 @@ class EndpointHead(nn.Module):
         b = cells.shape[0]
         pos = fourier_features(self.centres, f)[None].expand(b, -1, -1)
         k = self.key(torch.cat([cells.float(), pos], dim=-1))  # (B, C, d)
-        d2 = (self.centres[None, None] - query_xy.float()[:, :, None]).pow(2).sum(-1) * self.grid**2
+        with torch.no_grad():  # the query grid is fixed
+            d2 = squared_cell_distance(query_xy, self.centres, self.grid)  # (B, N, C)
         stay = nn.functional.softplus(self.stay(h))  # (B, N, 1)
-        logits = q @ k.transpose(1, 2) / math.sqrt(self.dim) - stay * d2
-        return Endpoints(logits.softmax(dim=-1) @ self.centres, logits)
+        logits = q @ k.transpose(1, 2).contiguous() / math.sqrt(self.dim) - stay * d2
+        probs = logits.softmax(dim=-1)
+        positions = (probs.reshape(-1, probs.shape[-1]) @ self.centres).reshape(*probs.shape[:-1], 2)
+        return Endpoints(positions, logits)

@@ -106,13 +106,23 @@ class SpatialKeypoints(nn.Module):
         return xy, self.proj(code), logits
 
 
+def squared_cell_distance(places: torch.Tensor, centres: torch.Tensor, grid: int) -> torch.Tensor:
+    """(..., 2) places and (C, 2) cell centres, both in image fractions -> (..., C) squared distances
+    in cells (as |a|² + |b|² - 2 a·b in one matrix product: no (..., C, 2) intermediate)."""
+    flat = places.float().reshape(-1, 2)
+    d2 = flat.pow(2).sum(-1, keepdim=True) + centres.pow(2).sum(-1) - 2.0 * (flat @ centres.T)
+    return (d2.clamp_min(0.0) * grid**2).reshape(*places.shape[:-1], centres.shape[0])
+
+
 def heatmap_divergence(logits: torch.Tensor, place: torch.Tensor, sigma_cells: float) -> torch.Tensor:
     """KL(target || softmax(logits)) per map: logits (..., grid²) over a row-major grid, place (..., 2) in
     image fractions; the target is a Gaussian of ``sigma_cells`` cells around ``place``, normalised over
     the cells. 0 when the map equals the target. Returns (...)."""
     grid = token_grid(logits.shape[-1])
-    centres = cell_centres(grid).to(logits.device)
-    d2 = (centres - place[..., None, :].float()).pow(2).sum(-1) * grid**2  # squared distance in cells
-    target = (-0.5 * d2 / sigma_cells**2).softmax(dim=-1)
-    log_q = logits.float().log_softmax(dim=-1)
-    return (target * (target.clamp_min(1e-12).log() - log_q)).sum(-1)
+    with torch.no_grad():  # the target is data
+        centres = cell_centres(grid).to(logits.device)
+        d2 = squared_cell_distance(place, centres, grid)
+        log_target = (-0.5 * d2 / sigma_cells**2).log_softmax(dim=-1)
+        target = log_target.exp()
+        entropy = (target * log_target).sum(-1)
+    return entropy - (target * logits.float().log_softmax(dim=-1)).sum(-1)

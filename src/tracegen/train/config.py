@@ -150,6 +150,9 @@ class TrainConfig:
     train_last_blocks: also train the last K blocks of the model's longest block list (with ``train_only``).
     freeze: glob patterns of parameter names to freeze on top of that.
     feature_cache: directory of the on-disk frozen-feature cache (None: run the frozen encoders every step).
+    flush_denormal: on CPU, flush subnormal floats to zero for the run (``torch.set_flush_denormal``):
+        softmax maps over many cells (keypoints, end points) underflow into subnormals, and one step of
+        ``tiny`` with the end-point head measured 5-7 s with them against 1.3-1.5 s without.
     """
 
     model: str = "tiny"
@@ -169,6 +172,7 @@ class TrainConfig:
     train_last_blocks: int = 0
     freeze: tuple[str, ...] = ()
     feature_cache: str | None = None
+    flush_denormal: bool = True
     save_every: int = 500
     keep_last: int = 2
     log_every: int = 10

@@ -240,6 +240,8 @@ class Trainer:
                 )
             self.resume_from = found
         torch.manual_seed(config.seed)
+        if config.flush_denormal and self.ctx.device.type == "cpu":
+            torch.set_flush_denormal(True)
         if self.resume_from is not None:
             model = self.loader_fn(self.resume_from)
         elif model is None:
