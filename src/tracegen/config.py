@@ -161,7 +161,7 @@ def apply_overrides(config: C, overrides: Sequence[str] | Mapping[str, Any]) -> 
         if parts[-1] not in node:
             raise ConfigError(f"override {key!r}: unknown key {parts[-1]!r}; known: {sorted(node)}")
         node[parts[-1]] = value
-    return from_dict(type(config), data)
+    return checked(from_dict(type(config), data))
 
 
 def load_yaml(cls: type[C], path: str | Path) -> C:
@@ -175,7 +175,15 @@ def load_yaml(cls: type[C], path: str | Path) -> C:
         raise ConfigError(f"config file {path}: not valid YAML ({str(err).splitlines()[0]})") from None
     if not isinstance(data, Mapping):
         raise ConfigError(f"config file {path}: expected a mapping at the top level")
-    return from_dict(cls, data, where=str(path))
+    return checked(from_dict(cls, data, where=str(path)))
+
+
+def checked(config: C) -> C:
+    """``config`` after :func:`tracegen.validate.config_values` (finite numbers, declared ranges)."""
+    from tracegen.validate import config_values
+
+    config_values(config)
+    return config
 
 
 def save_json(config: Any, path: str | Path) -> None:

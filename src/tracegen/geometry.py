@@ -171,16 +171,12 @@ def unproject(uv: Array, depth: Array, K: Array) -> Array:
 
 
 def check_transform(T: Array, name: str = "T") -> None:
-    """Raise :class:`InputError` unless ``T`` is (..., 4, 4), finite, with a proper rotation (det R = +1)."""
+    """Raise :class:`InputError` unless ``T`` is a rigid transform: (..., 4, 4), finite, last row
+    (0, 0, 0, 1), orthonormal rotation with det R = +1 (:func:`tracegen.validate.rigid_transform`)."""
+    from tracegen.validate import rigid_transform
+
     _check_matrix(T, 4, 4, name)
-    if not _all_finite(T):
-        raise InputError(f"{name}: transform contains NaN or inf")
-    R = T[..., :3, :3]
-    det = torch.linalg.det(R.double()) if _is_torch(T) else np.linalg.det(np.asarray(R, dtype=np.float64))
-    if bool((abs(det) < SINGULAR_TOLERANCE).any()):
-        raise InputError(f"{name}: rotation block is singular (det = 0)")
-    if bool((abs(det - 1.0) > 1e-3).any()):
-        raise InputError(f"{name}: rotation block is not a proper rotation (det = {float(det.min()):.4g})")
+    rigid_transform(T, name)
 
 
 def make_transform(R: Array, t: Array) -> Array:

@@ -9,10 +9,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Literal
+from typing import ClassVar, Literal
 
 from tracegen import config as config_lib
+from tracegen import validate
 from tracegen.trace import TraceSpec
+
+P, NN, FR = validate.POSITIVE, validate.NONNEGATIVE, validate.FRACTION
+Rules = dict[str, str]
 
 DepthBackendName = Literal["auto", "sensor", "rgbd-odometry", "monocular", "none"]
 TrackerName = Literal["lk", "cotracker3"]
@@ -31,6 +35,7 @@ class SamplingConfig:
     target_fps: float | None = 10.0
     max_side: int = 384
     max_frames: int | None = None
+    RANGES: ClassVar[Rules] = {"*": P}
 
 
 @dataclass(frozen=True)
@@ -58,6 +63,7 @@ class ChunkingConfig:
     pause_frames: int = 10
     min_chunk_frames: int = 4
     margin_frames: int = 2
+    RANGES: ClassVar[Rules] = {"*": P, "still_threshold": NN, "margin_frames": NN}
 
 
 @dataclass(frozen=True)
@@ -91,6 +97,7 @@ class TrackingConfig:
     lk_min_eigen: float = 1e-5
     cotracker_checkpoint: str = ""
     cotracker_repo: str = ""
+    RANGES: ClassVar[Rules] = {"*": P, "max_queries_per_chunk": NN, "lk_levels": NN, "lk_min_eigen": NN}
 
 
 @dataclass(frozen=True)
@@ -118,6 +125,7 @@ class OdometryConfig:
     min_inliers: int = 12
     max_failed_fraction: float = 0.25
     seed: int = 0
+    RANGES: ClassVar[Rules] = {"*": P, "max_failed_fraction": FR, "seed": NN, "num_features": NN}
 
 
 @dataclass(frozen=True)
@@ -136,6 +144,7 @@ class MonocularConfig:
     metric: bool = True
     device: str = "cpu"
     batch_size: int = 4
+    RANGES: ClassVar[Rules] = {"*": P}
 
 
 @dataclass(frozen=True)
@@ -165,6 +174,12 @@ class DepthPoseConfig:
     homography_smoothing: int = 1
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     monocular: MonocularConfig = field(default_factory=MonocularConfig)
+    RANGES: ClassVar[Rules] = {"*": P, "min_valid_depth_fraction": FR}
+
+    def __post_init__(self) -> None:
+        low, high = self.depth_range_m
+        if not low < high:
+            raise ValueError(f"depth_range_m: expected low < high, got {list(self.depth_range_m)}")
 
 
 @dataclass(frozen=True)
@@ -195,6 +210,7 @@ class LiftConfig:
     max_depth_jump_m: float = 0.05
     max_depth_jump_rel: float = 0.1
     depth_radius_px: int = 2
+    RANGES: ClassVar[Rules] = {"*": NN, "min_visible_fraction": FR, "min_valid_steps": P}
 
 
 @dataclass(frozen=True)
@@ -233,6 +249,8 @@ class InstructionConfig:
     word_limits: tuple[int, int, int] = (10, 20, 15)
     fallback_offline: bool = True
     default_instruction: str = "Can you move the robot gripper or human hand to solve the task?"
+    RANGES: ClassVar[Rules] = {"*": P, "max_retries": NN, "backoff_s": NN, "backoff_max_s": NN}
+    RANGES["temperature"] = NN
 
 
 @dataclass(frozen=True)
@@ -244,7 +262,8 @@ class WriterConfig:
     """
 
     rows_per_shard: int = 512
-    compression: str = "zstd"
+    compression: Literal["zstd", "snappy", "gzip", "brotli", "lz4", "none"] = "zstd"
+    RANGES: ClassVar[Rules] = {"*": P}
 
 
 @dataclass(frozen=True)

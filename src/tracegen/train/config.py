@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import ClassVar, Literal
 
 from tracegen import config as config_lib
 from tracegen.errors import ConfigError
@@ -86,6 +86,7 @@ class DataConfig:
     max_cached_shards: int = 8
     on_corrupt: Literal["error", "skip"] = "error"
     normalization_samples: int = 512
+    RANGES: ClassVar[dict[str, str]] = {"*": "nonnegative", "image_size": "positive"}  # checked at load
 
 
 @dataclass(frozen=True)
@@ -97,6 +98,7 @@ class OptimConfig:
     betas: tuple[float, float] = (0.9, 0.999)
     eps: float = 1e-8
     grad_clip: float = 1.0
+    RANGES: ClassVar[dict[str, str]] = {"*": "nonnegative", "lr": "positive", "betas": "fraction"}
 
 
 @dataclass(frozen=True)
@@ -182,6 +184,7 @@ class TrainConfig:
     wandb_project: str = "tracegen"
     find_unused_parameters: bool = True
     device: str = "auto"
+    RANGES: ClassVar[dict[str, str]] = {"*": "nonnegative", "steps": "positive", "batch_size": "positive"}
 
     def __post_init__(self) -> None:
         positive = {"steps": self.steps, "batch_size": self.batch_size, "grad_accum": self.grad_accum}
