@@ -13,16 +13,17 @@ attention only) and ``full`` (every change of issue 11 on: the ``tiny`` preset),
 X in ``norm`` (data-fitted scale, clip 20), ``local``, ``tokens``, ``disp``, ``weight``, ``sample`` (the
 network predicts the clean trace, not the velocity), ``hold`` (padding after a window's end trained as "stay
 there"), ``clip20`` (clip 5 instead of 20), ``regress`` (the generative schedule, shift 1, instead of
-``tiny``'s shift 1000, which puts every time at t ~ 1: a deterministic regressor from image and instruction).
+``tiny``'s shift 1000, which puts every time at t ~ 1: a deterministic regressor from image and instruction),
+``ends`` (the end-point head: per query point a distribution over image cells of where it ends, supervised by
+the traces at weight 0.05, its expected end in the point's local condition).
 Y in ``keypoints`` (16 spatial soft-argmax keypoints on the fused
 tokens: condition tokens and offsets from every query point), ``pkeypoints`` (the same on a shallow conv of
 the RGB-D pixels), ``shift5`` / ``shift10`` (training and sampling times shifted by 5 / 10 instead),
 ``goalkp`` (``pkeypoints`` with keypoints 0 / 1 supervised to where the moving points end / start),
 ``goalhm`` (``goalkp`` with the heatmap loss instead of the position loss, weight 0.05: at weight 1 its
 gradient is ~25x the trace loss's and the global gradient clipping starves the decoder), ``goalhm2`` (the
-same with only the two supervised keypoints), ``ends`` (the end-point head: per query point a distribution
-over image cells of where it ends, its expected end in the local condition; loss weight 0.05), ``ends02``
-(weight 0.2).
+same with only the two supervised keypoints), ``ends02`` (the end-point head's loss at weight 0.2 instead
+of 0.05), ``endsfree`` (the head trained by the trace loss alone).
 
     .venv/bin/python benchmarks/learning_ablation.py --train DATA/train --heldout DATA/heldout \
         --steps 1500 --variants paper,full,full-norm,full-local,full-tokens,full-disp,full-weight
@@ -47,6 +48,7 @@ FULL = {
     "sample": ("flow.prediction=sample",),
     "hold": ("flow.hold_end=true",),
     "regress": ("flow.time_shift=1000.0",),
+    "ends": ("fusion.endpoints=true",),
 }
 OFF = {
     "norm": ("flow.normalization=fixed", "trace.increment_clip=1.0"),
@@ -58,6 +60,7 @@ OFF = {
     "hold": ("flow.hold_end=false",),
     "clip20": ("trace.increment_clip=5.0",),
     "regress": ("flow.time_shift=1.0",),
+    "ends": ("fusion.endpoints=false",),
 }
 EXTRA = {
     "keypoints": ("fusion.keypoints=16",),
@@ -75,8 +78,8 @@ EXTRA = {
         "fusion.keypoint_supervision=0.05",
         "fusion.keypoint_loss=heatmap",
     ),
-    "ends": ("fusion.endpoints=true",),
-    "ends02": ("fusion.endpoints=true", "fusion.endpoint_supervision=0.2"),
+    "ends02": ("fusion.endpoint_supervision=0.2",),
+    "endsfree": ("fusion.endpoint_supervision=0.0",),
     "goalhm2": (
         "fusion.keypoints=2",
         "fusion.keypoint_source=pixels",

@@ -73,6 +73,11 @@ fusion:
   keypoint_grid: 32
   keypoint_channels: 32
   keypoint_supervision: 0.0
+  keypoint_loss: position
+  keypoint_sigma: 1.0
+  endpoints: true
+  endpoint_dim: 64
+  endpoint_supervision: 0.05
 decoder:
   num_layers: 4
   num_heads: 4

@@ -35,6 +35,8 @@ def test_presets_follow_the_issue():
     assert (tiny.decoder.steps_per_frame, tiny.decoder.patch_size, tiny.num_trace_tokens) == (0, 1, 400)
     # tiny regresses at the noise end; the paper presets keep the generative schedule
     assert tiny.flow.time_shift == 1000.0 and paper.flow.time_shift == large.flow.time_shift == 1.0
+    # tiny has the end-point head; the paper presets keep the paper's fusion
+    assert tiny.fusion.endpoints and not (paper.fusion.endpoints or large.fusion.endpoints)
     assert (
         tiny.text.source == MINILM_SOURCE
         and tiny.rgb_primary.backend == "conv"
