@@ -28,6 +28,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from tracegen.demo import demo_config, run_demo
 
+    from tracegen.rundir import cap_workers
+
+    if args.workers is not None:
+        args.workers = cap_workers(args.workers)
     overrides = []
     if args.tasks:
         overrides.append(f"tasks=[{', '.join(repr(t) for t in args.tasks.split(','))}]")

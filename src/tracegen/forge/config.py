@@ -168,7 +168,7 @@ class DepthPoseConfig:
     backend: DepthBackendName = "auto"
     assume_static_camera: bool = True
     fov_deg: float = 60.0
-    depth_range_m: tuple[float, float] = (0.05, 20.0)
+    depth_range_m: tuple[float, float] = validate.PLAUSIBLE_DEPTH_M
     min_valid_depth_fraction: float = 0.3
     compensate_2d: bool = True
     homography_smoothing: int = 1
