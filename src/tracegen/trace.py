@@ -25,7 +25,7 @@ import numpy as np
 
 from tracegen import geometry
 from tracegen.errors import InputError
-from tracegen.io import atomic_path, to_jsonable
+from tracegen.io import READ_ERRORS, atomic_path, to_jsonable
 
 TRACE_FORMAT_VERSION = 1
 
@@ -538,7 +538,7 @@ class Trace:
                     T_world_cam=data["T_world_cam"] if "T_world_cam" in files else None,
                 )
                 return cls(data["uvz"], data["valid"], data["visible"], bool(data["has_depth"]), meta)
-        except (ValueError, OSError) as err:
-            if isinstance(err, InputError):
-                raise
-            raise InputError(f"{path}: cannot read trace file ({err})") from None
+        except InputError:
+            raise
+        except READ_ERRORS as err:
+            raise InputError(f"{path}: cannot read trace file ({type(err).__name__}: {err})") from None

@@ -30,6 +30,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--strict", action="store_true", help="fail (write nothing) if a waypoint is unreachable"
     )
+    parser.add_argument("--overwrite", action="store_true", help="replace existing OUT.json / OUT.npz")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -53,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
         args.robot,
         args.robot_path,
         args.strict,
+        args.overwrite,
     )
     r = plan.report
     print(

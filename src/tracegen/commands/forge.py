@@ -15,7 +15,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "TraceForge episode, or a folder holding any of these",
     )
     parser.add_argument(
-        "-o", "--output", required=True, help="dataset folder (created, or resumed if it exists)"
+        "-o",
+        "--output",
+        required=True,
+        help="dataset folder (created; an existing one needs --resume/--overwrite)",
     )
     parser.add_argument(
         "--kind",
@@ -53,7 +56,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=1, help="parallel worker processes (or Ray CPUs)")
     parser.add_argument("--engine", choices=["local", "ray"], default="local", help="local processes or Ray")
     parser.add_argument("--ray-address", help="Ray cluster address (default: start Ray locally)")
-    parser.add_argument("--no-resume", action="store_true", help="refuse to continue an existing dataset")
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue an existing dataset (same settings; damaged shards redone)",
+    )
+    parser.add_argument(
+        "--overwrite", action="store_true", help="replace an existing, non-empty output folder"
+    )
+    parser.add_argument("--no-resume", action="store_true", help=argparse.SUPPRESS)  # the default now
     parser.add_argument(
         "--previews", type=int, default=0, metavar="N", help="write N trace-overlay PNGs to OUTPUT/previews"
     )
@@ -64,6 +75,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import math
+
+    from tracegen import rundir
     from tracegen.errors import InputError
     from tracegen.forge.config import resolve_config
     from tracegen.forge.pipeline import run_forge
@@ -83,6 +97,16 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--source-name: give one SOURCE when naming it")
     if args.workers < 1:
         raise InputError(f"--workers: expected >= 1, got {args.workers}")
+    if args.no_resume and args.resume:
+        raise InputError("--resume and --no-resume: pass one of them")
+    if args.depth_unit is not None:
+        from tracegen.units import depth_unit_m
+
+        depth_unit_m(args.depth_unit, "--depth-unit")
+    if args.fps is not None and not (math.isfinite(args.fps) and args.fps > 0):
+        raise InputError(f"--fps: expected a positive number, got {args.fps}")
+    if args.previews < 0:
+        raise InputError(f"--previews: expected >= 0, got {args.previews}")
     options = {
         "depth_unit": args.depth_unit,
         "fps": args.fps,
@@ -93,14 +117,18 @@ def run(args: argparse.Namespace) -> int:
     refs = []
     for source in args.sources:
         refs.extend(discover(source, kind=args.kind, source=args.source_name, options=options))
+    if not refs:
+        raise InputError(f"{', '.join(args.sources)}: no episode found to forge")
+    rundir.prepare_output(args.output, args.resume, args.overwrite, inputs=args.sources, flag="--output")
+    workers = rundir.cap_workers(args.workers, len(refs)) if args.engine == "local" else args.workers
     summary = run_forge(
         refs,
         args.output,
         config,
-        workers=args.workers,
+        workers=workers,
         engine=args.engine,
         ray_address=args.ray_address,
-        resume=not args.no_resume,
+        resume=True,  # prepare_output has applied --resume / --overwrite
         progress=not args.quiet and sys.stderr.isatty(),
     )
     for line in summary.lines():

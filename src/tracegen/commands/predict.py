@@ -22,11 +22,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--guidance", type=float, help="classifier-free guidance scale (1 = off)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing, non-empty --out")
 
 
 def run(args: argparse.Namespace) -> int:
-    from tracegen.control.predict import load_observation, predict_traces, write_prediction
+    from tracegen import rundir
+    from tracegen.control.predict import check_sampling, load_observation, predict_traces, write_prediction
 
+    check_sampling(args.samples, args.steps, args.guidance, args.seed)
+    inputs = [p for p in (args.rgb, args.depth, args.intrinsics, args.checkpoint) if p]
+    # written to a temporary folder, then moved in: --overwrite replaces files only once all are ready
+    rundir.prepare_output(args.out, overwrite=args.overwrite, inputs=inputs, clear=False)
     observation = load_observation(args.rgb, args.instruction, args.depth, args.depth_unit, args.intrinsics)
     from tracegen.model import TraceGen
 

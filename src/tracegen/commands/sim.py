@@ -87,6 +87,16 @@ def run(args: argparse.Namespace) -> int:
         from tracegen.sim.corpus import cli as corpus_cli
 
         return corpus_cli.run(args)
+    from tracegen.errors import InputError
+    from tracegen.rundir import cap_workers
+
+    if args.seed < 0:
+        raise InputError(f"--seed: expected >= 0, got {args.seed}")
+    for name in ("episodes", "frames", "grid_size"):
+        if getattr(args, name, 1) < 1:
+            raise InputError(f"--{name.replace('_', '-')}: expected >= 1, got {getattr(args, name)}")
+    if hasattr(args, "workers"):
+        args.workers = cap_workers(args.workers, args.episodes)
     config = sim_config(args.config, args.overrides)
     if args.sim_command == "generate":
         from tracegen.sim.generate import generate
@@ -126,6 +136,15 @@ def _eval(args, config) -> int:
 
     if not args.policy:
         args.policy = "tracegen" if args.checkpoint or args.server else "expert"
+    if args.replan_every < 0:
+        raise InputError(f"--replan-every: expected >= 0 (0: never), got {args.replan_every}")
+    if args.no_render and (args.policy in ("tracegen", "ground_truth") or args.checkpoint or args.server):
+        raise InputError(
+            f"--no-render: policy {args.policy!r} needs image observations; drop --no-render "
+            "(it is only for state-based policies such as expert / no_motion)"
+        )
+    if args.json and (os.path.isdir(args.json) or args.json.endswith(os.sep)):
+        raise InputError(f"--json {args.json}: a folder; give a file name, e.g. results.json")
     if args.checkpoint and args.server:
         raise InputError("--checkpoint/--server: pass one (a local checkpoint or a server)")
     if args.checkpoint or args.server or args.replan_every:
@@ -182,6 +201,8 @@ def _show(args, config) -> int:
 
     if bool(args.task) == bool(args.episode):
         raise InputError("sim show: pass exactly one of --task or --episode")
+    if not args.out.lower().endswith(".png"):
+        raise InputError(f"--out {args.out}: the sheet is a PNG; give a file name ending in .png")
     if args.episode:
         from tracegen.sim.episode import read_episode
 
@@ -213,6 +234,7 @@ def _show(args, config) -> int:
         cv2.circle(overlay, tuple(int(x) for x in pts[0]), 1, (255, 255, 0), -1)
     sheet = np.concatenate([*tiles, overlay], axis=1)
     with atomic_path(args.out) as tmp:
-        cv2.imwrite(str(tmp), sheet[..., ::-1])
+        if not cv2.imwrite(str(tmp), sheet[..., ::-1]):
+            raise InputError(f"--out {args.out}: cannot write the PNG")
     print(f"{title}; wrote {args.out} ({int(moving.sum())} moving points drawn on frame {args.query_frame})")
     return 0

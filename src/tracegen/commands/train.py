@@ -7,6 +7,24 @@ torchrun --nproc_per_node 2 -m tracegen train --data DS --out runs/ddp
 from __future__ import annotations
 
 import argparse
+import os
+
+RESUME_MUST_MATCH = (
+    "model",
+    "model_overrides",
+    "init_from",
+    "data.paths",
+    "data.weights",
+    "data.val_paths",
+    "data.val_fraction",
+    "data.split_salt",
+    "seed",
+    "batch_size",
+    "grad_accum",
+    "optim",
+    "schedule",
+)
+"""Settings a resumed run must share with the run it continues (``steps`` may grow)."""
 
 
 def add_common(parser: argparse.ArgumentParser) -> None:
@@ -43,6 +61,9 @@ def add_common(parser: argparse.ArgumentParser) -> None:
         metavar="CKPT",
         help="continue the run in --out (or from checkpoint CKPT) exactly where it stopped",
     )
+    parser.add_argument(
+        "--overwrite", action="store_true", help="replace an existing, non-empty --out run directory"
+    )
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="any config field")
 
 
@@ -60,7 +81,7 @@ def common_overrides(args: argparse.Namespace) -> list[str]:
         "precision": args.precision,
         "seed": args.seed,
         "feature_cache": args.feature_cache,
-        "data.num_workers": args.workers,
+        "data.num_workers": _capped(args.workers),
         "device": args.device,
         "data.augment.hflip_prob": args.hflip,
     }
@@ -72,6 +93,34 @@ def common_overrides(args: argparse.Namespace) -> list[str]:
     if args.no_progress:
         out.append("progress=false")
     return out + list(args.set)
+
+
+def _capped(workers: int | None) -> int | None:
+    from tracegen.rundir import cap_workers
+
+    return cap_workers(workers) if workers else workers
+
+
+def prepare_run_dir(args: argparse.Namespace, config, extra_inputs: tuple[str, ...] = ()) -> None:
+    """The run-directory rules (``tracegen.rundir``) for --out; on --resume, the settings must match."""
+    from pathlib import Path
+
+    from tracegen import rundir
+    from tracegen.config import to_dict
+    from tracegen.errors import InputError
+
+    if int(os.environ.get("RANK", "0")) != 0:
+        return  # rank 0 checks (and clears with --overwrite); torchrun stops every rank if it fails
+    inputs = [*args.data, *(args.val_data or []), *extra_inputs]
+    mode = rundir.prepare_output(args.out, resume=bool(args.resume), overwrite=args.overwrite, inputs=inputs)
+    saved_path = Path(args.out) / "train_config.json"
+    if mode == rundir.RESUME and args.resume is True and saved_path.is_file():
+        from tracegen.io import read_json
+
+        saved = read_json(saved_path, "training config")
+        if not isinstance(saved, dict):
+            raise InputError(f"{saved_path}: training config must be a JSON object")
+        rundir.require_same(str(args.out), rundir.differences(saved, to_dict(config), RESUME_MUST_MATCH))
 
 
 def report(result) -> None:
@@ -109,6 +158,7 @@ def run(args: argparse.Namespace) -> int:
     if args.init_from:
         overrides.insert(0, f"init_from={args.init_from}")
     config = load_train_config(args.config, overrides)
+    prepare_run_dir(args, config)
     ctx = init_from_env(config.device)
     try:
         result = train(config, args.out, resume=args.resume, ctx=ctx)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-from tracegen.commands.train import add_common, common_overrides, report
+from tracegen.commands.train import add_common, common_overrides, prepare_run_dir, report
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -52,6 +52,7 @@ def run(args: argparse.Namespace) -> int:
     config = warmup_config(
         args.source, tuple(args.data), model=args.model, adapt=args.adapt, overrides=tuple(overrides)
     )
+    prepare_run_dir(args, config, () if args.source == "scratch" else (args.source,))
     ctx = init_from_env(config.device)
     try:
         result = train(config, args.out, resume=args.resume, ctx=ctx)

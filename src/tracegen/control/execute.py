@@ -16,6 +16,7 @@ from tracegen.control.inputs import check_depth_matches, parse_vector, read_dept
 from tracegen.control.plan import ExecutionPlan, RobotState, plan_from_trace
 from tracegen.errors import InputError
 from tracegen.trace import Trace
+from tracegen.validate import depth_plausible, intrinsics_for_image
 
 
 def build_ik(robot: str = "fr3", robot_path: str = "", config: ControlConfig | None = None):
@@ -34,6 +35,20 @@ def build_ik(robot: str = "fr3", robot_path: str = "", config: ControlConfig | N
     return MinkIK.from_robot(spec.compile(), robot_spec, cfg.ik)
 
 
+def check_output_stem(out_stem: str | Path, overwrite: bool = False) -> None:
+    """Refuse an output stem that names a folder (``DIR/`` would write hidden ``DIR/.json``) or whose
+    files already exist (unless ``overwrite``)."""
+    text = str(out_stem)
+    stem = Path(text)
+    if text.endswith(("/", "\\")) or stem.is_dir() or stem.name in ("", ".", ".."):
+        raise InputError(f"--out {text}: expected a file stem (writes STEM.json and STEM.npz), not a folder")
+    if stem.suffix in (".json", ".npz"):
+        stem = stem.with_suffix("")
+    existing = [p for p in (stem.with_suffix(".json"), stem.with_suffix(".npz")) if p.exists()]
+    if existing and not overwrite:
+        raise InputError(f"--out {text}: {existing[0]} already exists; pass --overwrite to replace it")
+
+
 def execute_files(
     trace_path: str | Path,
     T_base_cam_path: str | Path,
@@ -47,6 +62,7 @@ def execute_files(
     robot: str = "fr3",
     robot_path: str = "",
     strict: bool = False,
+    overwrite: bool = False,
 ) -> ExecutionPlan:
     """Plan the trace in ``trace_path`` and write ``out_stem``.json / .npz (see the module docstring).
 
@@ -56,6 +72,7 @@ def execute_files(
     ``depth_unit``.
     """
     cfg = config or ControlConfig()
+    check_output_stem(out_stem, overwrite)
     trace = Trace.load(trace_path)
     if not trace.has_depth:
         raise InputError(f"{trace_path}: the trace has no depth (2D-only); execution needs a 3D trace")
@@ -63,15 +80,18 @@ def execute_files(
         raise InputError(f"{trace_path}: missing K: the trace carries no intrinsics; re-run predict with --K")
     T_base_cam = read_transform(T_base_cam_path, "T_base_cam")
     w, h = trace.meta.image_size
+    intrinsics_for_image(trace.meta.K, w, h, name=f"{trace_path}: K")
     sensor = ref = None
     if depth is not None:
         sensor = read_depth(depth, depth_unit)
         check_depth_matches(sensor, w, h, name=str(depth))
+        depth_plausible(sensor, f"{depth} (unit {depth_unit})")
     if reference_depth is not None:
         if depth is None:
             raise InputError("--reference-depth needs --depth (the sensor depth to rescale to)")
         ref = read_depth(reference_depth, depth_unit)
         check_depth_matches(ref, w, h, name=str(reference_depth))
+        depth_plausible(ref, f"{reference_depth} (unit {depth_unit})")
     if not 0.0 <= opening <= 1.0:
         raise InputError(f"opening: expected a value in [0, 1], got {opening}")
     ik = build_ik(robot, robot_path, cfg)

@@ -5,7 +5,6 @@ one :class:`InputError` naming the file and the problem; conversions to metres h
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -13,7 +12,9 @@ import numpy as np
 
 from tracegen import geometry
 from tracegen.errors import InputError
+from tracegen.io import read_json
 from tracegen.units import depth_unit_m
+from tracegen.validate import as_numbers
 
 
 def read_rgb(path: str | Path) -> np.ndarray:
@@ -26,7 +27,7 @@ def read_rgb(path: str | Path) -> np.ndarray:
     try:
         with Image.open(path) as img:
             rgb = np.array(img.convert("RGB"))
-    except (UnidentifiedImageError, OSError) as err:
+    except (UnidentifiedImageError, OSError, ValueError) as err:
         raise InputError(f"{path}: not a readable image ({err})") from None
     return np.ascontiguousarray(rgb, dtype=np.uint8)
 
@@ -53,8 +54,12 @@ def read_depth(path: str | Path, unit: str | float | None) -> np.ndarray:
         try:
             with Image.open(path) as img:
                 raw = np.asarray(img)
-        except (UnidentifiedImageError, OSError) as err:
+        except (UnidentifiedImageError, OSError, ValueError) as err:
             raise InputError(f"{path}: not a readable PNG ({err})") from None
+        if raw.dtype == np.uint8:
+            raise InputError(
+                f"{path}: 8-bit depth PNG (256 levels is not a depth map; save depth as 16-bit PNG or .npy)"
+            )
     else:
         raise InputError(f"{path}: depth must be a .png (16-bit) or .npy file")
     raw = np.squeeze(raw)
@@ -69,13 +74,7 @@ def read_depth(path: str | Path, unit: str | float | None) -> np.ndarray:
 
 
 def _read_json(path: str | Path, what: str) -> Any:
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: {what} file not found")
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise InputError(f"{path}: not valid JSON ({err.msg} at line {err.lineno})") from None
+    return read_json(path, what)
 
 
 def read_intrinsics(path: str | Path) -> np.ndarray:
@@ -83,11 +82,14 @@ def read_intrinsics(path: str | Path) -> np.ndarray:
     data = _read_json(path, "intrinsics")
     try:
         if isinstance(data, dict) and "K" in data:
-            K = np.asarray(data["K"], dtype=np.float64).reshape(3, 3)
+            K = as_numbers(data["K"], f"{path}: K").reshape(3, 3)
         elif isinstance(data, dict) and {"fx", "fy", "cx", "cy"} <= set(data):
-            K = geometry.intrinsics_matrix(data["fx"], data["fy"], data["cx"], data["cy"])
+            fx, fy, cx, cy = as_numbers([data[k] for k in ("fx", "fy", "cx", "cy")], f"{path}: fx/fy/cx/cy")
+            K = geometry.intrinsics_matrix(fx, fy, cx, cy)
         else:
-            K = np.asarray(data, dtype=np.float64).reshape(3, 3)
+            K = as_numbers(data, f"{path}: K").reshape(3, 3)
+    except InputError:
+        raise
     except (TypeError, ValueError):
         raise InputError(
             f"{path}: intrinsics must be {{'K': 3x3}}, {{'fx', 'fy', 'cx', 'cy'}}, a 3x3 list or 9 numbers"
@@ -106,7 +108,9 @@ def read_transform(path: str | Path, name: str = "T_base_cam") -> np.ndarray:
             raise InputError(f"{path}: expected a key {name!r} (or 'matrix') holding a 4x4 matrix")
         data = data[key]
     try:
-        T = np.asarray(data, dtype=np.float64).reshape(4, 4)
+        T = as_numbers(data, f"{path}: {name}").reshape(4, 4)
+    except InputError:
+        raise
     except (TypeError, ValueError):
         raise InputError(f"{path}: {name} must be a 4x4 matrix") from None
     geometry.check_transform(T, name=f"{path}")

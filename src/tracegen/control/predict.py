@@ -10,9 +10,9 @@ and ``summary.json`` -- into a temporary folder that is renamed into place, so a
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -22,7 +22,9 @@ import numpy as np
 from tracegen.control.inputs import check_depth_matches, read_depth, read_intrinsics, read_rgb
 from tracegen.control.policy import medoid
 from tracegen.errors import InputError
+from tracegen.io import make_temp_dir
 from tracegen.trace import Trace
+from tracegen.validate import PLAUSIBLE_DEPTH_M, depth_plausible, intrinsics_for_image
 
 MOVING_THRESHOLD_PX = 3.0
 
@@ -43,8 +45,12 @@ def load_observation(
     depth: str | Path | None = None,
     depth_unit: str | float | None = None,
     intrinsics: str | Path | None = None,
+    depth_range_m: tuple[float, float] = PLAUSIBLE_DEPTH_M,
 ) -> Observation:
-    """Read and check the inputs (K is required with depth: a 3D trace is meaningless without it)."""
+    """Read and check the inputs (K is required with depth: a 3D trace is meaningless without it).
+
+    The depth map's median must lie in ``depth_range_m`` (a wrong unit otherwise); K must fit the image.
+    """
     if not isinstance(instruction, str) or not instruction.strip():
         raise InputError("instruction: must be a non-empty string")
     image = read_rgb(rgb)
@@ -53,14 +59,29 @@ def load_observation(
     if depth is not None:
         depth_m = read_depth(depth, depth_unit)
         check_depth_matches(depth_m, w, h, name=str(depth))
-        if not (depth_m > 0).any():
-            raise InputError(f"{depth}: no valid depth pixel (all 0 / NaN)")
+        depth_plausible(depth_m, f"{depth} (unit {depth_unit})", depth_range_m)
         if intrinsics is None:
             raise InputError("missing K: a depth map needs the camera intrinsics (--K K.json)")
     elif depth_unit is not None:
         raise InputError("--depth-unit given without --depth")
     K = read_intrinsics(intrinsics) if intrinsics is not None else None
+    if K is not None:
+        intrinsics_for_image(K, w, h, name=str(intrinsics))
     return Observation(image, depth_m, K, instruction.strip())
+
+
+def check_sampling(
+    num_samples: int = 4, steps: int | None = None, guidance: float | None = None, seed: int = 0
+) -> None:
+    """Refuse sampling settings no sampler can use (before any model is loaded)."""
+    if num_samples < 1:
+        raise InputError(f"--samples: expected >= 1, got {num_samples}")
+    if steps is not None and steps < 1:
+        raise InputError(f"--steps: expected >= 1, got {steps}")
+    if guidance is not None and not (math.isfinite(guidance) and guidance >= 0):
+        raise InputError(f"--guidance: expected a finite number >= 0, got {guidance}")
+    if seed < 0:
+        raise InputError(f"--seed: expected >= 0, got {seed}")
 
 
 def predict_traces(
@@ -75,8 +96,7 @@ def predict_traces(
     """``num_samples`` traces from a :class:`tracegen.model.TraceGen` (encoders run once)."""
     import torch
 
-    if num_samples < 1:
-        raise InputError(f"samples: expected >= 1, got {num_samples}")
+    check_sampling(num_samples, steps, guidance, seed)
     with torch.no_grad():
         return model.predict(
             observation.rgb,
@@ -137,8 +157,7 @@ def write_prediction(
     summary["instruction"] = observation.instruction
     summary["has_depth"] = bool(traces[0].has_depth)
     best = traces[summary["medoid"]]
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    tmp = make_temp_dir(out)
     try:
         best.save(tmp / "trace.npz")
         (tmp / "samples").mkdir()

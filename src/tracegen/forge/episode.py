@@ -7,6 +7,7 @@ intrinsics K (3, 3) in pixels, poses ``T_world_cam`` (4, 4) mapping camera to wo
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -105,6 +106,11 @@ class Episode:
     metadata: dict[str, Any] = field(default_factory=dict)
     has_intrinsics: bool = False
     has_poses: bool = False
+
+    def __post_init__(self) -> None:
+        fps = self.fps
+        if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not math.isfinite(fps) or fps <= 0:
+            raise InputError(f"episode {self.episode_id}: fps must be a positive number, got {fps!r}")
 
     def iter_frames(self, max_frames: int | None = None) -> Iterator[Frame]:
         """Frames in order, read on demand (at most ``max_frames``)."""

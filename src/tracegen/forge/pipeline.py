@@ -347,7 +347,8 @@ class EpisodeForger:
     # ----- one episode
 
     def forge(self, ref: EpisodeRef) -> EpisodeResult:
-        """Every stage for one episode; TracegenErrors become ``result.error`` (no rows)."""
+        """Every stage for one episode; its failures become ``result.error`` (no rows), so one bad episode
+        never stops a run. Only a missing backend or a bad config (which concern every episode) stop it."""
         result = EpisodeResult(ref.episode_id, ref.kind)
         timer = StageTimer()
         self._depth_cache = {}
@@ -361,6 +362,10 @@ class EpisodeForger:
         except TracegenError as err:
             result.rows = []
             result.error = str(err)
+        except Exception as err:  # a damaged file the readers did not foresee: this episode only
+            result.rows = []
+            text = str(err).strip().splitlines()
+            result.error = f"{ref.path}: {type(err).__name__}: {text[0] if text else ''}".rstrip(": ")
         result.seconds = dict(timer.seconds)
         return result
 
@@ -542,6 +547,7 @@ class ForgeSummary:
     seconds: float = 0.0
     engine: str = "local"
     workers: int = 1
+    damaged_shards: list[str] = field(default_factory=list)
 
     def add(self, result: EpisodeResult) -> None:
         self.frames += result.frames
@@ -575,6 +581,8 @@ class ForgeSummary:
             out.append(
                 "instructions: " + ", ".join(f"{k} {v}" for k, v in sorted(self.instruction_sources.items()))
             )
+        for line in self.damaged_shards:
+            out.append(f"damaged shard {line}")
         for episode, error in self.failed:
             out.append(f"failed {episode}: {error}")
         for error in self.instruction_errors[:5]:
@@ -676,6 +684,7 @@ def run_forge(
         episodes_resumed=len(refs) - len(todo),
         engine=engine,
         workers=workers,
+        damaged_shards=list(writer.damaged),
     )
     cache_dir = config.instructions.cache_dir or str(output / ".vlm_cache")
     start = time.perf_counter()

@@ -3,7 +3,8 @@
 Shards hold whole episodes and are written to a temporary name, then renamed; the card (also
 written atomically) lists the episodes of every shard. A resumed run therefore skips every episode
 the card lists, deletes shards the card does not know (a run killed between the shard rename and
-the card update), and never duplicates or loses an episode. Also a small reader
+the card update), and never duplicates or loses an episode. The card records each shard's size and
+SHA-256; a resumed run checks them and redoes the episodes of a damaged or missing shard. Also a small reader
 (:func:`read_card`, :func:`iter_rows`, :func:`read_dataset_rows`, :func:`iter_samples`) for tests,
 previews and anyone who wants plain Python objects.
 """
@@ -26,6 +27,9 @@ from tracegen.dataset_format import FORMAT_NAME as DATASET_FORMAT
 from tracegen.errors import InputError
 from tracegen.io import atomic_path, atomic_write_text
 from tracegen.trace import Trace, TraceMeta, TraceSpec
+
+DIGEST_BLOCK = 1 << 20
+"""Bytes read at a time when checksumming a shard."""
 
 
 def arrow_schema():
@@ -154,6 +158,7 @@ class DatasetWriter:
         self.card = self._load_or_new()
         self._pending: list[PendingEpisode] = []
         self._empty: list[str] = []
+        self.damaged: list[str] = self._drop_damaged_shards() if self.card["shards"] else []
         self._remove_orphans()
 
     # ----- card
@@ -204,6 +209,31 @@ class DatasetWriter:
             "created_by": f"tracegen {tracegen.__version__}",
             "forge_config": config_lib.to_dict(self.forge_config) if self.forge_config is not None else {},
         }
+
+    def _drop_damaged_shards(self) -> list[str]:
+        """Forget shards that are missing or whose size / checksum / row count differ from the card;
+        their episodes are forged again. Returns one line per dropped shard."""
+        kept, dropped = [], []
+        counts = self.card["counts"]
+        for shard in self.card["shards"]:
+            problem = shard_problem(self.root, shard)
+            if problem is None:
+                kept.append(shard)
+                continue
+            dropped.append(f"{shard['file']}: {problem}; its {len(shard['episodes'])} episode(s) are redone")
+            counts["episodes"] -= len(shard["episodes"])
+            counts["samples"] -= int(shard.get("rows", 0))
+            counts["samples_with_depth"] = counts.get("samples_with_depth", 0) - int(
+                shard.get("samples_with_depth", 0)
+            )
+            skipped = Counter(counts.get("skipped", {}))
+            skipped.subtract(shard.get("skipped", {}))
+            counts["skipped"] = {k: v for k, v in sorted(skipped.items()) if v > 0}
+            (self.root / shard["file"]).unlink(missing_ok=True)
+        self.card["shards"] = kept
+        if dropped:
+            self._write_card()
+        return dropped
 
     def _remove_orphans(self) -> None:
         shard_dir = self.root / SHARD_DIR
@@ -259,14 +289,31 @@ class DatasetWriter:
         import pyarrow.parquet as pq
 
         if self._pending:
+            used = {s["file"] for s in self.card["shards"]}
             index = len(self.card["shards"])
+            while f"{SHARD_DIR}/part-{index:05d}.parquet" in used:
+                index += 1
             rel = f"{SHARD_DIR}/part-{index:05d}.parquet"
             rows = [r for p in self._pending for r in p.rows]
             table = pa.Table.from_pylist(rows, schema=arrow_schema())
             with atomic_path(self.root / rel) as tmp:
                 pq.write_table(table, tmp, compression=self.compression)
+                size, digest = file_digest(tmp)
             episodes = [p.episode_id for p in self._pending]
-            self.card["shards"].append({"file": rel, "rows": len(rows), "episodes": episodes})
+            skipped_here: Counter = Counter()
+            for p in self._pending:
+                skipped_here.update(p.rejected)
+            self.card["shards"].append(
+                {
+                    "file": rel,
+                    "rows": len(rows),
+                    "episodes": episodes,
+                    "bytes": size,
+                    "sha256": digest,
+                    "samples_with_depth": sum(bool(r["has_depth"]) for r in rows),
+                    "skipped": dict(sorted(skipped_here.items())),
+                }
+            )
             counts = self.card["counts"]
             counts["episodes"] += len(episodes)
             counts["samples"] += len(rows)
@@ -287,6 +334,39 @@ class DatasetWriter:
         """Flush everything; returns the final card."""
         self.flush()
         return self.card
+
+
+def file_digest(path: str | Path) -> tuple[int, str]:
+    """(size in bytes, SHA-256 hex digest) of a file."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(DIGEST_BLOCK), b""):
+            digest.update(block)
+    return Path(path).stat().st_size, digest.hexdigest()
+
+
+def shard_problem(root: Path, shard: dict[str, Any]) -> str | None:
+    """Why a shard listed in the card cannot be trusted (missing, truncated, changed), or None.
+
+    Cards written before checksums were recorded are checked by reading the Parquet footer's row count.
+    """
+    path = root / shard["file"]
+    if not path.is_file():
+        return "missing"
+    if "sha256" in shard:
+        size, digest = file_digest(path)
+        if size != shard.get("bytes"):
+            return f"size {size} bytes, the card says {shard.get('bytes')}"
+        return None if digest == shard["sha256"] else "checksum differs from the card"
+    import pyarrow.parquet as pq
+
+    try:
+        rows = pq.read_metadata(path).num_rows
+    except Exception as err:  # pyarrow raises ArrowInvalid, OSError, ...
+        return f"unreadable ({type(err).__name__})"
+    return None if rows == shard.get("rows") else f"{rows} rows, the card says {shard.get('rows')}"
 
 
 def _changed_keys(old: Any, new: Any, prefix: str = "") -> list[str]:

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from tracegen.errors import InputError, TracegenError
-from tracegen.io import atomic_write_text, to_jsonable
+from tracegen.io import atomic_write_text, open_npz, read_json, to_jsonable
 
 RGBD_FORMAT = "tracegen.rgbd"
 RGBD_VERSION = 1
@@ -190,8 +190,9 @@ def read_episode(episode_dir: str | Path) -> Episode:
     meta_path = root / "meta.json"
     if not meta_path.is_file():
         raise InputError(f"{root}: not an RGB-D episode folder (no meta.json)")
-    meta = json.loads(meta_path.read_text())
-    if meta.get("format") != RGBD_FORMAT or int(meta.get("version", 0)) > RGBD_VERSION:
+    meta = read_json(meta_path, "episode metadata")
+    known = isinstance(meta, dict) and meta.get("format") == RGBD_FORMAT
+    if not known or int(meta.get("version", 0)) > RGBD_VERSION:
         raise InputError(f"{meta_path}: expected format {RGBD_FORMAT} version <= {RGBD_VERSION}")
     n = int(meta["num_frames"])
     rgb = []
@@ -211,9 +212,9 @@ def read_episode(episode_dir: str | Path) -> Episode:
         depth = np.stack(frames)
     K = T = None
     if (root / "cameras.npz").is_file():
-        with np.load(root / "cameras.npz", allow_pickle=False) as c:
-            K = c["K"] if "K" in c.files else None
-            T = c["T_world_cam"] if "T_world_cam" in c.files else None
+        with open_npz(root / "cameras.npz", "cameras") as c:
+            K = np.asarray(c["K"]) if "K" in c.files else None
+            T = np.asarray(c["T_world_cam"]) if "T_world_cam" in c.files else None
     return Episode(np.stack(rgb), depth, K, T, meta)
 
 

@@ -11,7 +11,6 @@ frame t's rendered depth. ``episode_ground_truth(episode_dir, q)`` does this for
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,6 +18,7 @@ import numpy as np
 
 from tracegen import geometry
 from tracegen.errors import InputError
+from tracegen.io import open_npz, read_json
 from tracegen.trace import Trace, TraceMeta, TraceSpec, query_grid, sample_depth_at
 
 VISIBILITY_TOL_M = 0.012
@@ -95,26 +95,37 @@ class SimGroundTruth:
         for path in (state_path, scene_path, cams):
             if not path.is_file():
                 raise InputError(f"{root}: not a simulated episode (missing {path.relative_to(root)})")
-        scene = json.loads(scene_path.read_text())
-        meta = json.loads((root / "meta.json").read_text())
+        scene = read_json(scene_path, "scene")
+        meta = read_json(root / "meta.json", "episode metadata")
         from tracegen.sim.episode import load_sim_depth
 
-        with np.load(state_path, allow_pickle=False) as s, np.load(cams, allow_pickle=False) as c:
-            return cls(
-                depth=load_sim_depth(s),
-                labels=s["labels"].astype(np.int32),
-                K=c["K"],
-                T_world_cam=c["T_world_cam"],
-                body_xpos=s["body_xpos"],
-                body_xquat=s["body_xquat"],
-                flexvert_xpos=s["flexvert_xpos"],
-                geom_bodyid=np.asarray(scene["geom_bodyid"], int),
-                flex_vertadr=[int(a) for a in scene["flex_vertadr"]],
-                flex_elem=[np.asarray(e, int).reshape(-1, 3) for e in scene["flex_elem"]],
-                episode=root.name,
-                embodiment=str(meta.get("embodiment", "fr3")),
-                task=str(meta.get("task", "")),
-            )
+        with open_npz(cams, "cameras") as c:
+            K, T_world_cam = np.asarray(c["K"]), np.asarray(c["T_world_cam"])
+        with open_npz(state_path, "simulator state") as s:
+            state = {
+                "depth": load_sim_depth(s),
+                "labels": s["labels"].astype(np.int32),
+                "body_xpos": s["body_xpos"],
+                "body_xquat": s["body_xquat"],
+                "flexvert_xpos": s["flexvert_xpos"],
+            }
+        try:
+            layout = {
+                "geom_bodyid": np.asarray(scene["geom_bodyid"], int),
+                "flex_vertadr": [int(a) for a in scene["flex_vertadr"]],
+                "flex_elem": [np.asarray(e, int).reshape(-1, 3) for e in scene["flex_elem"]],
+            }
+        except (KeyError, TypeError, ValueError) as err:
+            raise InputError(f"{scene_path}: not a simulator scene ({type(err).__name__}: {err})") from None
+        return cls(
+            **state,
+            **layout,
+            K=K,
+            T_world_cam=T_world_cam,
+            episode=root.name,
+            embodiment=str(meta.get("embodiment", "fr3")),
+            task=str(meta.get("task", "")),
+        )
 
     # ------------------------------------------------------------------ tracking
 

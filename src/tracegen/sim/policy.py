@@ -84,6 +84,8 @@ def make_policy(name: str) -> Policy:
         factory = getattr(importlib.import_module(module_name), attr)
     except (ImportError, AttributeError) as err:
         raise InputError(f"policy {name!r}: cannot import ({err})") from None
+    if not callable(factory):
+        raise InputError(f"policy {name!r}: {attr} is a {type(factory).__name__}, not a factory function")
     policy = factory()
     if not isinstance(policy, Policy):
         raise InputError(

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import re
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from tracegen import io, validate
 from tracegen.errors import InputError
 from tracegen.units import depth_unit_m
 
@@ -78,24 +78,14 @@ def read_depth_png(path: Path, unit_m: float, size: tuple[int, int] | None = Non
 
 
 def check_depth_plausible(depth_m: np.ndarray, depth_range_m: tuple[float, float], where: str) -> None:
-    """Refuse depth whose median valid value lies outside ``depth_range_m`` (a wrong unit, usually)."""
-    valid = depth_m[np.isfinite(depth_m) & (depth_m > 0)]
-    if valid.size == 0:
-        return
-    median = float(np.median(valid))
-    low, high = depth_range_m
-    if not low <= median <= high:
-        raise InputError(
-            f"{where}: median depth {median:.4g} m is outside the plausible range [{low}, {high}] m; "
-            "the depth unit is probably wrong (set depth_unit, e.g. mm or 0.1mm)"
-        )
+    """Refuse depth whose median valid value lies outside ``depth_range_m`` (a wrong unit, usually);
+    a frame without any valid pixel passes here (the per-window checks reject it)."""
+    if np.any(np.isfinite(depth_m) & (depth_m > 0)):
+        validate.depth_plausible(depth_m, where, depth_range_m)
 
 
 def read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError) as err:
-        raise InputError(f"{path}: cannot read JSON ({err})") from None
+    return io.read_json(path, "JSON")
 
 
 def instructions_from_metadata(meta: dict[str, Any]) -> list[str]:

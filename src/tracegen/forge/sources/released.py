@@ -17,6 +17,7 @@ import numpy as np
 
 from tracegen.errors import InputError
 from tracegen.forge.sources.common import natural_key, read_json, read_rgb
+from tracegen.io import READ_ERRORS, open_npz
 from tracegen.trace import Trace, TraceMeta, TraceSpec
 
 
@@ -65,8 +66,8 @@ def read_released_samples(
                     else len(out)
                 )
                 image_rel = str(data["image_path"]) if "image_path" in data.files else ""
-        except (OSError, ValueError, KeyError) as err:
-            raise InputError(f"{path}: cannot read released sample ({err})") from None
+        except READ_ERRORS as err:
+            raise InputError(f"{path}: cannot read released sample ({type(err).__name__}: {err})") from None
         image_path = folder / image_rel if image_rel else folder / "images" / (path.stem + ".png")
         if not image_path.is_file():
             image_path = folder / "images" / (path.stem + ".png")
@@ -75,7 +76,7 @@ def read_released_samples(
         depth = None
         depth_path = folder / "depth" / f"{path.stem}_raw.npz"
         if depth_path.is_file():
-            with np.load(depth_path, allow_pickle=False) as data:
+            with open_npz(depth_path, "released depth") as data:
                 depth = np.asarray(data["depth"], dtype=np.float32)
             if depth.shape != (h, w):
                 raise InputError(f"{depth_path}: depth is {depth.shape[::-1]} but the image is {w}x{h}")

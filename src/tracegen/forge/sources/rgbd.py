@@ -27,6 +27,7 @@ from tracegen.forge.sources.common import (
     read_json,
     read_rgb,
 )
+from tracegen.io import open_npz
 
 RGBD_FORMAT = "tracegen.rgbd"
 RGBD_VERSION = 1
@@ -73,12 +74,9 @@ def find_depth_scale(data: Any) -> float | None:
 def _load_cameras(path: Path, num_frames: int) -> tuple[np.ndarray | None, np.ndarray | None]:
     if not path.is_file():
         return None, None
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            K = np.asarray(data["K"], dtype=np.float64) if "K" in data.files else None
-            T = np.asarray(data["T_world_cam"], dtype=np.float64) if "T_world_cam" in data.files else None
-    except (OSError, ValueError) as err:
-        raise InputError(f"{path}: cannot read cameras ({err})") from None
+    with open_npz(path, "cameras") as data:
+        K = np.asarray(data["K"], dtype=np.float64) if "K" in data.files else None
+        T = np.asarray(data["T_world_cam"], dtype=np.float64) if "T_world_cam" in data.files else None
     if K is not None:
         if K.shape == (3, 3):
             K = np.repeat(K[None], num_frames, axis=0)

@@ -1,8 +1,8 @@
 """CoTracker3 (offline model) as an optional point tracker, loaded through ``torch.hub``.
 
-Needs a local clone of facebookresearch/co-tracker (``tracking.cotracker_repo``) and its
-checkpoint (``tracking.cotracker_checkpoint``), or network access to GitHub for torch.hub. When
-neither works, :class:`BackendUnavailableError` says what to pass.
+Needs a local clone of facebookresearch/co-tracker (``tracking.cotracker_repo``) or its installed
+package (``cotracker``), and its checkpoint (``tracking.cotracker_checkpoint``). Remote code is never
+fetched: without either, :class:`BackendUnavailableError` says what to pass.
 """
 
 from __future__ import annotations
@@ -17,6 +17,8 @@ from tracegen.forge.tracking.base import TrackResult
 
 HUB_REPO = "facebookresearch/co-tracker"
 HUB_MODEL = "cotracker3_offline"
+COTRACKER_WINDOW = 60
+"""Frames per window of the offline CoTracker3 model (its published setting)."""
 
 
 def load_cotracker(config: TrackingConfig):
@@ -37,7 +39,9 @@ def load_cotracker(config: TrackingConfig):
             kwargs = {"checkpoint": config.cotracker_checkpoint} if config.cotracker_checkpoint else {}
             model = torch.hub.load(repo, HUB_MODEL, source="local", **kwargs)
         else:
-            model = torch.hub.load(HUB_REPO, HUB_MODEL, trust_repo=True, skip_validation=True)
+            model = _installed_cotracker(config.cotracker_checkpoint)
+    except BackendUnavailableError:
+        raise
     except Exception as err:  # torch.hub raises many types (URLError, HTTPError, RuntimeError, ImportError)
         raise BackendUnavailableError(
             "CoTracker3 is unavailable "
@@ -47,6 +51,26 @@ def load_cotracker(config: TrackingConfig):
             "or use tracking.backend=lk"
         ) from None
     return model.eval()
+
+
+def _installed_cotracker(checkpoint: str):
+    """CoTracker3 offline from the installed ``cotracker`` package (no torch.hub, no download)."""
+    import importlib.util
+
+    if importlib.util.find_spec("cotracker") is None:
+        raise BackendUnavailableError(
+            f"CoTracker3: no local repo and no installed package; clone {HUB_REPO} and set "
+            "tracking.cotracker_repo=PATH (or pip install it), plus "
+            "tracking.cotracker_checkpoint=scaled_offline.pth; or use tracking.backend=lk"
+        )
+    if not checkpoint:
+        raise BackendUnavailableError(
+            "CoTracker3 (installed package): set tracking.cotracker_checkpoint=scaled_offline.pth "
+            "(weights are never downloaded)"
+        )
+    from cotracker.predictor import CoTrackerPredictor
+
+    return CoTrackerPredictor(checkpoint=checkpoint, offline=True, window_len=COTRACKER_WINDOW)
 
 
 class CoTrackerTracker:

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
+from tracegen.io import read_json
 from tracegen.sim.corpus.summary import corpus_episodes
 from tracegen.sim.families.held_out import violations
 
@@ -21,6 +21,7 @@ def check_corpus(root: str | Path) -> list[str]:
         if not scene_path.is_file():
             problems.append(f"{folder.name}: no sim/scene.json")
             continue
-        layout = json.loads(scene_path.read_text()).get("layout", {})
+        scene = read_json(scene_path, "scene")
+        layout = scene.get("layout", {}) if isinstance(scene, dict) else {}
         problems += [f"{folder.name}: {p}" for p in violations(str(meta.get("task", "")), layout)]
     return problems

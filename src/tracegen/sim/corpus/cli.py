@@ -47,11 +47,14 @@ def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from tracegen.errors import InputError
+    from tracegen.rundir import cap_workers
     from tracegen.sim.corpus.checks import check_corpus
     from tracegen.sim.corpus.config import SplitConfig, corpus_config, parse_weights
-    from tracegen.sim.corpus.summary import write_summary
+    from tracegen.sim.corpus.summary import corpus_episodes, write_summary
 
     if args.check:
+        if not corpus_episodes(args.out):
+            raise InputError(f"--check {args.out}: no finished episode (meta.json) in this folder")
         problems = check_corpus(args.out)
         print(write_summary(args.out))
         for p in problems:
@@ -73,7 +76,10 @@ def run(args: argparse.Namespace) -> int:
         if text:
             config = replace(config, **{field_name: parse_weights(text)})
     if args.seed is not None:
+        if args.seed < 0:
+            raise InputError(f"--seed: expected >= 0, got {args.seed}")
         config = replace(config, seed=args.seed)
+    args.workers = cap_workers(args.workers, args.episodes if args.episodes >= 1 else None)
     from tracegen.sim.corpus.generate import generate_corpus
 
     if args.episodes < 1:

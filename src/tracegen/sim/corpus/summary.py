@@ -2,21 +2,27 @@
 
 from __future__ import annotations
 
-import json
 from collections import Counter
 from pathlib import Path
 from typing import Any
 
-from tracegen.io import atomic_write_text
+from tracegen.errors import InputError
+from tracegen.io import atomic_write_text, read_json
 
 
 def corpus_episodes(root: str | Path) -> list[tuple[Path, dict[str, Any]]]:
     """(folder, meta) of every finished episode directly under ``root`` (hidden partial folders skipped)."""
+    root = Path(root)
+    if not root.is_dir():
+        raise InputError(f"{root}: corpus folder not found")
     out = []
-    for folder in sorted(Path(root).iterdir()):
+    for folder in sorted(root.iterdir()):
         meta_path = folder / "meta.json"
         if folder.is_dir() and not folder.name.startswith(".") and meta_path.is_file():
-            out.append((folder, json.loads(meta_path.read_text())))
+            meta = read_json(meta_path, "episode metadata")
+            if not isinstance(meta, dict):
+                raise InputError(f"{meta_path}: episode metadata must be a JSON object")
+            out.append((folder, meta))
     return out
 
 
