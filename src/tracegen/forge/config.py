@@ -67,6 +67,43 @@ class ChunkingConfig:
 
 
 @dataclass(frozen=True)
+class OcclusionConfig:
+    """Occlusion-aware LK (``tracking.occlusion``): dense-flow prediction, measurement against the query.
+
+    enabled: False gives the previous chained frame-to-frame LK (points lost for good; the "before" row).
+    Each frame, every point is predicted from the previous frame by DIS dense optical flow (cached per
+    frame pair, so overlapping windows compute it once) and measured by LK against its patch in the
+    query frame, so positions do not drift and lost points are re-found where they reappear.
+    dense_preset: OpenCV DIS preset (0 ultrafast, 1 fast, 2 medium).
+    dense_fb_px: a flow step whose forward-backward error exceeds this (pixels) is not trusted.
+    max_correction_px: an LK measurement may move a visible point at most this far from its prediction.
+    reacquire_radius_px: a lost point may be re-found at most this far from its predicted position.
+    patch: side (pixels, odd) of the patch compared with the query frame's patch (appearance check).
+    min_ncc: a textured point is visible only where the patch's normalised cross-correlation with its
+        query patch is at least this.
+    texture_std: query patches with a grey-level standard deviation below this are flat: LK cannot
+        measure them; they are checked by ``max_flat_difference`` instead of ``min_ncc``.
+    max_flat_difference: a flat point is visible only where its patch differs from the query patch by
+        at most this mean absolute grey level.
+    flat_max_shift_px: a flat patch shows no evidence of where it moved, so a flat point is visible
+        only within this many pixels of its query pixel, and only while the camera's estimated motion
+        there (the dominant similarity of the textured points) stays as small.
+    """
+
+    enabled: bool = True
+    dense_preset: int = 1
+    dense_fb_px: float = 1.0
+    max_correction_px: float = 2.0
+    reacquire_radius_px: float = 8.0
+    patch: int = 9
+    min_ncc: float = 0.6
+    texture_std: float = 4.0
+    max_flat_difference: float = 16.0
+    flat_max_shift_px: float = 1.5
+    RANGES: ClassVar[Rules] = {"*": P, "dense_preset": NN}
+
+
+@dataclass(frozen=True)
 class TrackingConfig:
     """Point tracking (paper §3.2).
 
@@ -82,6 +119,7 @@ class TrackingConfig:
     lk_min_eigen: OpenCV's minEigThreshold; lower keeps weakly textured points (status failures).
     cotracker_checkpoint: local CoTracker3 checkpoint (.pth) for the optional backend.
     cotracker_repo: local clone of facebookresearch/co-tracker for torch.hub (source="local").
+    occlusion: occlusion-aware LK (:class:`OcclusionConfig`).
     """
 
     backend: TrackerName = "lk"
@@ -97,6 +135,7 @@ class TrackingConfig:
     lk_min_eigen: float = 1e-5
     cotracker_checkpoint: str = ""
     cotracker_repo: str = ""
+    occlusion: OcclusionConfig = field(default_factory=OcclusionConfig)
     RANGES: ClassVar[Rules] = {"*": P, "max_queries_per_chunk": NN, "lk_levels": NN, "lk_min_eigen": NN}
 
 

@@ -1,17 +1,116 @@
-"""OpenCV pyramidal Lucas-Kanade tracking with a forward-backward check as visibility (the default).
+"""OpenCV Lucas-Kanade tracking with occlusion checks and re-acquisition (the default tracker).
 
-Points are tracked frame to frame; a step whose forward-backward error exceeds ``fb_threshold``
-pixels, whose LK status fails, or that leaves the image marks the point lost: it keeps its last good
-position and stays invisible for the rest of the window (chained LK cannot re-acquire a point).
+Occlusion-aware (``tracking.occlusion.enabled``, default): every frame t, each point is
+
+1. *predicted* from frame t-1: visible points by OpenCV's DIS dense optical flow (forward and backward
+   flow fields, cached per frame pair so overlapping windows compute them once; a step whose
+   forward-backward error exceeds ``dense_fb_px`` is not trusted), lost points by the dominant
+   frame-to-frame similarity of the visible points (the camera's motion; identity for a still camera),
+   not by the flow at their pixel, which follows whatever covers them;
+2. *measured* by pyramidal LK from its patch in the query frame (not the previous frame, so errors do
+   not accumulate) to frame t, starting at the prediction; a measurement further than
+   ``max_correction_px`` (visible points) or ``reacquire_radius_px`` (lost points) from the prediction
+   is refused;
+3. *checked* against its query patch: normalised cross-correlation >= ``min_ncc`` for textured patches,
+   mean absolute grey difference <= ``max_flat_difference`` for flat ones. LK cannot measure flat
+   patches and dense flow there is mostly interpolation, so a flat point counts as visible only within
+   ``flat_max_shift_px`` of its query pixel while the camera's motion there stays as small (a still
+   scene region seen by a still camera).
+
+A point that fails is invisible at that frame (it keeps its last good position in the result) and is
+looked for again in every later frame, so points re-appear after an occlusion.
+
+Chained (``enabled=false``, the previous behaviour): LK frame to frame with a forward-backward check;
+a failed step marks the point lost for the rest of the window.
 """
 
 from __future__ import annotations
 
+import hashlib
+from collections import OrderedDict
+
 import numpy as np
 
 from tracegen.errors import InputError
-from tracegen.forge.config import TrackingConfig
+from tracegen.forge.config import OcclusionConfig, TrackingConfig
 from tracegen.forge.tracking.base import TrackResult
+
+MIN_SIMILARITY_POINTS = 3
+"""Fewest visible points from which the frame-to-frame similarity of lost points is estimated."""
+SIMILARITY_RANSAC_PX = 1.0
+"""RANSAC inlier threshold (pixels) of that similarity."""
+NCC_EPS = 1e-6
+BORDER_TOLERANCE_PX = 0.5
+"""A measurement this close outside the image counts as on its border (the grid includes the border)."""
+
+
+def inside_image(uv: np.ndarray, width: int, height: int, tolerance: float = 0.0) -> np.ndarray:
+    """(M,) True where pixels uv (M, 2) are finite and inside [0, W-1] x [0, H-1] (+- tolerance)."""
+    finite = np.isfinite(uv).all(axis=1)
+    u = np.where(finite, uv[:, 0], -np.inf)
+    v = np.where(finite, uv[:, 1], -np.inf)
+    lo, hi_u, hi_v = -tolerance, width - 1 + tolerance, height - 1 + tolerance
+    return finite & (u >= lo) & (u <= hi_u) & (v >= lo) & (v <= hi_v)
+
+
+def sample_patches(gray: np.ndarray, uv: np.ndarray, side: int) -> np.ndarray:
+    """Bilinear grey patches (M, side*side) float32 centred on pixels uv (M, 2) of gray (H, W)."""
+    import cv2
+
+    if len(uv) == 0:
+        return np.zeros((0, side * side), np.float32)
+    half = side // 2
+    offsets = np.arange(-half, half + 1, dtype=np.float32)
+    dy, dx = (a.ravel() for a in np.meshgrid(offsets, offsets, indexing="ij"))
+    safe = np.nan_to_num(uv, nan=0.0, posinf=0.0, neginf=0.0).astype(np.float32)
+    map_x = safe[:, :1] + dx[None]
+    map_y = safe[:, 1:2] + dy[None]
+    return cv2.remap(gray.astype(np.float32), map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def appearance_ok(template: np.ndarray, patches: np.ndarray, config: OcclusionConfig) -> np.ndarray:
+    """(M,) True where patches (M, P) still look like their query templates (M, P).
+
+    Textured templates (std >= ``texture_std``): NCC >= ``min_ncc``; flat ones: mean absolute grey
+    difference <= ``max_flat_difference``.
+    """
+    tc = template - template.mean(axis=1, keepdims=True)
+    pc = patches - patches.mean(axis=1, keepdims=True)
+    t_std = np.sqrt((tc**2).mean(axis=1))
+    p_std = np.sqrt((pc**2).mean(axis=1))
+    ncc = (tc * pc).mean(axis=1) / (t_std * p_std + NCC_EPS)
+    flat = t_std < config.texture_std
+    mad = np.abs(template - patches).mean(axis=1)
+    return np.where(flat, mad <= config.max_flat_difference, ncc >= config.min_ncc)
+
+
+def sample_flow(flow: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Bilinear flow vectors (M, 2) of a dense flow field (H, W, 2) at pixels uv (M, 2)."""
+    import cv2
+
+    if len(uv) == 0:
+        return np.zeros((0, 2))
+    safe = np.nan_to_num(uv, nan=0.0, posinf=0.0, neginf=0.0).astype(np.float32)
+    out = cv2.remap(
+        flow, safe[:, :1], safe[:, 1:2], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+    )  # (M, 1, 2)
+    return out.reshape(-1, 2).astype(np.float64)
+
+
+def similarity_step(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """The dominant 2x3 similarity mapping src (M, 2) to dst (M, 2) (RANSAC), identity if none fits."""
+    import cv2
+
+    if len(src) >= MIN_SIMILARITY_POINTS:
+        A, _ = cv2.estimateAffinePartial2D(
+            src.astype(np.float32),
+            dst.astype(np.float32),
+            method=cv2.RANSAC,
+            ransacReprojThreshold=SIMILARITY_RANSAC_PX,
+        )
+        if A is not None and np.isfinite(A).all():
+            return A.astype(np.float64)
+    return np.eye(2, 3)
 
 
 class LKTracker:
@@ -19,68 +118,133 @@ class LKTracker:
 
     def __init__(self, config: TrackingConfig) -> None:
         self.config = config
+        self._flows: OrderedDict[tuple[bytes, bytes], tuple[np.ndarray, np.ndarray]] = OrderedDict()
+        self._dis = None
+
+    def _lk(self, prev, nxt, p0, guess=None):
+        import cv2
+
+        cfg = self.config
+        criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, cfg.lk_max_iterations, cfg.lk_epsilon)
+        p0 = np.ascontiguousarray(p0, dtype=np.float32).reshape(-1, 1, 2)
+        kwargs = {}
+        if guess is not None:
+            guess = np.ascontiguousarray(guess, dtype=np.float32).reshape(-1, 1, 2)
+            kwargs["flags"] = cv2.OPTFLOW_USE_INITIAL_FLOW
+        p1, status, _ = cv2.calcOpticalFlowPyrLK(
+            prev,
+            nxt,
+            p0,
+            guess,
+            winSize=(cfg.lk_window, cfg.lk_window),
+            maxLevel=cfg.lk_levels,
+            criteria=criteria,
+            minEigThreshold=cfg.lk_min_eigen,
+            **kwargs,
+        )
+        return p1.reshape(-1, 2).astype(np.float64), status.ravel() == 1
+
+    def _flow_pair(self, prev: np.ndarray, nxt: np.ndarray, keys: tuple[bytes, bytes]):
+        """Forward and backward DIS flow (H, W, 2) float32 between two grey frames, cached."""
+        import cv2
+
+        cached = self._flows.get(keys)
+        if cached is not None:
+            self._flows.move_to_end(keys)
+            return cached
+        if self._dis is None:
+            self._dis = cv2.DISOpticalFlow_create(self.config.occlusion.dense_preset)
+        pair = (self._dis.calc(prev, nxt, None), self._dis.calc(nxt, prev, None))
+        self._flows[keys] = pair
+        while len(self._flows) > max(2, self.config.window_frames):
+            self._flows.popitem(last=False)
+        return pair
 
     def track(self, frames: np.ndarray, queries: np.ndarray) -> TrackResult:
+        """Tracks of queries (M, 2) pixels on frame 0 through frames (T, H, W, 3) uint8 RGB."""
         import cv2
 
         frames = np.asarray(frames)
         if frames.ndim != 4 or frames.shape[-1] != 3 or len(frames) < 1:
             raise InputError(f"frames: expected (T, H, W, 3) uint8 RGB, got {frames.shape}")
-        queries = np.asarray(queries, dtype=np.float32).reshape(-1, 2)
+        queries = np.asarray(queries, dtype=np.float64).reshape(-1, 2)
         t_len, h, w = frames.shape[:3]
         m = len(queries)
         uv = np.zeros((m, t_len, 2), np.float64)
         vis = np.zeros((m, t_len), bool)
         uv[:, 0] = queries
-        inside0 = (
-            (queries[:, 0] >= 0) & (queries[:, 0] <= w - 1) & (queries[:, 1] >= 0) & (queries[:, 1] <= h - 1)
-        )
+        inside0 = inside_image(queries, w, h)
         vis[:, 0] = inside0
-        if m == 0:
+        if m == 0 or t_len == 1:
             return TrackResult(uv, vis)
-        cfg = self.config
-        win = (cfg.lk_window, cfg.lk_window)
-        criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, cfg.lk_max_iterations, cfg.lk_epsilon)
-        prev_gray = cv2.cvtColor(frames[0], cv2.COLOR_RGB2GRAY)
+        grays = [cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in frames]
+        if self.config.occlusion.enabled:
+            self._track_occlusion_aware(grays, queries, inside0, uv, vis)
+        else:
+            self._track_chained(grays, queries, inside0, uv, vis)
+        return TrackResult(uv, vis)
+
+    def _track_chained(self, grays, queries, inside0, uv, vis) -> None:
+        """The previous behaviour: frame-to-frame LK, forward-backward check, lost for good."""
+        h, w = grays[0].shape
         current = queries.copy()
         alive = inside0.copy()
-        for t in range(1, t_len):
-            next_gray = cv2.cvtColor(frames[t], cv2.COLOR_RGB2GRAY)
+        for t in range(1, len(grays)):
             idx = np.nonzero(alive)[0]
             if len(idx):
-                p0 = current[idx].reshape(-1, 1, 2)
-                p1, st1, _ = cv2.calcOpticalFlowPyrLK(
-                    prev_gray,
-                    next_gray,
-                    p0,
-                    None,
-                    winSize=win,
-                    maxLevel=cfg.lk_levels,
-                    criteria=criteria,
-                    minEigThreshold=cfg.lk_min_eigen,
-                )
-                p0r, st2, _ = cv2.calcOpticalFlowPyrLK(
-                    next_gray,
-                    prev_gray,
-                    p1,
-                    None,
-                    winSize=win,
-                    maxLevel=cfg.lk_levels,
-                    criteria=criteria,
-                    minEigThreshold=cfg.lk_min_eigen,
-                )
-                p1 = p1.reshape(-1, 2)
-                fb = np.linalg.norm(p0r.reshape(-1, 2) - p0.reshape(-1, 2), axis=1)
-                ok = (
-                    (st1.ravel() == 1)
-                    & (st2.ravel() == 1)
-                    & (fb <= cfg.fb_threshold)
-                    & np.isfinite(p1).all(axis=1)
-                )
-                ok &= (p1[:, 0] >= 0) & (p1[:, 0] <= w - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= h - 1)
+                p1, st1 = self._lk(grays[t - 1], grays[t], current[idx])
+                p0r, st2 = self._lk(grays[t], grays[t - 1], p1)
+                fb = np.linalg.norm(p0r - current[idx], axis=1)
+                ok = st1 & st2 & (fb <= self.config.fb_threshold) & inside_image(p1, w, h)
                 current[idx[ok]] = p1[ok]
                 alive[idx[~ok]] = False
             uv[:, t] = current
             vis[:, t] = alive
-            prev_gray = next_gray
-        return TrackResult(uv, vis)
+
+    def _track_occlusion_aware(self, grays, queries, inside0, uv, vis) -> None:
+        """Dense-flow prediction, LK measurement against the query frame, appearance check."""
+        cfg = self.config.occlusion
+        h, w = grays[0].shape
+        keys = [hashlib.blake2b(np.ascontiguousarray(g).data, digest_size=16).digest() for g in grays]
+        template = sample_patches(grays[0], queries, cfg.patch)
+        t_centred = template - template.mean(axis=1, keepdims=True)
+        flat = np.sqrt((t_centred**2).mean(axis=1)) < cfg.texture_std
+        idx = np.nonzero(inside0)[0]
+        if len(idx) == 0:
+            return
+        last_good = queries.copy()
+        ghost = queries.copy()  # where each point is expected (visible: its position)
+        alive = inside0.copy()
+        for t in range(1, len(grays)):
+            flow_f, flow_b = self._flow_pair(grays[t - 1], grays[t], (keys[t - 1], keys[t]))
+            step = sample_flow(flow_f, ghost)
+            pred = ghost + step
+            dense_ok = np.linalg.norm(step + sample_flow(flow_b, pred), axis=1) <= cfg.dense_fb_px
+            src = alive & dense_ok & ~flat  # flat points carry no motion evidence
+            A = similarity_step(ghost[src], pred[src])
+            moved = ghost @ A[:, :2].T + A[:, 2]
+            pred = np.where(alive[:, None], pred, moved)
+            measured, status = self._lk(grays[0], grays[t], queries[idx], pred[idx])
+            lk = np.zeros_like(pred)
+            lk_status = np.zeros(len(pred), bool)
+            lk[idx], lk_status[idx] = measured, status
+            radius = np.where(alive, cfg.max_correction_px, cfg.reacquire_radius_px)
+            lk_ok = lk_status & ~flat & (np.linalg.norm(lk - pred, axis=1) <= radius)
+            # A flat patch shows no evidence of where it moved (dense flow there is mostly zero): it is
+            # kept only near its query pixel, and only while the camera's motion there (the dominant
+            # similarity from the query frame of the measured textured points) stays as small.
+            camera = similarity_step(queries[lk_ok], lk[lk_ok])
+            near = np.linalg.norm(queries @ camera[:, :2].T + camera[:, 2] - queries, axis=1)
+            still = (near <= cfg.flat_max_shift_px) & (
+                np.linalg.norm(pred - queries, axis=1) <= cfg.flat_max_shift_px
+            )
+            use_pred = ~lk_ok & ((alive & dense_ok & ~flat) | (flat & still))
+            cand = np.where(lk_ok[:, None], lk, pred)
+            ok = (lk_ok | use_pred) & inside0 & inside_image(cand, w, h, BORDER_TOLERANCE_PX)
+            cand = np.clip(cand, 0.0, [w - 1.0, h - 1.0])  # (grid points lie on the border)
+            ok[ok] = appearance_ok(template[ok], sample_patches(grays[t], cand[ok], cfg.patch), cfg)
+            last_good = np.where(ok[:, None], cand, last_good)
+            ghost = np.where(ok[:, None], cand, pred)
+            alive = ok
+            uv[:, t] = last_good
+            vis[:, t] = ok

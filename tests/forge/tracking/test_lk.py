@@ -1,0 +1,100 @@
+"""Occlusion-aware LK against synthetic scenes with exact tracks and visibility (tracegen.forge.synthetic)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tracegen.forge.config import OcclusionConfig, TrackingConfig
+from tracegen.forge.synthetic import make_scene
+from tracegen.forge.tracking.lk import LKTracker, appearance_ok, sample_patches
+from tracegen.trace import query_grid
+
+FRAMES = 16
+SIZE = (96, 72)
+
+
+@pytest.fixture(scope="module")
+def pass_over():
+    """A fixed camera; a textured card slides across the textured wall, covering and uncovering it."""
+    scene = make_scene(num_frames=FRAMES, size=SIZE, camera="fixed", object_shift_m=(0.9, 0.0, 0.0), seed=2)
+    frames = np.stack([scene.render(t)[0] for t in range(FRAMES)])
+    queries = query_grid(*SIZE, 12)
+    truth, visible = scene.ground_truth(0, queries, FRAMES)
+    return frames, queries, truth, visible
+
+
+def tracker(**occlusion) -> LKTracker:
+    return LKTracker(TrackingConfig(occlusion=OcclusionConfig(**occlusion)))
+
+
+def test_points_covered_by_a_moving_object_are_invisible_not_dragged(pass_over):
+    frames, queries, truth, visible = pass_over
+    result = tracker().track(frames, queries)
+    false_visible = (result.visible & ~visible).sum() / result.visible.sum()
+    assert false_visible < 0.02
+    err = np.linalg.norm(result.uv - truth[..., :2], axis=-1)[result.visible & visible]
+    assert np.median(err) < 0.05 and np.percentile(err, 95) < 1.0
+
+
+def test_points_are_reacquired_after_the_occluder_has_passed(pass_over):
+    frames, queries, _, visible = pass_over
+    reappearing = (~visible[:, 1:-1]).any(axis=1) & visible[:, -1] & visible[:, 0]
+    assert reappearing.sum() >= 8
+    new = tracker().track(frames, queries)
+    old = tracker(enabled=False).track(frames, queries)
+    assert new.visible[reappearing, -1].mean() >= 0.5
+    assert not old.visible[reappearing, -1].any()  # the chained tracker loses them for good
+    # ... and over the whole window the new tracker sees at least as much of what is visible
+    recall = lambda r: (r.visible & visible).sum() / visible.sum()  # noqa: E731
+    assert recall(new) >= recall(old) > 0.5
+
+
+def test_flat_points_of_a_still_scene_stay_visible_and_still():
+    rng = np.random.default_rng(0)
+    frame = np.full((48, 64, 3), 120, np.uint8)
+    frame[10:30, 10:30] = rng.integers(0, 255, (20, 20, 3), dtype=np.uint8)  # one textured patch
+    frames = np.repeat(frame[None], 6, axis=0)
+    queries = np.array([[50.0, 30.0], [20.0, 20.0]])  # flat, textured
+    result = tracker().track(frames, queries)
+    assert result.visible.all()
+    assert np.abs(result.uv - queries[:, None]).max() < 0.05
+
+
+def test_a_flat_point_under_a_moving_camera_is_not_kept():
+    import cv2
+
+    from tracegen.forge.synthetic import texture
+
+    tex = texture(160, seed=4)
+    tex[60:100, 60:100] = 128  # a flat square
+    frames = []
+    for k in range(6):
+        M = np.array([[1.0, 0, -30 - 2.0 * k], [0, 1.0, -30.0]])
+        frames.append(cv2.warpAffine(tex, M, (96, 96)))
+    result = tracker().track(np.stack(frames), np.array([[50.0, 50.0]]))  # centre of the flat square
+    assert not result.visible[0, 2:].any()
+
+
+def test_appearance_check_refuses_a_different_patch_and_accepts_the_same():
+    rng = np.random.default_rng(1)
+    gray = rng.integers(0, 255, (40, 40)).astype(np.uint8)
+    other = rng.integers(0, 255, (40, 40)).astype(np.uint8)
+    uv = np.array([[20.0, 20.0]])
+    template = sample_patches(gray, uv, 9)
+    cfg = OcclusionConfig()
+    assert appearance_ok(template, sample_patches(gray, uv, 9), cfg).all()
+    assert not appearance_ok(template, sample_patches(other, uv, 9), cfg).any()
+    # a uniform occluder in front of a textured point fails too
+    assert not appearance_ok(template, np.full_like(template, 90.0), cfg).any()
+
+
+def test_dense_flow_is_computed_once_per_frame_pair_across_overlapping_windows(pass_over):
+    frames, queries, _, _ = pass_over
+    lk = tracker()
+    lk.track(frames[:10], queries)
+    calls = []
+    original = lk._dis.calc
+    lk._dis = type("Counting", (), {"calc": lambda self, a, b, f: calls.append(1) or original(a, b, f)})()
+    lk.track(frames[4:12], queries)  # pairs 4-5 ... 8-9 are cached, 9-10 and 10-11 are new
+    assert len(calls) == 2 * 2
