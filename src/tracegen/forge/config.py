@@ -187,6 +187,31 @@ class MonocularConfig:
 
 
 @dataclass(frozen=True)
+class CameraMotionConfig:
+    """Camera-motion estimation only where the camera moves (``depth_pose.camera_motion``).
+
+    detect_still: a window whose tracked points mostly stay put counts as seen by a still camera; its
+        camera motion is not estimated (identity poses / no homography), so moving arms and hands can
+        no longer be mistaken for camera motion. Recorded per sample as ``camera_motion: still``.
+    still_shift: a point stays put if it moves less than this fraction of the image's longer side from
+        its query pixel (0.002: 0.5 px at 256 px).
+    still_min_fraction: the camera is still if in every frame at least this fraction of the points
+        visible in the query frame and that frame stays put.
+    background_only: where the camera moves, estimate it from background points only: points that fit
+        the per-frame RANSAC model (homography or rigid motion) in fewer than
+        ``background_min_inlier_fraction`` of the frames where they are seen are moving-region points
+        and are excluded, and the model is fitted again on the rest (``camera_motion: estimated``).
+    """
+
+    detect_still: bool = True
+    still_shift: float = 0.002
+    still_min_fraction: float = 0.3
+    background_only: bool = True
+    background_min_inlier_fraction: float = 0.5
+    RANGES: ClassVar[Rules] = {"*": P, "still_min_fraction": FR, "background_min_inlier_fraction": FR}
+
+
+@dataclass(frozen=True)
 class DepthPoseConfig:
     """Depth and camera-pose backend (paper §3.2).
 
@@ -202,6 +227,7 @@ class DepthPoseConfig:
     homography_smoothing: moving-average window (frames) over the homographies' corner motion
         (1 = off, the default: on the hand-held teddy video the frame-to-frame variation is mostly real
         camera shake, and smoothing it leaves the shake in the compensated tracks).
+    camera_motion: still-camera detection and background-only estimation (:class:`CameraMotionConfig`).
     """
 
     backend: DepthBackendName = "auto"
@@ -213,6 +239,7 @@ class DepthPoseConfig:
     homography_smoothing: int = 1
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     monocular: MonocularConfig = field(default_factory=MonocularConfig)
+    camera_motion: CameraMotionConfig = field(default_factory=CameraMotionConfig)
     RANGES: ClassVar[Rules] = {"*": P, "min_valid_depth_fraction": FR}
 
     def __post_init__(self) -> None:

@@ -25,6 +25,7 @@ from tracegen.errors import BackendUnavailableError, ConfigError, InputError, Tr
 from tracegen.forge.chunking import Chunk, analysis_gray, chunks_from_events, chunks_from_motion, frame_motion
 from tracegen.forge.config import ForgeConfig
 from tracegen.forge.depth_pose import resolve_backend
+from tracegen.forge.depth_pose.camera_motion import background_mask, is_still
 from tracegen.forge.depth_pose.odometry import estimate_poses
 from tracegen.forge.episode import Episode, EpisodeRef, Frame
 from tracegen.forge.instructions import InstructionGenerator
@@ -199,25 +200,49 @@ class EpisodeForger:
         pts = cv2.goodFeaturesToTrack(gray, maxCorners=cfg.num_features, qualityLevel=0.01, minDistance=5)
         return np.zeros((0, 2)) if pts is None else pts.reshape(-1, 2).astype(np.float64)
 
-    def _homographies(self, track: TrackResult, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    def _homographies(
+        self, track: TrackResult, size: tuple[int, int], points: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Per-frame homographies (T, 3, 3) to the query frame and a (T,) mask of frames where the fit
-        failed or was implausible (those keep the previous frame's homography)."""
+        failed or was implausible (those keep the previous frame's homography); ``points`` (M,) bool
+        restricts the fits. ``self._homography_fit`` keeps the (T, M) points used and inliers."""
         import cv2
 
         t_len = track.uv.shape[1]
         out = np.repeat(np.eye(3)[None], t_len, axis=0)
         failed = np.zeros(t_len, bool)
+        used = np.zeros((t_len, len(track.uv)), bool)
+        inliers = np.zeros_like(used)
         for t in range(1, t_len):
             sel = track.visible[:, 0] & track.visible[:, t]
+            if points is not None:
+                sel &= points
             H = None
             if sel.sum() >= MIN_HOMOGRAPHY_POINTS:
-                H, _ = cv2.findHomography(track.uv[sel, t], track.uv[sel, 0], cv2.RANSAC, 2.0)
+                H, mask = cv2.findHomography(track.uv[sel, t], track.uv[sel, 0], cv2.RANSAC, 2.0)
+                used[t] = sel
+                if mask is not None:
+                    inliers[t, np.nonzero(sel)[0][mask.ravel() > 0]] = True
             if H is None or not plausible_homography(H, size):
                 failed[t] = True
                 out[t] = out[t - 1]
             else:
                 out[t] = H
+        self._homography_fit = (used, inliers)
         return smooth_homographies(out, size, self.config.depth_pose.homography_smoothing), failed
+
+    def _background_homographies(
+        self, track: TrackResult, size: tuple[int, int]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_homographies`, refitted on the background points when ``background_only``."""
+        cm = self.config.depth_pose.camera_motion
+        homographies, failed = self._homographies(track, size)
+        if cm.background_only:
+            used, inliers = self._homography_fit
+            background = background_mask(inliers, used, cm.background_min_inlier_fraction)
+            if background.sum() >= MIN_HOMOGRAPHY_POINTS:
+                homographies, failed = self._homographies(track, size, background)
+        return homographies, failed
 
     def _depth_model(self):
         if self._monocular is None:
@@ -278,14 +303,19 @@ class EpisodeForger:
         )
         start = time.perf_counter()
         query_depth = None
+        cm = cfg.depth_pose.camera_motion
+        still = backend != "sensor" and cm.detect_still and is_still(track.uv, track.visible, (w, h), cm)
+        meta.extra["camera_motion"] = "still" if still else "estimated"
         if backend == "none":
             homographies = None
-            if cfg.depth_pose.compensate_2d:
-                homographies, failed = self._homographies(track, (w, h))
+            if cfg.depth_pose.compensate_2d and not still:
+                homographies, failed = self._background_homographies(track, (w, h))
                 if failed.mean() > cfg.depth_pose.odometry.max_failed_fraction:
                     timer.add("depth_pose", start)
                     return None, "pose_failed", None
-            meta.extra["pose_source"] = "homography" if homographies is not None else "none"
+            meta.extra["pose_source"] = (
+                "still" if still else "homography" if homographies is not None else "none"
+            )
             timer.add("depth_pose", start)
             start = time.perf_counter()
             trace = lift_2d(grid_track, meta, homographies)
@@ -304,12 +334,21 @@ class EpisodeForger:
             if backend == "sensor":
                 if all(f.T_world_cam is not None for f in frames):
                     poses = np.stack([f.T_world_cam for f in frames])
-                    meta.extra["pose_source"] = "sensor"
+                    meta.extra["pose_source"] = meta.extra["camera_motion"] = "sensor"
                 else:
                     poses = np.repeat(np.eye(4)[None], len(frames), axis=0)
-                    meta.extra["pose_source"] = "assumed_static"
+                    meta.extra["pose_source"] = meta.extra["camera_motion"] = "assumed_static"
+            elif still:
+                poses = np.repeat(np.eye(4)[None], len(frames), axis=0)
+                meta.extra["pose_source"] = "still"
             else:
                 odo = estimate_poses(track.uv, track.visible, depths, K, cfg.depth_pose.odometry)
+                if cm.background_only and odo.used is not None:
+                    background = background_mask(odo.inlier_mask, odo.used, cm.background_min_inlier_fraction)
+                    if background.sum() >= cfg.depth_pose.odometry.min_inliers:
+                        odo = estimate_poses(
+                            track.uv, track.visible, depths, K, cfg.depth_pose.odometry, points=background
+                        )
                 if odo.failed.mean() > cfg.depth_pose.odometry.max_failed_fraction:
                     timer.add("depth_pose", start)
                     return None, "pose_failed", None

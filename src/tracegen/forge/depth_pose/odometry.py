@@ -68,11 +68,14 @@ def ransac_kabsch(
 
 @dataclass
 class OdometryResult:
-    """T_world_cam (T, 4, 4) with world = query camera; failed (T,) frames; inliers (T,) counts."""
+    """T_world_cam (T, 4, 4) with world = query camera; failed (T,) frames; inliers (T,) counts;
+    used / inlier_mask (T, M): the points each frame's fit used and those it kept as inliers."""
 
     T_world_cam: np.ndarray
     failed: np.ndarray
     inliers: np.ndarray
+    used: np.ndarray | None = None
+    inlier_mask: np.ndarray | None = None
 
 
 def _pnp_refine(
@@ -106,12 +109,17 @@ def _pnp_refine(
 
 
 def estimate_poses(
-    uv: np.ndarray, visible: np.ndarray, depths: np.ndarray, K: np.ndarray, config: OdometryConfig
+    uv: np.ndarray,
+    visible: np.ndarray,
+    depths: np.ndarray,
+    K: np.ndarray,
+    config: OdometryConfig,
+    points: np.ndarray | None = None,
 ) -> OdometryResult:
     """Camera poses of a window from tracks (M, T, 2) + visibility (M, T), depths (T, H, W) m, K (T, 3, 3).
 
-    Frames whose fit has fewer than ``config.min_inliers`` inliers are marked failed and keep the
-    previous frame's pose.
+    ``points`` (M,) bool restricts the fits to those points (e.g. the background). Frames whose fit
+    has fewer than ``config.min_inliers`` inliers are marked failed and keep the previous frame's pose.
     """
     rng = np.random.default_rng(config.seed)
     m, t_len, _ = uv.shape
@@ -121,6 +129,10 @@ def estimate_poses(
     counts[0] = m
     d0 = sample_depth_at(depths[0], uv[:, 0])
     good0 = visible[:, 0] & (d0 > 0) & np.isfinite(d0)
+    if points is not None:
+        good0 &= points
+    used = np.zeros((t_len, m), bool)
+    inlier_mask = np.zeros((t_len, m), bool)
     P0 = np.zeros((m, 3))
     P0[good0] = geometry.unproject(uv[good0, 0], d0[good0], K[0])
     for t in range(1, t_len):
@@ -132,6 +144,8 @@ def estimate_poses(
             continue
         Pt = geometry.unproject(uv[sel, t], dt[sel], K[t])
         R, tr, inl = ransac_kabsch(Pt, P0[sel], config, rng)  # maps frame-t camera -> query camera
+        used[t] = sel
+        inlier_mask[t, np.nonzero(sel)[0][inl]] = True
         if inl.sum() < config.min_inliers:
             failed[t] = True
             poses[t] = poses[t - 1]
@@ -145,4 +159,4 @@ def estimate_poses(
                 T_ref_cam = geometry.invert_transform(refined[0])
                 counts[t] = refined[1]
         poses[t] = T_ref_cam
-    return OdometryResult(poses, failed, counts)
+    return OdometryResult(poses, failed, counts, used, inlier_mask)
