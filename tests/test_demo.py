@@ -31,3 +31,18 @@ def test_demo_smoke_runs_the_whole_loop_and_writes_the_report(tmp_path):
     if rates["tracegen"] < 0.5:  # a 2-step model: the verdict must say it fails
         assert "FAILS MOST TASKS" in result.verdict
     assert any("success" in line or "tracegen" in line for line in lines)
+
+
+def test_verdict_says_which_tasks_beat_the_baselines():
+    from tracegen.demo import _verdict
+
+    def row(task, policy, rate):
+        return {"task": task, "policy": policy, "rate": rate}
+
+    rows = [row("ball", "tracegen", 0.7), row("ball", "nearest", 0.2), row("ball", "mean_trace", 0.4)]
+    rows += [row("block", "tracegen", 0.2), row("block", "nearest", 0.3), row("block", "mean_trace", 0.1)]
+    text = _verdict(rows, 100)
+    assert "beats the best of the mean_trace, nearest baselines on 1 of 2 task(s) (ball)" in text
+    assert "It fails most episodes of: block." in text
+    allfail = [r if r["policy"] != "tracegen" else {**r, "rate": 0.0} for r in rows]
+    assert "FAILS MOST TASKS: with 100 simulated episodes per task" in _verdict(allfail, 100)

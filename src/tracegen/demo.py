@@ -280,7 +280,7 @@ def run_demo(
     _stage(timings, "evaluate", start, log)
 
     # 5. report
-    result.verdict = _verdict(result.rows)
+    result.verdict = _verdict(result.rows, cfg.train_episodes)
     result.report = _write_report(out, cfg, result, examples)
     log("")
     log(result.table())
@@ -410,8 +410,8 @@ def _evaluate(
     return examples
 
 
-def _verdict(rows: list[dict[str, Any]]) -> str:
-    """One honest paragraph computed from the table."""
+def _verdict(rows: list[dict[str, Any]], train_episodes: int = 0) -> str:
+    """One honest paragraph computed from the table (``train_episodes`` per task, for the wording)."""
     by = {(r["task"], r["policy"]): r for r in rows}
     tasks = sorted({r["task"] for r in rows})
     model = [by[(t, "tracegen")]["rate"] for t in tasks]
@@ -424,11 +424,19 @@ def _verdict(rows: list[dict[str, Any]]) -> str:
         mean_gt = sum(by[(t, "gt_trace")]["rate"] for t in tasks) / len(tasks)
         parts.append(f"and {mean_gt:.0%} for ground-truth traces executed by the same controller")
     text = ", ".join(parts) + "."
+    learned = [p for p in ("no_motion", "mean_trace", "nearest") if all((t, p) in by for t in tasks)]
+    if learned:
+        best = {t: max(by[(t, p)]["rate"] for p in learned) for t in tasks}
+        beats = [t for t, m in zip(tasks, model, strict=True) if m > best[t]]
+        names = ", ".join(learned)
+        text += f" It beats the best of the {names} baselines on {len(beats)} of {len(tasks)} task(s)"
+        text += f" ({', '.join(beats)})." if beats else "."
     failing = [t for t, m in zip(tasks, model, strict=True) if m < 0.5]
+    data = f"{train_episodes} simulated episodes per task" if train_episodes else "a few simulated episodes"
     if len(failing) == len(tasks):
         text += (
-            " The tiny demo model FAILS MOST TASKS: with a few dozen simulated episodes and minutes of CPU "
-            "training it does not predict usable traces; the gap to the ground-truth row is the model's, "
+            f" The tiny demo model FAILS MOST TASKS: with {data} and minutes of CPU training it does not "
+            "yet predict traces the controller can use; the gap to the ground-truth row is the model's, "
             "not the controller's. Train longer / on more data (see docs/control.md) for real numbers."
         )
     elif failing:
