@@ -43,6 +43,7 @@ EXIT_INTERNAL = 3
 EXIT_INTERRUPTED = 130
 GLOBAL_FLAGS = ("--debug", "--online")
 OFFLINE_ENV = ("HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE")
+QUIET_ENV = "HF_HUB_DISABLE_PROGRESS_BARS"
 
 
 def _command_module(verb: str):
@@ -101,12 +102,15 @@ def _split_global_flags(argv: Sequence[str]) -> tuple[list[str], set[str]]:
 
 
 def set_online(online: bool) -> None:
-    """Offline by default: hub libraries read only their local cache unless ``online``."""
+    """Offline by default: hub libraries read only their local cache unless ``online`` (and, with nothing
+    to download, show no "Loading weights" progress bars that would break the one-line errors)."""
     for name in OFFLINE_ENV:
         if online:
             os.environ[name] = "0"
         else:
             os.environ.setdefault(name, "1")
+    if not online and os.environ.setdefault(QUIET_ENV, "1") == "1" and "transformers" in sys.modules:
+        sys.modules["transformers"].utils.logging.disable_progress_bar()
 
 
 def error_line(err: BaseException) -> tuple[str, int]:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import types
 import typing
 from collections.abc import Callable, Mapping, Sequence
@@ -99,7 +100,7 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
             as_float = float(value)
         except (TypeError, ValueError):
             raise ConfigError(f"{where}: expected an integer, got {value!r}") from None
-        if as_float != int(as_float):
+        if not math.isfinite(as_float) or as_float != int(as_float):
             raise ConfigError(f"{where}: expected an integer, got {value!r}")
         return int(as_float)
     if annotation is float:
@@ -166,11 +167,14 @@ def apply_overrides(config: C, overrides: Sequence[str] | Mapping[str, Any]) -> 
 
 def load_yaml(cls: type[C], path: str | Path) -> C:
     """Read a config of type ``cls`` from a YAML (or JSON) file."""
+    from tracegen.io import read_text
+
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"config file {path}: not found")
+    text = read_text(path, "config")
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        data = yaml.safe_load(text) or {}
     except yaml.YAMLError as err:
         raise ConfigError(f"config file {path}: not valid YAML ({str(err).splitlines()[0]})") from None
     if not isinstance(data, Mapping):

@@ -37,6 +37,17 @@ def refuse_inside_inputs(output: str | Path, inputs: Iterable[str | Path], flag:
             raise InputError(f"{flag} {output}: holds the input {item}; write the output elsewhere")
 
 
+def check_writable_parent(path: str | Path, flag: str = "--out") -> None:
+    """The nearest existing ancestor of ``path`` must be a writable folder (not a file)."""
+    parent = Path(path).absolute().parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise InputError(f"{flag} {path}: {parent} is a file, not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"{flag} {path}: {parent} is not writable")
+
+
 def is_nonempty_dir(path: str | Path) -> bool:
     path = Path(path)
     return path.is_dir() and any(path.iterdir())
@@ -49,6 +60,7 @@ def prepare_output(
     inputs: Iterable[str | Path] = (),
     flag: str = "--out",
     clear: bool = True,
+    can_resume: bool = True,
 ) -> str:
     """Apply the rules above to ``output``; returns ``"new"``, ``"resume"`` or ``"overwrite"``.
 
@@ -61,15 +73,16 @@ def prepare_output(
     refuse_inside_inputs(out, inputs, flag)
     if out.exists() and not out.is_dir():
         raise InputError(f"{flag} {output}: exists and is not a folder")
+    check_writable_parent(out, flag)
     if not is_nonempty_dir(out):
         return RESUME if resume else NEW
     if resume:
         return RESUME
     if not overwrite:
-        raise InputError(
-            f"{flag} {output}: already exists and is not empty; pass --resume to continue it or "
-            "--overwrite to replace it"
-        )
+        how = "pass --overwrite"
+        if can_resume:
+            how = "pass --resume to continue it or --overwrite to replace it"
+        raise InputError(f"{flag} {output}: already exists and is not empty; {how}")
     if not clear:
         return OVERWRITE
     if out.resolve() in (Path.cwd().resolve(), Path.home().resolve(), Path(out.anchor or "/").resolve()):

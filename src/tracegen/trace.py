@@ -25,7 +25,7 @@ import numpy as np
 
 from tracegen import geometry
 from tracegen.errors import InputError
-from tracegen.io import READ_ERRORS, atomic_path, to_jsonable
+from tracegen.io import READ_ERRORS, atomic_path, open_npz, to_jsonable
 
 TRACE_FORMAT_VERSION = 1
 
@@ -522,7 +522,7 @@ class Trace:
         if not path.is_file():
             raise InputError(f"{path}: trace file not found")
         try:
-            with np.load(path, allow_pickle=False) as data:
+            with open_npz(path, "trace file") as data:
                 files = set(data.files)
                 missing = {"uvz", "valid", "visible", "has_depth", "meta_json"} - files
                 if missing:
@@ -540,5 +540,5 @@ class Trace:
                 return cls(data["uvz"], data["valid"], data["visible"], bool(data["has_depth"]), meta)
         except InputError:
             raise
-        except READ_ERRORS as err:
+        except (*READ_ERRORS, TypeError, AttributeError) as err:
             raise InputError(f"{path}: cannot read trace file ({type(err).__name__}: {err})") from None

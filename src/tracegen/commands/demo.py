@@ -27,7 +27,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from tracegen.demo import demo_config, run_demo
-
     from tracegen.rundir import cap_workers
 
     if args.workers is not None:

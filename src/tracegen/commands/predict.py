@@ -32,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
     check_sampling(args.samples, args.steps, args.guidance, args.seed)
     inputs = [p for p in (args.rgb, args.depth, args.intrinsics, args.checkpoint) if p]
     # written to a temporary folder, then moved in: --overwrite replaces files only once all are ready
-    rundir.prepare_output(args.out, overwrite=args.overwrite, inputs=inputs, clear=False)
+    rundir.prepare_output(args.out, overwrite=args.overwrite, inputs=inputs, clear=False, can_resume=False)
     observation = load_observation(args.rgb, args.instruction, args.depth, args.depth_unit, args.intrinsics)
     from tracegen.model import TraceGen
 

@@ -143,6 +143,9 @@ def _eval(args, config) -> int:
             f"--no-render: policy {args.policy!r} needs image observations; drop --no-render "
             "(it is only for state-based policies such as expert / no_motion)"
         )
+    from tracegen.sim.policy import policy_factory
+
+    policy_factory(args.policy)  # a bad policy name fails before any episode runs
     if args.json and (os.path.isdir(args.json) or args.json.endswith(os.sep)):
         raise InputError(f"--json {args.json}: a folder; give a file name, e.g. results.json")
     if args.checkpoint and args.server:

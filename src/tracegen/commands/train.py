@@ -98,11 +98,44 @@ def common_overrides(args: argparse.Namespace) -> list[str]:
 def _capped(workers: int | None) -> int | None:
     from tracegen.rundir import cap_workers
 
-    return cap_workers(workers) if workers else workers
+    return cap_workers(workers) if workers is not None and workers > 0 else workers
+
+
+def run_training(args: argparse.Namespace, config, extra_inputs: tuple[str, ...] = ()):
+    """Apply the run-directory rules, then train; a fresh run that fails before its first checkpoint
+    leaves no run directory behind (one with checkpoints stays, for --resume)."""
+    import shutil
+    from pathlib import Path
+
+    from tracegen.train.checkpoint import latest_checkpoint
+    from tracegen.train.distributed import init_from_env, shutdown
+    from tracegen.train.trainer import train
+
+    out = Path(args.out)
+    existed = out.exists()
+    fresh = not args.resume and not (out.is_dir() and any(out.iterdir()))
+    prepare_run_dir(args, config, extra_inputs)
+    ctx = init_from_env(config.device)
+    try:
+        result = train(config, args.out, resume=args.resume, ctx=ctx)
+    except Exception:
+        if fresh and ctx.is_main and out.is_dir() and latest_checkpoint(out) is None:
+            for path in [out] if not existed else list(out.iterdir()):
+                if path.is_dir() and not path.is_symlink():
+                    shutil.rmtree(path)
+                else:
+                    path.unlink()
+        raise
+    finally:
+        shutdown()
+    if ctx.is_main:
+        report(result)
+    return 0
 
 
 def prepare_run_dir(args: argparse.Namespace, config, extra_inputs: tuple[str, ...] = ()) -> None:
-    """The run-directory rules (``tracegen.rundir``) for --out; on --resume, the settings must match."""
+    """The run-directory rules (``tracegen.rundir``) for --out; on --resume, the settings must match
+    those recorded in ``train_config.json`` (:data:`RESUME_MUST_MATCH`)."""
     from pathlib import Path
 
     from tracegen import rundir
@@ -149,8 +182,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from tracegen.train.config import load_train_config
-    from tracegen.train.distributed import init_from_env, shutdown
-    from tracegen.train.trainer import train
 
     overrides = common_overrides(args)
     if args.model:
@@ -158,12 +189,4 @@ def run(args: argparse.Namespace) -> int:
     if args.init_from:
         overrides.insert(0, f"init_from={args.init_from}")
     config = load_train_config(args.config, overrides)
-    prepare_run_dir(args, config)
-    ctx = init_from_env(config.device)
-    try:
-        result = train(config, args.out, resume=args.resume, ctx=ctx)
-    finally:
-        shutdown()
-    if ctx.is_main:
-        report(result)
-    return 0
+    return run_training(args, config)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-from tracegen.commands.train import add_common, common_overrides, prepare_run_dir, report
+from tracegen.commands.train import add_common, common_overrides, run_training
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -38,8 +38,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tracegen.train.distributed import init_from_env, shutdown
-    from tracegen.train.trainer import train
     from tracegen.train.warmup import warmup_config
 
     overrides = common_overrides(args)
@@ -52,12 +50,4 @@ def run(args: argparse.Namespace) -> int:
     config = warmup_config(
         args.source, tuple(args.data), model=args.model, adapt=args.adapt, overrides=tuple(overrides)
     )
-    prepare_run_dir(args, config, () if args.source == "scratch" else (args.source,))
-    ctx = init_from_env(config.device)
-    try:
-        result = train(config, args.out, resume=args.resume, ctx=ctx)
-    finally:
-        shutdown()
-    if ctx.is_main:
-        report(result)
-    return 0
+    return run_training(args, config, () if args.source == "scratch" else (args.source,))

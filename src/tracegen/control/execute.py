@@ -44,6 +44,9 @@ def check_output_stem(out_stem: str | Path, overwrite: bool = False) -> None:
         raise InputError(f"--out {text}: expected a file stem (writes STEM.json and STEM.npz), not a folder")
     if stem.suffix in (".json", ".npz"):
         stem = stem.with_suffix("")
+    from tracegen.rundir import check_writable_parent
+
+    check_writable_parent(stem, "--out")
     existing = [p for p in (stem.with_suffix(".json"), stem.with_suffix(".npz")) if p.exists()]
     if existing and not overwrite:
         raise InputError(f"--out {text}: {existing[0]} already exists; pass --overwrite to replace it")

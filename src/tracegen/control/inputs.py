@@ -85,7 +85,7 @@ def read_intrinsics(path: str | Path) -> np.ndarray:
             K = as_numbers(data["K"], f"{path}: K").reshape(3, 3)
         elif isinstance(data, dict) and {"fx", "fy", "cx", "cy"} <= set(data):
             fx, fy, cx, cy = as_numbers([data[k] for k in ("fx", "fy", "cx", "cy")], f"{path}: fx/fy/cx/cy")
-            K = geometry.intrinsics_matrix(fx, fy, cx, cy)
+            K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
         else:
             K = as_numbers(data, f"{path}: K").reshape(3, 3)
     except InputError:

@@ -53,6 +53,10 @@ def load_observation(
     """
     if not isinstance(instruction, str) or not instruction.strip():
         raise InputError("instruction: must be a non-empty string")
+    try:
+        instruction.encode("utf-8")
+    except UnicodeEncodeError:
+        raise InputError(f"instruction {instruction!r}: not valid UTF-8 text") from None
     image = read_rgb(rgb)
     h, w = image.shape[:2]
     depth_m = None

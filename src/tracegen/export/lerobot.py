@@ -15,7 +15,6 @@ from __future__ import annotations
 import itertools
 import json
 import shutil
-import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +24,8 @@ import numpy as np
 
 import tracegen
 from tracegen.errors import InputError
+from tracegen.io import make_temp_dir
+from tracegen.rundir import refuse_inside_inputs
 
 CODEBASE_VERSION = "v3.0"
 CHUNK_FILE = "chunk-{chunk_index:03d}/file-{file_index:03d}"
@@ -287,6 +288,7 @@ def export_lerobot(
 
     config = config or LeRobotExportConfig()
     src, out = Path(dataset), Path(out)
+    refuse_inside_inputs(out, [src], "OUT")
     card = read_card(src)
     if out.exists():
         raise InputError(f"{out}: already exists; choose a new output folder")
@@ -313,8 +315,7 @@ def export_lerobot(
     embodiments = {r["embodiment"] for _, rows in episodes for r in rows}
     robot_type = config.robot_type or (embodiments.pop() if len(embodiments) == 1 else "mixed")
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    tmp = make_temp_dir(out)
     try:
         tasks: dict[str, int] = {}
         columns: dict[str, list[Any]] = {k: [] for k, f in feats.items() if f["dtype"] != "video"}

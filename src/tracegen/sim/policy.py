@@ -9,6 +9,7 @@ subtask), running each returned trajectory, then lets the scene settle and check
 from __future__ import annotations
 
 import importlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
@@ -72,10 +73,10 @@ POLICY_ALIASES = {
 """Short names for policies that live outside the simulator package."""
 
 
-def make_policy(name: str) -> Policy:
-    """A built-in policy, an alias (``ground_truth``, ``tracegen``) or ``package.module:factory``."""
+def policy_factory(name: str) -> Callable[[], Any]:
+    """The factory behind a policy name (checked without building the policy); see :func:`make_policy`."""
     if name in BUILTIN_POLICIES:
-        return BUILTIN_POLICIES[name]()
+        return BUILTIN_POLICIES[name]
     name = POLICY_ALIASES.get(name, name)
     if ":" not in name:
         raise InputError(f"policy {name!r}: not one of {sorted(BUILTIN_POLICIES)} nor 'module:factory'")
@@ -86,7 +87,12 @@ def make_policy(name: str) -> Policy:
         raise InputError(f"policy {name!r}: cannot import ({err})") from None
     if not callable(factory):
         raise InputError(f"policy {name!r}: {attr} is a {type(factory).__name__}, not a factory function")
-    policy = factory()
+    return factory
+
+
+def make_policy(name: str) -> Policy:
+    """A built-in policy, an alias (``ground_truth``, ``tracegen``) or ``package.module:factory``."""
+    policy = policy_factory(name)()
     if not isinstance(policy, Policy):
         raise InputError(
             f"policy {name!r}: factory returned {type(policy).__name__}, which lacks reset/act/name"
