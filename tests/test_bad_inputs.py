@@ -764,3 +764,24 @@ def test_fuzzed_png_files_give_one_input_error(tmp_path, data, keep):
                 read(path)
             except InputError as err:
                 assert "\n" not in str(err) and str(path) in str(err)
+
+
+def test_train_resume_continues_the_same_run_and_refuses_other_settings(tmp_path, capsys):
+    """Through the CLI: a finished run is refused without --resume, resumes with the same settings, and
+    names the setting that differs (optim.lr) instead of silently continuing it."""
+    from tracegen.trace import TraceSpec
+    from tracegen.train.synthetic import SyntheticConfig, make_dataset
+
+    data = make_dataset(
+        tmp_path / "data", 3, TraceSpec(), SyntheticConfig(image_size=48, block_size=12), seed=0
+    )
+    run = tmp_path / "run"
+    quick = ["--batch-size", "2", "--no-progress", "--val-fraction", "0", "--set", "save_every=1"]
+    base = ["train", "--data", str(data), "--out", str(run), *quick]
+    assert cli.main([*base, "--steps", "1"]) == 0
+    assert cli.main([*base, "--steps", "2"]) == 1
+    assert "pass --resume" in capsys.readouterr().err
+    assert cli.main([*base, "--steps", "2", "--resume", "--lr", "5e-3"]) == 1
+    assert "optim.lr: 0.001 -> 0.005" in capsys.readouterr().err
+    assert cli.main([*base, "--steps", "2", "--resume"]) == 0
+    assert "trained 2 steps" in capsys.readouterr().err
