@@ -112,6 +112,12 @@ def f(tmp_path_factory) -> dict[str, str]:
     np.savez(p["trace_pickle"], **{**arrays, "uvz": np.array([{"x": 1}], dtype=object)})
     p["ckpt"] = root / "ckpt"
     p["ckpt"].mkdir()
+    p["ckpt_utf"] = root / "ckpt_utf"
+    p["ckpt_utf"].mkdir()
+    (p["ckpt_utf"] / "model.safetensors").write_bytes(b"")
+    (p["ckpt_utf"] / "config.json").write_bytes(b'{"_class_name": "\xff"}')
+    p["yaml_nan"] = root / "nan.yaml"
+    p["yaml_nan"].write_text("lift:\n  min_visible_fraction: .nan\n")
     p["existing"] = root / "existing"
     p["existing"].mkdir()
     (p["existing"] / "old.txt").write_text("keep me\n")
@@ -243,6 +249,9 @@ CASES = [
     ),
     Case("predict-checkpoint-empty", PREDICT, "ckpt: no model.safetensors"),
     Case(
+        "predict-ckpt-config-not-utf8", PREDICT.replace("{ckpt}", "{ckpt_utf}"), "config.json: not valid JSON"
+    ),
+    Case(
         "predict-checkpoint-missing",
         PREDICT.replace("{ckpt}", "{tmp}/nockpt"),
         "nockpt: checkpoint folder not found",
@@ -318,6 +327,7 @@ CASES = [
     Case("execute-config-unknown", EXECUTE + " --config nope", "config 'nope'"),
     Case("execute-set-unknown", EXECUTE + " --set nope=1", "nope"),
     Case("execute-q0-count", EXECUTE + " --q0 1,2", "q0"),
+    Case("execute-q0-not-utf8", EXECUTE + " --q0 {K_utf}", "K_utf.json: cannot read q0 (not UTF-8"),
     # ---------------------------------------------------------------- forge: run directory, arguments, config
     Case("forge-source-missing", "forge {tmp}/nothing -o {tmp}/out", "nothing: no such file or folder"),
     Case(
@@ -369,6 +379,11 @@ CASES = [
     Case("forge-config-missing", FORGE + " --config {tmp}/none.yaml", "none.yaml: not found"),
     Case(
         "forge-config-not-utf8", FORGE + " --config {yaml_utf}", "bad_utf.yaml: cannot read config (not UTF-8"
+    ),
+    Case(
+        "forge-config-yaml-nan",
+        FORGE + " --config {yaml_nan}",
+        "lift.min_visible_fraction: expected a finite",
     ),
     Case("forge-config-list", FORGE + " --config {yaml_list}", "list.yaml: expected a mapping"),
     Case("forge-source-name-two", "forge {rgbd} {rgbd}/ep0 -o {tmp}/out --source-name x", "--source-name"),
@@ -483,6 +498,7 @@ CASES = [
         unchanged=("{corpus_bad}",),
     ),
     Case("sim-corpus-episodes-0", "sim corpus --out {tmp}/out --episodes 0 --preset tiny", "--episodes"),
+    Case("sim-corpus-workers-0", "sim corpus --out {tmp}/out --workers 0 --preset tiny", "--workers"),
     Case("sim-corpus-seed-negative", "sim corpus --out {tmp}/out --seed=-3 --preset tiny", "--seed"),
     # ---------------------------------------------------------------- view / export / serve / demo
     Case(

@@ -788,8 +788,8 @@ class TraceGen(nn.Module):
         if not config_path.is_file():
             raise InputError(f"{directory}: no {CONFIG_NAME}")
         try:
-            data = json.loads(config_path.read_text())
-        except json.JSONDecodeError as err:
+            data = json.loads(config_path.read_text(encoding="utf-8"))
+        except ValueError as err:  # JSONDecodeError, UnicodeDecodeError
             raise ConfigError(f"{config_path}: not valid JSON ({err})") from None
         if not isinstance(data, dict) or data.get("_class_name") != cls.__name__:
             raise ConfigError(f"{config_path}: not a {cls.__name__} checkpoint config")

@@ -15,6 +15,7 @@ import numpy as np
 
 from tracegen import geometry
 from tracegen.errors import InputError
+from tracegen.io import open_npz, read_json
 from tracegen.trace import Trace
 from tracegen.view.config import ViewConfig
 
@@ -92,13 +93,15 @@ def _robot_geometry(root: Path, T_query_world: np.ndarray, frames: np.ndarray):
     state_path, scene_path = root / "sim" / "state.npz", root / "sim" / "scene.json"
     if not (state_path.is_file() and scene_path.is_file()):
         return None, None
-    scene = json.loads(scene_path.read_text())
+    scene = read_json(scene_path, "scene")
+    if not isinstance(scene, dict):
+        raise InputError(f"{scene_path}: scene must be a JSON object")
     names = list(scene.get("body_names", []))
     robot = scene.get("robot", {})
     if robot.get("base_body") not in names or robot.get("hand_body") not in names:
         return None, None
     base, hand = names.index(robot["base_body"]), names.index(robot["hand_body"])
-    with np.load(state_path, allow_pickle=False) as state:
+    with open_npz(state_path, "simulator state") as state:
         xpos = np.asarray(state["body_xpos"], np.float64)  # (T, B, 3) world
     path = geometry.transform_points(T_query_world, xpos[frames, hand])
     links = geometry.transform_points(T_query_world, xpos[frames[0], base : hand + 1])
