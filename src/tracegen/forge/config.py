@@ -85,9 +85,19 @@ class OcclusionConfig:
         measure them; they are checked by ``max_flat_difference`` instead of ``min_ncc``.
     max_flat_difference: a flat point is visible only where its patch differs from the query patch by
         at most this mean absolute grey level.
-    flat_max_shift_px: a flat patch shows no evidence of where it moved, so a flat point is visible
-        only within this many pixels of its query pixel, and only while the camera's estimated motion
-        there (the dominant similarity of the textured points) stays as small.
+    flat_neighbours / flat_neighbour_radius / flat_min_neighbours / flat_max_spread_px: a flat patch
+        shows no evidence of where it moved, so a flat point moves like its textured neighbours: of
+        its ``flat_neighbours`` nearest textured grid points within ``flat_neighbour_radius`` (fraction of
+        the longer image side), those measured in this frame (at least ``flat_min_neighbours``) must
+        agree on the displacement within ``flat_max_spread_px``, and it moves by their median.
+    flat_max_shift_px: otherwise a flat point is visible only within this many pixels of its query
+        pixel, and only while the camera's estimated motion there (the dominant similarity of the
+        textured points) stays as small (a still region of a still scene).
+    centre_patch / max_centre_difference: a visible textured point whose query patch no longer matches
+        (an object's edge before a changing background, a turning object) may continue by chained LK
+        from the previous frame (forward-backward check ``tracking.fb_threshold``) while the mean grey
+        level of its centre patch (this side, pixels) stays within this of the query's and its patch's
+        NCC with the query patch stays at least ``chain_min_ncc``.
     """
 
     enabled: bool = True
@@ -100,6 +110,13 @@ class OcclusionConfig:
     texture_std: float = 4.0
     max_flat_difference: float = 16.0
     flat_max_shift_px: float = 1.5
+    flat_neighbours: int = 8
+    flat_neighbour_radius: float = 0.15
+    flat_min_neighbours: int = 3
+    flat_max_spread_px: float = 1.0
+    centre_patch: int = 3
+    max_centre_difference: float = 60.0
+    chain_min_ncc: float = 0.4
     RANGES: ClassVar[Rules] = {"*": P, "dense_preset": NN}
 
 

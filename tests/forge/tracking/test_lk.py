@@ -30,11 +30,17 @@ def tracker(**occlusion) -> LKTracker:
 
 def test_points_covered_by_a_moving_object_are_invisible_not_dragged(pass_over):
     frames, queries, truth, visible = pass_over
+
+    def errors(result):
+        return np.linalg.norm(result.uv - truth[..., :2], axis=-1)[result.visible & visible]
+
     result = tracker().track(frames, queries)
     false_visible = (result.visible & ~visible).sum() / result.visible.sum()
     assert false_visible < 0.02
-    err = np.linalg.norm(result.uv - truth[..., :2], axis=-1)[result.visible & visible]
-    assert np.median(err) < 0.05 and np.percentile(err, 95) < 1.0
+    err = errors(result)
+    assert np.median(err) < 0.05 and np.percentile(err, 95) < 2.0
+    old = errors(tracker(enabled=False).track(frames, queries))  # chained LK lets points slide further
+    assert np.percentile(err, 95) < 0.6 * np.percentile(old, 95)
 
 
 def test_points_are_reacquired_after_the_occluder_has_passed(pass_over):
@@ -55,7 +61,8 @@ def test_flat_points_of_a_still_scene_stay_visible_and_still():
     frame = np.full((48, 64, 3), 120, np.uint8)
     frame[10:30, 10:30] = rng.integers(0, 255, (20, 20, 3), dtype=np.uint8)  # one textured patch
     frames = np.repeat(frame[None], 6, axis=0)
-    queries = np.array([[50.0, 30.0], [20.0, 20.0]])  # flat, textured
+    # one flat point and textured ones (from which the tracker sees that the camera is still)
+    queries = np.array([[50.0, 30.0], [15.0, 15.0], [25.0, 15.0], [15.0, 25.0], [25.0, 25.0]])
     result = tracker().track(frames, queries)
     assert result.visible.all()
     assert np.abs(result.uv - queries[:, None]).max() < 0.05
@@ -98,3 +105,22 @@ def test_dense_flow_is_computed_once_per_frame_pair_across_overlapping_windows(p
     lk._dis = type("Counting", (), {"calc": lambda self, a, b, f: calls.append(1) or original(a, b, f)})()
     lk.track(frames[4:12], queries)  # pairs 4-5 ... 8-9 are cached, 9-10 and 10-11 are new
     assert len(calls) == 2 * 2
+
+
+def test_a_small_flat_patch_moves_with_its_textured_neighbours():
+    import cv2
+
+    from tracegen.forge.synthetic import texture
+
+    tex = texture(160, seed=5)
+    tex[74:86, 74:86] = 128  # a 12-pixel flat square at (80, 80)
+    frames, shift = [], np.array([1.25, -0.5])
+    for k in range(6):
+        M = np.array([[1.0, 0, -30 + shift[0] * k], [0, 1.0, -30 + shift[1] * k]])
+        frames.append(cv2.warpAffine(tex, M, (96, 96)))
+    ring = np.array([[50.0 + dx, 50.0 + dy] for dx in (-10, 0, 10) for dy in (-10, 0, 10) if dx or dy])
+    queries = np.concatenate([[[50.0, 50.0]], ring])  # the flat centre first
+    result = tracker().track(np.stack(frames), queries)
+    expected = queries[0] + np.arange(6)[:, None] * shift
+    assert result.visible[0].all()
+    assert np.abs(result.uv[0] - expected).max() < 0.3

@@ -27,7 +27,9 @@ a failed step marks the point lost for the rest of the window.
 from __future__ import annotations
 
 import hashlib
+import warnings
 from collections import OrderedDict
+from dataclasses import replace
 
 import numpy as np
 
@@ -97,8 +99,10 @@ def sample_flow(flow: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return out.reshape(-1, 2).astype(np.float64)
 
 
-def similarity_step(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-    """The dominant 2x3 similarity mapping src (M, 2) to dst (M, 2) (RANSAC), identity if none fits."""
+def similarity_step(
+    src: np.ndarray, dst: np.ndarray, fallback: np.ndarray | None = None
+) -> np.ndarray | None:
+    """The dominant 2x3 similarity mapping src (M, 2) to dst (M, 2) (RANSAC); ``fallback`` if none fits."""
     import cv2
 
     if len(src) >= MIN_SIMILARITY_POINTS:
@@ -110,7 +114,7 @@ def similarity_step(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
         )
         if A is not None and np.isfinite(A).all():
             return A.astype(np.float64)
-    return np.eye(2, 3)
+    return fallback
 
 
 class LKTracker:
@@ -209,9 +213,13 @@ class LKTracker:
         template = sample_patches(grays[0], queries, cfg.patch)
         t_centred = template - template.mean(axis=1, keepdims=True)
         flat = np.sqrt((t_centred**2).mean(axis=1)) < cfg.texture_std
+        centre = sample_patches(grays[0], queries, cfg.centre_patch).mean(axis=1)
         idx = np.nonzero(inside0)[0]
         if len(idx) == 0:
             return
+        neighbours, near_enough = flat_neighbours(queries, flat & inside0, ~flat & inside0, (w, h), cfg)
+        flat_idx = np.nonzero(flat & inside0)[0]
+        textured_idx = np.nonzero(~flat & inside0)[0]
         last_good = queries.copy()
         ghost = queries.copy()  # where each point is expected (visible: its position)
         alive = inside0.copy()
@@ -221,30 +229,112 @@ class LKTracker:
             pred = ghost + step
             dense_ok = np.linalg.norm(step + sample_flow(flow_b, pred), axis=1) <= cfg.dense_fb_px
             src = alive & dense_ok & ~flat  # flat points carry no motion evidence
-            A = similarity_step(ghost[src], pred[src])
-            moved = ghost @ A[:, :2].T + A[:, 2]
-            pred = np.where(alive[:, None], pred, moved)
+            A = similarity_step(ghost[src], pred[src], fallback=np.eye(2, 3))
+            pred = np.where(alive[:, None], pred, ghost @ A[:, :2].T + A[:, 2])
             measured, status = self._lk(grays[0], grays[t], queries[idx], pred[idx])
             lk = np.zeros_like(pred)
             lk_status = np.zeros(len(pred), bool)
             lk[idx], lk_status[idx] = measured, status
             radius = np.where(alive, cfg.max_correction_px, cfg.reacquire_radius_px)
-            lk_ok = lk_status & ~flat & (np.linalg.norm(lk - pred, axis=1) <= radius)
-            # A flat patch shows no evidence of where it moved (dense flow there is mostly zero): it is
-            # kept only near its query pixel, and only while the camera's motion there (the dominant
-            # similarity from the query frame of the measured textured points) stays as small.
-            camera = similarity_step(queries[lk_ok], lk[lk_ok])
-            near = np.linalg.norm(queries @ camera[:, :2].T + camera[:, 2] - queries, axis=1)
-            still = (near <= cfg.flat_max_shift_px) & (
-                np.linalg.norm(pred - queries, axis=1) <= cfg.flat_max_shift_px
-            )
-            use_pred = ~lk_ok & ((alive & dense_ok & ~flat) | (flat & still))
-            cand = np.where(lk_ok[:, None], lk, pred)
-            ok = (lk_ok | use_pred) & inside0 & inside_image(cand, w, h, BORDER_TOLERANCE_PX)
-            cand = np.clip(cand, 0.0, [w - 1.0, h - 1.0])  # (grid points lie on the border)
+            ok = lk_status & ~flat & (np.linalg.norm(lk - pred, axis=1) <= radius)
+            ok &= inside_image(lk, w, h, BORDER_TOLERANCE_PX)
+            cand = np.clip(np.where(ok[:, None], lk, pred), 0.0, [w - 1.0, h - 1.0])  # (grid on the border)
             ok[ok] = appearance_ok(template[ok], sample_patches(grays[t], cand[ok], cfg.patch), cfg)
+            # Visible textured points whose query patch no longer matches (an object's edge in front of
+            # a changing background, a turning object): chained LK from the previous frame with a
+            # forward-backward check, kept only while the pixel itself keeps its query grey level (a
+            # background point that an arm drags along does not).
+            chain = np.nonzero(alive & ~ok & ~flat)[0]
+            if len(chain):
+                p1, st1 = self._lk(grays[t - 1], grays[t], last_good[chain], pred[chain])
+                back, st2 = self._lk(grays[t], grays[t - 1], p1)
+                fb = np.linalg.norm(back - last_good[chain], axis=1)
+                good = (
+                    st1 & st2 & (fb <= self.config.fb_threshold) & inside_image(p1, w, h, BORDER_TOLERANCE_PX)
+                )
+                p1 = np.clip(p1, 0.0, [w - 1.0, h - 1.0])
+                grey = sample_patches(grays[t], p1, cfg.centre_patch).mean(axis=1)
+                good &= np.abs(grey - centre[chain]) <= cfg.max_centre_difference
+                loose = replace(cfg, min_ncc=cfg.chain_min_ncc)
+                good &= appearance_ok(template[chain], sample_patches(grays[t], p1, cfg.patch), loose)
+                cand[chain[good]] = p1[good]
+                ok[chain[good]] = True
+            # Flat points (no evidence of their own): moved like their textured neighbours where those
+            # agree, or kept in place while the camera and the dense flow there are still.
+            if len(flat_idx):
+                flat_pred, flat_ok = flat_prediction(
+                    queries, cand, ok, flat_idx, textured_idx, neighbours, near_enough, pred, cfg
+                )
+                flat_ok &= inside_image(flat_pred, w, h, BORDER_TOLERANCE_PX)
+                flat_pred = np.clip(flat_pred, 0.0, [w - 1.0, h - 1.0])
+                sel = flat_idx[flat_ok]
+                keep = appearance_ok(
+                    template[sel], sample_patches(grays[t], flat_pred[flat_ok], cfg.patch), cfg
+                )
+                cand[sel[keep]] = flat_pred[flat_ok][keep]
+                ok[sel[keep]] = True
             last_good = np.where(ok[:, None], cand, last_good)
             ghost = np.where(ok[:, None], cand, pred)
             alive = ok
             uv[:, t] = last_good
             vis[:, t] = ok
+
+
+def flat_neighbours(
+    queries: np.ndarray, flat: np.ndarray, textured: np.ndarray, size: tuple[int, int], cfg: OcclusionConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """For each flat query (F of M), its ``flat_neighbours`` nearest textured queries (F, K) as indices
+    into the textured ones, and (F, K) whether each lies within ``flat_neighbour_radius`` of it."""
+    fq, tq = queries[flat], queries[textured]
+    k = min(cfg.flat_neighbours, len(tq))
+    if len(fq) == 0 or k == 0:
+        return np.zeros((len(fq), 0), int), np.zeros((len(fq), 0), bool)
+    dist = np.linalg.norm(fq[:, None] - tq[None], axis=-1)
+    order = np.argsort(dist, axis=1)[:, :k]
+    return order, np.take_along_axis(dist, order, axis=1) <= cfg.flat_neighbour_radius * max(size)
+
+
+def flat_prediction(
+    queries: np.ndarray,
+    cand: np.ndarray,
+    ok: np.ndarray,
+    flat_idx: np.ndarray,
+    textured_idx: np.ndarray,
+    neighbours: np.ndarray,
+    near_enough: np.ndarray,
+    pred: np.ndarray,
+    cfg: OcclusionConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Positions (F, 2) of the flat points at this frame and whether they may be visible (F,).
+
+    A flat point moves by the median displacement (from the query frame) of its accepted textured
+    neighbours when at least ``flat_min_neighbours`` are near and all agree within
+    ``flat_max_spread_px``; otherwise it stays at its dense-flow prediction only while that and the
+    camera motion (the dominant similarity of the accepted textured points) stay within
+    ``flat_max_shift_px`` of its query pixel.
+    """
+    fq = queries[flat_idx]
+    if neighbours.shape[1] == 0:
+        neighbours, near_enough = np.zeros((len(fq), 1), int), np.zeros((len(fq), 1), bool)
+        textured_idx = np.zeros(1, int)
+    disp = (cand - queries)[textured_idx][neighbours]  # (F, K, 2)
+    use = near_enough & ok[textured_idx][neighbours]
+    count = use.sum(axis=1)
+    masked = np.where(use[..., None], disp, np.nan)
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        median = np.nanmedian(masked, axis=1)
+        spread = np.nanmax(np.linalg.norm(masked - median[:, None], axis=-1), axis=1)
+    agree = (count >= cfg.flat_min_neighbours) & (spread <= cfg.flat_max_spread_px)
+    accepted = np.nonzero(ok & ~np.isin(np.arange(len(ok)), flat_idx))[0]
+    camera = similarity_step(queries[accepted], cand[accepted])
+    dense = pred[flat_idx]
+    if camera is None:  # the camera's motion is unknown: no point counts as still
+        still = np.zeros(len(fq), bool)
+    else:
+        near = np.linalg.norm(fq @ camera[:, :2].T + camera[:, 2] - fq, axis=1)
+        still = (near <= cfg.flat_max_shift_px) & (
+            np.linalg.norm(dense - fq, axis=1) <= cfg.flat_max_shift_px
+        )
+    out = np.where(agree[:, None], fq + np.nan_to_num(median), dense)
+    return out, agree | still
