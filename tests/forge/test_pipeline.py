@@ -214,17 +214,14 @@ def test_first_query_frame_only_gives_one_window_per_chunk(tmp_path, rgbd_root, 
     assert {r["sample_id"] for r in first} <= {r["sample_id"] for r in every}
 
 
-def test_ray_engine_without_ray_is_a_clear_error(tmp_path, rgbd_root):
-    try:
-        import ray  # noqa: F401
-    except ImportError:
-        with pytest.raises(BackendUnavailableError, match="pip install"):
-            run_forge(discover(rgbd_root), tmp_path / "ray", tiny_config(), engine="ray")
-        assert not (tmp_path / "ray" / "shards").exists()
-        assert not (tmp_path / "ray" / "dataset.json").exists()  # no card: a rerun is not refused
-    else:
-        summary = run_forge(discover(rgbd_root), tmp_path / "ray", tiny_config(), engine="ray", workers=2)
-        assert summary.episodes_written == 2
+def test_ray_engine_without_ray_is_a_clear_error(tmp_path, rgbd_root, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if Ray were not installed
+    with pytest.raises(BackendUnavailableError, match="pip install"):
+        run_forge(discover(rgbd_root), tmp_path / "ray", tiny_config(), engine="ray")
+    assert not (tmp_path / "ray" / "shards").exists()
+    assert not (tmp_path / "ray" / "dataset.json").exists()  # no card: a rerun is not refused
 
 
 def test_writer_refuses_duplicates_and_a_different_trace_spec(tmp_path):
@@ -488,6 +485,13 @@ class FakeRay:
 
     def init(self, **kwargs):
         self.initialized = kwargs
+        self.in_flight = self.max_in_flight = 0
+
+    def shutdown(self):
+        self.shut_down = True
+
+    def put(self, value):
+        return value
 
     def remote(self, **options):
         fake = self
@@ -497,7 +501,9 @@ class FakeRay:
                 @staticmethod
                 def remote(*args):
                     fake.submitted += 1
-                    return ("ref", fn(*args))
+                    fake.in_flight += 1
+                    fake.max_in_flight = max(fake.max_in_flight, fake.in_flight)
+                    return FakeRef(fn(*args))
 
             return Remote
 
@@ -507,7 +513,15 @@ class FakeRay:
         return pending[:num_returns], pending[num_returns:]
 
     def get(self, ref):
-        return ref[1]
+        self.in_flight -= 1
+        return ref.value
+
+
+class FakeRef:
+    """A hashable handle, as Ray's ObjectRef is."""
+
+    def __init__(self, value):
+        self.value = value
 
 
 def test_ray_engine_schedules_every_episode_through_ray_tasks(tmp_path, rgbd_root, monkeypatch):
@@ -516,7 +530,8 @@ def test_ray_engine_schedules_every_episode_through_ray_tasks(tmp_path, rgbd_roo
     fake = FakeRay()
     monkeypatch.setitem(sys.modules, "ray", fake)
     summary = run_forge(discover(rgbd_root), tmp_path / "ray", tiny_config(), engine="ray", workers=2)
-    assert fake.initialized == {"num_cpus": 2, "include_dashboard": False} and fake.submitted == 2
+    assert fake.initialized == {"address": "local", "num_cpus": 2, "include_dashboard": False}
+    assert fake.submitted == 2 and fake.shut_down  # the run started this instance, so it stops it
     assert summary.episodes_written == 2 and summary.engine == "ray"
     run_forge(discover(rgbd_root), tmp_path / "seq", tiny_config())
     got = sorted(r["sample_id"] for r in read_dataset_rows(tmp_path / "ray", ["sample_id"]))

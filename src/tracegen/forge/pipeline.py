@@ -30,6 +30,7 @@ from tracegen.forge.depth_pose.odometry import estimate_poses
 from tracegen.forge.episode import Episode, EpisodeRef, Frame
 from tracegen.forge.instructions import InstructionGenerator
 from tracegen.forge.lift import lift_2d, lift_with_depth
+from tracegen.forge.ray_engine import RayEngineConfig, RayRunStats, iter_ray_results
 from tracegen.forge.sources import open_episode
 from tracegen.forge.tracking import make_tracker
 from tracegen.forge.tracking.base import TrackResult
@@ -636,10 +637,11 @@ def _iter_results(
     workers: int,
     engine: str,
     ray_address: str | None,
+    ray_stats: RayRunStats | None = None,
 ) -> Iterator[EpisodeResult]:
     tasks = [(config, ref, cache_dir) for ref in todo]
     if engine == "ray":
-        yield from _iter_ray(tasks, workers, ray_address)
+        yield from _iter_ray(tasks, workers, ray_address, ray_stats)
         return
     if engine != "local":
         raise ConfigError(f"engine {engine!r}: expected local or ray")
@@ -661,29 +663,23 @@ def _iter_results(
 
 
 def _iter_ray(
-    tasks: list[tuple[ForgeConfig, EpisodeRef, str | None]], workers: int, address: str | None
+    tasks: list[tuple[ForgeConfig, EpisodeRef, str | None]],
+    workers: int,
+    address: str | None,
+    stats: RayRunStats | None = None,
 ) -> Iterator[EpisodeResult]:
-    try:
-        import ray
-    except ImportError:
-        raise BackendUnavailableError(
-            "engine 'ray' needs Ray, which is not installed: pip install 'ray[data]' (extra tracegen[dist]); "
-            "or run on local processes with --workers N"
-        ) from None
-    if not ray.is_initialized():
-        if address:
-            ray.init(address=address)
-        else:
-            ray.init(num_cpus=max(1, workers), include_dashboard=False)
-    remote = ray.remote(num_cpus=1)(_forge_task)
-    in_flight_max = max(1, 2 * workers)
-    queue = list(tasks)
-    pending = []
-    while queue or pending:
-        while queue and len(pending) < in_flight_max:
-            pending.append(remote.remote(queue.pop(0)))
-        done, pending = ray.wait(pending, num_returns=1)
-        yield ray.get(done[0])
+    """Episodes as Ray tasks (:mod:`tracegen.forge.ray_engine`): bounded in flight, killed workers retried."""
+    config = RayEngineConfig(address=address, workers=max(1, workers))
+    ids = [ref.episode_id for _, ref, _ in tasks]
+
+    def died(episode_id: str, message: str) -> EpisodeResult:
+        return EpisodeResult(episode_id, error=message)
+
+    yield from iter_ray_results(_forge_task_parts, tasks, config, ids, died, stats)
+
+
+def _forge_task_parts(config: ForgeConfig, ref: EpisodeRef, cache_dir: str | None) -> EpisodeResult:
+    return _forge_task((config, ref, cache_dir))
 
 
 def run_forge(
@@ -695,8 +691,10 @@ def run_forge(
     ray_address: str | None = None,
     resume: bool = True,
     progress: bool = False,
+    ray_stats: RayRunStats | None = None,
 ) -> ForgeSummary:
-    """Forge ``refs`` into the dataset at ``output`` (created or resumed); returns the summary."""
+    """Forge ``refs`` into the dataset at ``output`` (created or resumed); returns the summary.
+    ``ray_stats`` (engine ``ray``) is filled with what the scheduler saw (tasks in flight, deaths)."""
     config = config or ForgeConfig()
     output = Path(output)
     ids = Counter(r.episode_id for r in refs)
@@ -727,7 +725,7 @@ def run_forge(
     )
     cache_dir = config.instructions.cache_dir or str(output / ".vlm_cache")
     start = time.perf_counter()
-    results = _iter_results(config, todo, cache_dir, workers, engine, ray_address)
+    results = _iter_results(config, todo, cache_dir, workers, engine, ray_address, ray_stats)
     if progress:
         from tqdm import tqdm
 
