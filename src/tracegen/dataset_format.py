@@ -42,8 +42,17 @@ def read_card(root: str | Path) -> dict[str, Any]:
     if not path.is_file():
         raise InputError(f"{root}: not a forged dataset (no {CARD_NAME})")
     try:
-        card = json.loads(path.read_text())
+        text = path.read_text()
     except (OSError, ValueError) as err:
+        raise InputError(f"{path}: cannot read dataset card ({err})") from None
+    return parse_card(text, str(path))
+
+
+def parse_card(text: str, path: str) -> dict[str, Any]:
+    """A card's JSON ``text`` read from ``path`` (local or a URI), checked as :func:`read_card` does."""
+    try:
+        card = json.loads(text)
+    except ValueError as err:
         raise InputError(f"{path}: cannot read dataset card ({err})") from None
     if not isinstance(card, dict) or card.get("format") != FORMAT_NAME:
         raise InputError(f"{path}: not a forged dataset card (format must be {FORMAT_NAME!r})")

@@ -65,58 +65,64 @@ class TraceDataset(Dataset):
         index, seed = (item, None) if isinstance(item, int) else (int(item[0]), int(item[1]))
         ref = self.refs[index]
         raw = self.sources[ref.source_index].load(ref)
-        generator = torch.Generator().manual_seed(seed) if seed is not None else None
-        size = self.config.image_size
-        height, width = raw.image.shape[:2]
+        return prepare_sample(raw, self.config, self.train, seed, self.disable_color_jitter)
 
-        image = torch.from_numpy(np.array(raw.image, copy=True)).permute(2, 0, 1).float().div_(255.0)
-        image = resize_image(image, size)
-        if raw.depth is not None:
-            depth = resize_depth(
-                torch.from_numpy(np.array(raw.depth, dtype=np.float32, copy=True))[None], size
-            )
-        else:
-            depth = torch.zeros(1, size, size)
-        has_depth = bool(raw.has_depth and raw.depth is not None)
-        if not has_depth:
-            depth = torch.zeros(1, size, size)
-        uvz = torch.from_numpy(raw.uvz).float()
-        visible = torch.from_numpy(raw.visible)
-        K = torch.from_numpy(raw.K) if raw.K is not None else torch.eye(3, dtype=torch.float64)
 
-        instructions = raw.instructions or [self.config.default_instruction]
-        if generator is None:
-            instruction = instructions[0]
-        else:
-            instruction = instructions[int(torch.randint(len(instructions), (), generator=generator))]
+def prepare_sample(
+    raw: Any, config: DataConfig, train: bool, seed: int | None, disable_color_jitter: bool = False
+) -> dict[str, Any]:
+    """One :class:`~tracegen.train.sources.RawSample` as a model item (module docstring): resized, and with
+    ``seed`` its instruction drawn and (``train``) augmented; without it the first instruction, as is."""
+    generator = torch.Generator().manual_seed(seed) if seed is not None else None
+    size = config.image_size
+    height, width = raw.image.shape[:2]
 
-        aug = self.config.augment
-        if self.train and generator is not None:
-            if aug.hflip_prob > 0 and float(torch.rand((), generator=generator)) < aug.hflip_prob:
-                image, depth = image.flip(-1), depth.flip(-1)
-                uvz, visible = augment.mirror_trace(uvz, visible, width)
-                if raw.K is not None:
-                    K = augment.mirror_intrinsics(K, width)
-                if aug.swap_left_right:
-                    instruction = augment.swap_left_right(instruction)
-            if aug.color_jitter and not self.disable_color_jitter:
-                image = augment.color_jitter(image, aug.brightness, aug.contrast, aug.saturation, generator)
+    image = torch.from_numpy(np.array(raw.image, copy=True)).permute(2, 0, 1).float().div_(255.0)
+    image = resize_image(image, size)
+    if raw.depth is not None:
+        depth = resize_depth(torch.from_numpy(np.array(raw.depth, dtype=np.float32, copy=True))[None], size)
+    else:
+        depth = torch.zeros(1, size, size)
+    has_depth = bool(raw.has_depth and raw.depth is not None)
+    if not has_depth:
+        depth = torch.zeros(1, size, size)
+    uvz = torch.from_numpy(raw.uvz).float()
+    visible = torch.from_numpy(raw.visible)
+    K = torch.from_numpy(raw.K) if raw.K is not None else torch.eye(3, dtype=torch.float64)
 
-        return {
-            "image": image.contiguous(),
-            "depth": depth.contiguous(),
-            "has_depth": torch.tensor(has_depth),
-            "instruction": instruction,
-            "uvz": uvz,
-            "valid": torch.from_numpy(raw.valid),
-            "visible": visible,
-            "K": K.to(torch.float64),
-            "has_K": torch.tensor(raw.K is not None),
-            "image_wh": torch.tensor([width, height], dtype=torch.float64),
-            "sample_id": raw.sample_id,
-            "episode_id": raw.episode_id,
-            "source": raw.source,
-        }
+    instructions = raw.instructions or [config.default_instruction]
+    if generator is None:
+        instruction = instructions[0]
+    else:
+        instruction = instructions[int(torch.randint(len(instructions), (), generator=generator))]
+
+    aug = config.augment
+    if train and generator is not None:
+        if aug.hflip_prob > 0 and float(torch.rand((), generator=generator)) < aug.hflip_prob:
+            image, depth = image.flip(-1), depth.flip(-1)
+            uvz, visible = augment.mirror_trace(uvz, visible, width)
+            if raw.K is not None:
+                K = augment.mirror_intrinsics(K, width)
+            if aug.swap_left_right:
+                instruction = augment.swap_left_right(instruction)
+        if aug.color_jitter and not disable_color_jitter:
+            image = augment.color_jitter(image, aug.brightness, aug.contrast, aug.saturation, generator)
+
+    return {
+        "image": image.contiguous(),
+        "depth": depth.contiguous(),
+        "has_depth": torch.tensor(has_depth),
+        "instruction": instruction,
+        "uvz": uvz,
+        "valid": torch.from_numpy(raw.valid),
+        "visible": visible,
+        "K": K.to(torch.float64),
+        "has_K": torch.tensor(raw.K is not None),
+        "image_wh": torch.tensor([width, height], dtype=torch.float64),
+        "sample_id": raw.sample_id,
+        "episode_id": raw.episode_id,
+        "source": raw.source,
+    }
 
 
 def resize_image(image: torch.Tensor, size: int) -> torch.Tensor:

@@ -278,50 +278,57 @@ class ForgedSource:
         path = self.shards[shard_index]
         where = f"{path} row {row} ({ref.sample_id})"
         tab = self._table(shard_index).slice(row, 1)
+        return decode_forged_row(tab, self.spec, where, ref.sample_id, ref.episode_id, ref.source)
 
-        def scalar(name: str) -> Any:
-            return tab.column(name)[0].as_py()
 
-        def values(name: str) -> np.ndarray:
-            return tab.column(name).combine_chunks().flatten().to_numpy(zero_copy_only=False)
+def decode_forged_row(
+    tab: Any, spec: TraceSpec, where: str, sample_id: str, episode_id: str, source: str
+) -> RawSample:
+    """The :class:`RawSample` of a one-row Arrow table of a forged shard; errors name ``where``."""
 
-        n, t = scalar("num_points"), scalar("num_steps")
-        s = self.spec.num_steps
-        image = decode_png(scalar("image_png"), f"{where} image_png")
-        width, height = scalar("width"), scalar("height")
-        if image.ndim != 3 or image.shape[:2] != (height, width):
-            raise InputError(f"{where}: image is {image.shape[:2]}, the row says {(height, width)}")
-        depth_bytes = scalar("depth_png")
-        depth = None
-        if depth_bytes is not None:
-            raw = decode_png(depth_bytes, f"{where} depth_png")
-            if raw.shape != (height, width):
-                raise InputError(f"{where}: depth is {raw.shape}, image is {(height, width)}")
-            depth = raw.astype(np.float32) * DEPTH_PNG_UNIT_M
-        k_list = scalar("K")
-        K = np.asarray(k_list, dtype=np.float64).reshape(3, 3) if k_list is not None else None
-        uvz = values("uvz").astype(np.float32).reshape(n, t, 3)[:, :s]
-        valid_raw = values("valid").astype(bool)
-        num_valid = prefix_valid_count(valid_raw, s)
-        valid = np.arange(s) < num_valid
-        visible_raw = values("visible").astype(bool)
-        if visible_raw.size != n * t or valid_raw.size != t:
-            raise InputError(f"{where}: visible/valid lengths do not match N={n}, L+1={t}")
-        visible = visible_raw.reshape(n, t)[:, :s]
-        instructions = [str(x) for x in (scalar("instructions") or []) if str(x).strip()]
-        return RawSample(
-            sample_id=ref.sample_id,
-            episode_id=ref.episode_id,
-            source=ref.source,
-            image=image,
-            depth=depth,
-            K=K,
-            uvz=pad_after_valid(uvz, num_valid),
-            valid=valid,
-            visible=visible,
-            has_depth=bool(scalar("has_depth")),
-            instructions=instructions,
-        )
+    def scalar(name: str) -> Any:
+        return tab.column(name)[0].as_py()
+
+    def values(name: str) -> np.ndarray:
+        return tab.column(name).combine_chunks().flatten().to_numpy(zero_copy_only=False)
+
+    n, t = scalar("num_points"), scalar("num_steps")
+    s = spec.num_steps
+    image = decode_png(scalar("image_png"), f"{where} image_png")
+    width, height = scalar("width"), scalar("height")
+    if image.ndim != 3 or image.shape[:2] != (height, width):
+        raise InputError(f"{where}: image is {image.shape[:2]}, the row says {(height, width)}")
+    depth_bytes = scalar("depth_png")
+    depth = None
+    if depth_bytes is not None:
+        raw = decode_png(depth_bytes, f"{where} depth_png")
+        if raw.shape != (height, width):
+            raise InputError(f"{where}: depth is {raw.shape}, image is {(height, width)}")
+        depth = raw.astype(np.float32) * DEPTH_PNG_UNIT_M
+    k_list = scalar("K")
+    K = np.asarray(k_list, dtype=np.float64).reshape(3, 3) if k_list is not None else None
+    uvz = values("uvz").astype(np.float32).reshape(n, t, 3)[:, :s]
+    valid_raw = values("valid").astype(bool)
+    num_valid = prefix_valid_count(valid_raw, s)
+    valid = np.arange(s) < num_valid
+    visible_raw = values("visible").astype(bool)
+    if visible_raw.size != n * t or valid_raw.size != t:
+        raise InputError(f"{where}: visible/valid lengths do not match N={n}, L+1={t}")
+    visible = visible_raw.reshape(n, t)[:, :s]
+    instructions = [str(x) for x in (scalar("instructions") or []) if str(x).strip()]
+    return RawSample(
+        sample_id=sample_id,
+        episode_id=episode_id,
+        source=source,
+        image=image,
+        depth=depth,
+        K=K,
+        uvz=pad_after_valid(uvz, num_valid),
+        valid=valid,
+        visible=visible,
+        has_depth=bool(scalar("has_depth")),
+        instructions=instructions,
+    )
 
 
 def pad_after_valid(uvz: np.ndarray, num_valid: int) -> np.ndarray:
