@@ -68,19 +68,21 @@ class ChunkingConfig:
 
 @dataclass(frozen=True)
 class OcclusionConfig:
-    """Occlusion-aware LK (``tracking.occlusion``): dense-flow prediction, measurement against the query.
+    """Occlusion-aware LK (``tracking.occlusion``): lost points are looked for again, flat ones kept.
 
     enabled: False gives the previous chained frame-to-frame LK (points lost for good; the "before" row).
-    Each frame, every point is predicted from the previous frame by DIS dense optical flow (cached per
-    frame pair, so overlapping windows compute it once) and measured by LK against its patch in the
-    query frame, so positions do not drift and lost points are re-found where they reappear.
-    dense_preset: OpenCV DIS preset (0 ultrafast, 1 fast, 2 medium).
-    dense_fb_px: a flow step whose forward-backward error exceeds this (pixels) is not trusted.
-    max_correction_px: an LK measurement may move a visible point at most this far from its prediction.
+    Each frame, visible textured points follow chained LK with the forward-backward check
+    (``tracking.fb_threshold``); lost points are predicted (the camera's motion) and looked for again
+    by LK from their query-frame patch; flat points move with their textured neighbours or stay while
+    the scene is still. See ``tracegen.forge.tracking.lk``.
+    dense_preset: OpenCV DIS preset (0 ultrafast, 1 fast, 2 medium) of the dense flow that predicts
+        each point's next position (the chained LK's start, the camera's frame-to-frame motion).
+    dense_fb_px: dense-flow steps whose forward-backward error exceeds this (pixels) do not count
+        towards the camera's motion.
     reacquire_radius_px: a lost point may be re-found at most this far from its predicted position.
     patch: side (pixels, odd) of the patch compared with the query frame's patch (appearance check).
-    min_ncc: a textured point is visible only where the patch's normalised cross-correlation with its
-        query patch is at least this.
+    min_ncc: a lost textured point is re-found only where the patch's normalised cross-correlation with
+        its query patch is at least this.
     texture_std: query patches with a grey-level standard deviation below this are flat: LK cannot
         measure them; they are checked by ``max_flat_difference`` instead of ``min_ncc``.
     max_flat_difference: a flat point is visible only where its patch differs from the query patch by
@@ -93,29 +95,27 @@ class OcclusionConfig:
     flat_max_shift_px: otherwise a flat point is visible only within this many pixels of its query
         pixel, and only while the camera's estimated motion there (the dominant similarity of the
         textured points) stays as small (a still region of a still scene).
-    centre_patch / max_centre_difference: a visible textured point whose query patch no longer matches
-        (an object's edge before a changing background, a turning object) may continue by chained LK
-        from the previous frame (forward-backward check ``tracking.fb_threshold``) while the mean grey
-        level of its centre patch (this side, pixels) stays within this of the query's and its patch's
-        NCC with the query patch stays at least ``chain_min_ncc``.
+    chain_appearance_check / chain_min_ncc: also require visible textured points to keep an NCC of at
+        least ``chain_min_ncc`` with their query patch. Off by default: it cuts sliding on textured
+        synthetic scenes (95th-percentile error 3.3 -> 1.5 px) but loses gripper points whose
+        surroundings change, which makes the end-effector traces of the 128-pixel training data worse
+        (``benchmarks/forge_accuracy.py``, demo rows).
     """
 
     enabled: bool = True
     dense_preset: int = 1
     dense_fb_px: float = 1.0
-    max_correction_px: float = 2.0
     reacquire_radius_px: float = 8.0
     patch: int = 9
-    min_ncc: float = 0.6
+    min_ncc: float = 0.8
     texture_std: float = 4.0
     max_flat_difference: float = 16.0
-    flat_max_shift_px: float = 1.5
     flat_neighbours: int = 8
     flat_neighbour_radius: float = 0.15
     flat_min_neighbours: int = 3
     flat_max_spread_px: float = 1.0
-    centre_patch: int = 3
-    max_centre_difference: float = 60.0
+    flat_max_shift_px: float = 1.5
+    chain_appearance_check: bool = False
     chain_min_ncc: float = 0.4
     RANGES: ClassVar[Rules] = {"*": P, "dense_preset": NN}
 

@@ -1,24 +1,23 @@
-"""OpenCV Lucas-Kanade tracking with occlusion checks and re-acquisition (the default tracker).
+"""OpenCV Lucas-Kanade tracking that re-finds lost points (the default tracker).
 
-Occlusion-aware (``tracking.occlusion.enabled``, default): every frame t, each point is
+Occlusion-aware (``tracking.occlusion.enabled``, default), every frame t:
 
-1. *predicted* from frame t-1: visible points by OpenCV's DIS dense optical flow (forward and backward
-   flow fields, cached per frame pair so overlapping windows compute them once; a step whose
-   forward-backward error exceeds ``dense_fb_px`` is not trusted), lost points by the dominant
-   frame-to-frame similarity of the visible points (the camera's motion; identity for a still camera),
-   not by the flow at their pixel, which follows whatever covers them;
-2. *measured* by pyramidal LK from its patch in the query frame (not the previous frame, so errors do
-   not accumulate) to frame t, starting at the prediction; a measurement further than
-   ``max_correction_px`` (visible points) or ``reacquire_radius_px`` (lost points) from the prediction
-   is refused;
-3. *checked* against its query patch: normalised cross-correlation >= ``min_ncc`` for textured patches,
-   mean absolute grey difference <= ``max_flat_difference`` for flat ones. LK cannot measure flat
-   patches and dense flow there is mostly interpolation, so a flat point counts as visible only within
-   ``flat_max_shift_px`` of its query pixel while the camera's motion there stays as small (a still
-   scene region seen by a still camera).
+1. *prediction*: OpenCV's DIS dense optical flow (forward and backward fields, cached per frame pair,
+   so overlapping windows compute them once) predicts each visible point's position; lost points are
+   predicted by the dominant frame-to-frame similarity of the visible textured points (the camera's
+   motion; identity for a still camera), not by the flow at their pixel, which follows whatever
+   covers them;
+2. *visible textured points* follow chained LK from frame t-1 with the forward-backward check (as
+   before); optionally (``chain_appearance_check``) their patch must still resemble the query patch;
+3. *lost textured points* are looked for again by LK from their query-frame patch, starting at the
+   prediction, and count as found within ``reacquire_radius_px`` where the patch matches the query
+   patch (NCC >= ``min_ncc``), so points re-appear after an occlusion;
+4. *flat points* (query patch without texture: LK cannot measure them, dense flow there is mostly
+   interpolation) move by the agreeing displacement of their textured neighbours, or stay at their
+   pixel while the scene there is still; either way only while their patch keeps its grey level.
 
 A point that fails is invisible at that frame (it keeps its last good position in the result) and is
-looked for again in every later frame, so points re-appear after an occlusion.
+looked for again in every later frame.
 
 Chained (``enabled=false``, the previous behaviour): LK frame to frame with a forward-backward check;
 a failed step marks the point lost for the rest of the window.
@@ -29,7 +28,6 @@ from __future__ import annotations
 import hashlib
 import warnings
 from collections import OrderedDict
-from dataclasses import replace
 
 import numpy as np
 
@@ -43,7 +41,7 @@ SIMILARITY_RANSAC_PX = 1.0
 """RANSAC inlier threshold (pixels) of that similarity."""
 NCC_EPS = 1e-6
 BORDER_TOLERANCE_PX = 0.5
-"""A measurement this close outside the image counts as on its border (the grid includes the border)."""
+"""A measurement this close outside the image still counts as inside (grid points lie on the border)."""
 
 
 def inside_image(uv: np.ndarray, width: int, height: int, tolerance: float = 0.0) -> np.ndarray:
@@ -70,18 +68,23 @@ def sample_patches(gray: np.ndarray, uv: np.ndarray, side: int) -> np.ndarray:
     return cv2.remap(gray.astype(np.float32), map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
+def patch_ncc(template: np.ndarray, patches: np.ndarray) -> np.ndarray:
+    """(M,) normalised cross-correlation of patches (M, P) with their templates (M, P)."""
+    tc = template - template.mean(axis=1, keepdims=True)
+    pc = patches - patches.mean(axis=1, keepdims=True)
+    t_std = np.sqrt((tc**2).mean(axis=1))
+    p_std = np.sqrt((pc**2).mean(axis=1))
+    return (tc * pc).mean(axis=1) / (t_std * p_std + NCC_EPS)
+
+
 def appearance_ok(template: np.ndarray, patches: np.ndarray, config: OcclusionConfig) -> np.ndarray:
     """(M,) True where patches (M, P) still look like their query templates (M, P).
 
     Textured templates (std >= ``texture_std``): NCC >= ``min_ncc``; flat ones: mean absolute grey
     difference <= ``max_flat_difference``.
     """
-    tc = template - template.mean(axis=1, keepdims=True)
-    pc = patches - patches.mean(axis=1, keepdims=True)
-    t_std = np.sqrt((tc**2).mean(axis=1))
-    p_std = np.sqrt((pc**2).mean(axis=1))
-    ncc = (tc * pc).mean(axis=1) / (t_std * p_std + NCC_EPS)
-    flat = t_std < config.texture_std
+    ncc = patch_ncc(template, patches)
+    flat = (template - template.mean(axis=1, keepdims=True)).std(axis=1) < config.texture_std
     mad = np.abs(template - patches).mean(axis=1)
     return np.where(flat, mad <= config.max_flat_difference, ncc >= config.min_ncc)
 
@@ -206,14 +209,13 @@ class LKTracker:
             vis[:, t] = alive
 
     def _track_occlusion_aware(self, grays, queries, inside0, uv, vis) -> None:
-        """Dense-flow prediction, LK measurement against the query frame, appearance check."""
+        """Dense-flow prediction, chained LK, re-acquisition from the query patch, flat points."""
         cfg = self.config.occlusion
         h, w = grays[0].shape
         keys = [hashlib.blake2b(np.ascontiguousarray(g).data, digest_size=16).digest() for g in grays]
         template = sample_patches(grays[0], queries, cfg.patch)
         t_centred = template - template.mean(axis=1, keepdims=True)
         flat = np.sqrt((t_centred**2).mean(axis=1)) < cfg.texture_std
-        centre = sample_patches(grays[0], queries, cfg.centre_patch).mean(axis=1)
         idx = np.nonzero(inside0)[0]
         if len(idx) == 0:
             return
@@ -231,34 +233,34 @@ class LKTracker:
             src = alive & dense_ok & ~flat  # flat points carry no motion evidence
             A = similarity_step(ghost[src], pred[src], fallback=np.eye(2, 3))
             pred = np.where(alive[:, None], pred, ghost @ A[:, :2].T + A[:, 2])
-            measured, status = self._lk(grays[0], grays[t], queries[idx], pred[idx])
-            lk = np.zeros_like(pred)
-            lk_status = np.zeros(len(pred), bool)
-            lk[idx], lk_status[idx] = measured, status
-            radius = np.where(alive, cfg.max_correction_px, cfg.reacquire_radius_px)
-            ok = lk_status & ~flat & (np.linalg.norm(lk - pred, axis=1) <= radius)
-            ok &= inside_image(lk, w, h, BORDER_TOLERANCE_PX)
-            cand = np.clip(np.where(ok[:, None], lk, pred), 0.0, [w - 1.0, h - 1.0])  # (grid on the border)
-            ok[ok] = appearance_ok(template[ok], sample_patches(grays[t], cand[ok], cfg.patch), cfg)
-            # Visible textured points whose query patch no longer matches (an object's edge in front of
-            # a changing background, a turning object): chained LK from the previous frame with a
-            # forward-backward check, kept only while the pixel itself keeps its query grey level (a
-            # background point that an arm drags along does not).
-            chain = np.nonzero(alive & ~ok & ~flat)[0]
+            # Visible textured points: chained LK from the previous frame (starting at the dense-flow
+            # prediction) with a forward-backward check, kept while the patch still resembles its
+            # query patch at least loosely (NCC >= chain_min_ncc: an occluder's texture does not).
+            cand = pred.copy()
+            ok = np.zeros(len(pred), bool)
+            chain = np.nonzero(alive & ~flat)[0]
             if len(chain):
-                p1, st1 = self._lk(grays[t - 1], grays[t], last_good[chain], pred[chain])
+                p1, st1 = self._lk(grays[t - 1], grays[t], last_good[chain])
                 back, st2 = self._lk(grays[t], grays[t - 1], p1)
                 fb = np.linalg.norm(back - last_good[chain], axis=1)
                 good = (
                     st1 & st2 & (fb <= self.config.fb_threshold) & inside_image(p1, w, h, BORDER_TOLERANCE_PX)
                 )
-                p1 = np.clip(p1, 0.0, [w - 1.0, h - 1.0])
-                grey = sample_patches(grays[t], p1, cfg.centre_patch).mean(axis=1)
-                good &= np.abs(grey - centre[chain]) <= cfg.max_centre_difference
-                loose = replace(cfg, min_ncc=cfg.chain_min_ncc)
-                good &= appearance_ok(template[chain], sample_patches(grays[t], p1, cfg.patch), loose)
+                if cfg.chain_appearance_check:
+                    ncc = patch_ncc(template[chain], sample_patches(grays[t], p1, cfg.patch))
+                    good &= ncc >= cfg.chain_min_ncc
                 cand[chain[good]] = p1[good]
                 ok[chain[good]] = True
+            # Lost textured points are looked for again: LK from their query patch, starting where they
+            # are expected, accepted within reacquire_radius_px where the patch matches (NCC >= min_ncc).
+            lost = np.nonzero(inside0 & ~ok & ~flat)[0]
+            if len(lost):
+                found, status = self._lk(grays[0], grays[t], queries[lost], pred[lost])
+                good = status & (np.linalg.norm(found - pred[lost], axis=1) <= cfg.reacquire_radius_px)
+                good &= inside_image(found, w, h, BORDER_TOLERANCE_PX)
+                good &= appearance_ok(template[lost], sample_patches(grays[t], found, cfg.patch), cfg)
+                cand[lost[good]] = found[good]
+                ok[lost[good]] = True
             # Flat points (no evidence of their own): moved like their textured neighbours where those
             # agree, or kept in place while the camera and the dense flow there are still.
             if len(flat_idx):
@@ -266,7 +268,6 @@ class LKTracker:
                     queries, cand, ok, flat_idx, textured_idx, neighbours, near_enough, pred, cfg
                 )
                 flat_ok &= inside_image(flat_pred, w, h, BORDER_TOLERANCE_PX)
-                flat_pred = np.clip(flat_pred, 0.0, [w - 1.0, h - 1.0])
                 sel = flat_idx[flat_ok]
                 keep = appearance_ok(
                     template[sel], sample_patches(grays[t], flat_pred[flat_ok], cfg.patch), cfg
