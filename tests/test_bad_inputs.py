@@ -522,6 +522,23 @@ CASES = [
     Case("serve-checkpoint-missing", "serve --checkpoint {tmp}/nockpt --port 0", "nockpt"),
     Case("demo-workers-0", "demo --out {tmp}/out --workers 0", "--workers"),
     Case("demo-preset-unknown", "demo --out {tmp}/out --preset nope", "nope"),
+    # ---------------------------------------------------------------- bench
+    Case("bench-experiment-unknown", "bench tables --out {tmp}/out", "'tables'"),
+    Case("bench-budget-unknown", "bench paper --budget nope --out {tmp}/out", "nope"),
+    Case("bench-rollouts-0", "bench paper --budget smoke --rollouts 0 --out {tmp}/out", "rollouts"),
+    Case("bench-workers-0", "bench paper --workers 0 --out {tmp}/out", "--workers"),
+    Case("bench-task-unknown", "bench warmup --tasks sorting --out {tmp}/out", "bench.tasks"),
+    Case("bench-field-unknown", "bench paper --set nope=1 --out {tmp}/out", "nope"),
+    Case("bench-field-nan", "bench paper --set rollouts=nan --out {tmp}/out", "rollouts"),
+    Case(
+        "bench-eval-seeds-outside-split",
+        "bench paper --set eval_seed=998 --rollouts 5 --out {tmp}/out",
+        "evaluation seeds 998..1002",
+    ),
+    Case("bench-out-is-file", "bench paper --out {txt}", "exists and is not a folder", absent=()),
+    Case(
+        "bench-out-not-empty", "bench paper --out {data}", "already exists", absent=(), unchanged=("{data}",)
+    ),
 ]
 
 
@@ -572,6 +589,7 @@ def test_corpus_has_at_least_80_cases_across_every_verb():
         "export",
         "serve",
         "demo",
+        "bench",
     }
 
 

@@ -1,0 +1,59 @@
+"""tracegen.bench.cache: stages are keyed by their config, reused when done, resumed when unfinished."""
+
+from __future__ import annotations
+
+from tracegen.bench.cache import STAGE_FILE, StageCache, digest
+
+
+def test_digest_is_stable_and_ignores_key_order_and_tuple_vs_list():
+    assert digest({"a": 1, "b": (1, 2)}) == digest({"b": [1, 2], "a": 1})
+    assert digest({"a": 1}) != digest({"a": 2})
+
+
+def test_a_done_stage_is_reused_and_a_changed_key_builds_a_new_one(tmp_path):
+    calls = []
+
+    def build(folder):
+        calls.append(folder)
+        (folder / "out.txt").write_text("x")
+        return {"n": len(calls)}
+
+    first = StageCache(tmp_path, log=lambda _: None).run("data", {"episodes": 3}, build)
+    again = StageCache(tmp_path, log=lambda _: None).run("data", {"episodes": 3}, build)
+    other = StageCache(tmp_path, log=lambda _: None).run("data", {"episodes": 4}, build)
+    assert not first.reused and again.reused and not other.reused
+    assert again.record["n"] == 1 and other.record["n"] == 2 and len(calls) == 2
+    assert again.path == first.path != other.path
+    assert "stage_seconds" in first.record
+
+
+def test_an_unfinished_stage_is_built_again_in_the_same_folder(tmp_path):
+    seen = []
+
+    def crash(folder):
+        (folder / "partial.txt").write_text("half")
+        raise RuntimeError("interrupted")
+
+    cache = StageCache(tmp_path, log=lambda _: None)
+    try:
+        cache.run("train", {"steps": 2}, crash)
+    except RuntimeError:
+        pass
+    folder = next((tmp_path / "stages").iterdir())
+    assert not (folder / STAGE_FILE).exists()
+
+    def resume(folder):
+        seen.append((folder / "partial.txt").read_text())  # the builder can continue what is there
+        return {}
+
+    out = StageCache(tmp_path, log=lambda _: None).run("train", {"steps": 2}, resume)
+    assert seen == ["half"] and out.path == folder and (folder / STAGE_FILE).is_file()
+
+
+def test_one_run_looks_each_stage_up_once(tmp_path):
+    lines = []
+    cache = StageCache(tmp_path, log=lines.append)
+    for _ in range(3):
+        cache.run("corpus", {"n": 1}, lambda folder: {})
+    assert len(cache.outputs) == 1 and len(lines) == 1
+    assert cache.summary()[0]["stage"] == "corpus"
