@@ -68,13 +68,13 @@ class BenchConfig:
     split_eval_seeds: int = 1000
     demo_counts: tuple[int, ...] = (5, 15)
     human_videos: int = 5
-    corpus_episodes: int = 300
+    corpus_episodes: int = 200
     corpus_preset: str = "default"
     corpus_overrides: tuple[str, ...] = ()
     sim_overrides: tuple[str, ...] = RENDER_128
     forge_overrides: tuple[str, ...] = FORGE_FIRST_FRAME
-    pretrain_steps: int = 1500
-    warmup_steps: int = 200
+    pretrain_steps: int = 600
+    warmup_steps: int = 150
     batch_size: int = 8
     train_overrides: tuple[str, ...] = ("save_every=250",)
     model_overrides: tuple[str, ...] = ()
@@ -84,7 +84,7 @@ class BenchConfig:
     sampler: str = "heun"
     references: tuple[str, ...] = REFERENCES
     sorting_demos: int = 5
-    sorting_rollouts: int = 10
+    sorting_rollouts: int = 5
     sorting_seed: int = 10_000_000
     forge_episodes: int = 6
     forge_seed: int = 20_000_000
@@ -155,16 +155,17 @@ def _smoke() -> BenchConfig:
 
 
 def _quick() -> BenchConfig:
-    """<= 20 min on the 2-core CPU: every experiment and row, small counts (a smoke check, not a result)."""
+    """<= 20 min on the 2-core CPU: every experiment, 3 tasks, 2 rollouts, minutes of training (a check
+    that the whole benchmark runs, not a result; 15-demo rows only in ``full``)."""
     return BenchConfig(
         tasks=("block", "ball", "brush"),
         rollouts=2,
-        demo_counts=(5, 15),
+        demo_counts=(5,),
         human_videos=5,
-        corpus_episodes=24,
-        pretrain_steps=150,
-        warmup_steps=40,
-        train_overrides=("save_every=100000", "log_every=10"),
+        corpus_episodes=20,
+        pretrain_steps=60,
+        warmup_steps=25,
+        train_overrides=("save_every=100000", "log_every=5"),
         samples=2,
         steps=10,
         sorting_demos=2,
@@ -176,7 +177,8 @@ def _quick() -> BenchConfig:
 
 
 def _full() -> BenchConfig:
-    """The counts the paper used where the machine allows (10 rollouts per task and condition)."""
+    """The paper's counts where the machine allows: 4 tasks, 10 rollouts per task and condition, 5 and
+    15 demos, 600 pretraining steps (estimated ~2 h here; not measured in one piece yet)."""
     return BenchConfig()
 
 

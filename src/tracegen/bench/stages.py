@@ -171,7 +171,7 @@ class Stages:
                 raise InputError(f"{upstream.path / root}: no episodes for the {name} dataset")
             dataset = folder / "dataset"
             run_forge(
-                refs, dataset, self.forge_config(extra_forge), workers=self.config.workers, progress=False
+                refs, dataset, self.forge_config(extra_forge), workers=self.config.workers, progress=self.progress
             )
             samples = _samples(dataset)
             if samples == 0:
