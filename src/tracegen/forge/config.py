@@ -108,7 +108,7 @@ class OcclusionConfig:
     reacquire_radius_px: float = 8.0
     patch: int = 9
     min_ncc: float = 0.8
-    texture_std: float = 4.0
+    texture_std: float = 1.5
     max_flat_difference: float = 16.0
     flat_neighbours: int = 8
     flat_neighbour_radius: float = 0.15
