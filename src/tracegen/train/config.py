@@ -152,6 +152,8 @@ class TrainConfig:
     train_last_blocks: also train the last K blocks of the model's longest block list (with ``train_only``).
     freeze: glob patterns of parameter names to freeze on top of that.
     feature_cache: directory of the on-disk frozen-feature cache (None: run the frozen encoders every step).
+    find_unused_parameters: DDP's option; False (faster: no graph walk each step) needs every trained
+        parameter to take part in the loss, checked once at the start (one clear error otherwise).
     flush_denormal: on CPU, flush subnormal floats to zero for the run (``torch.set_flush_denormal``):
         softmax maps over many cells (keypoints, end points) underflow into subnormals, and one step of
         ``tiny`` with the end-point head measured 5-7 s with them against 1.3-1.5 s without.
@@ -182,7 +184,7 @@ class TrainConfig:
     tensorboard: bool = False
     wandb: bool = False
     wandb_project: str = "tracegen"
-    find_unused_parameters: bool = True
+    find_unused_parameters: bool = False
     device: str = "auto"
     RANGES: ClassVar[dict[str, str]] = {"*": "nonnegative", "steps": "positive", "batch_size": "positive"}
 

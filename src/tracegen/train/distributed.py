@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import torch
 import torch.distributed as dist
@@ -76,3 +78,40 @@ def barrier(ctx: DistContext) -> None:
             dist.barrier(device_ids=[ctx.device.index or 0])
         else:
             dist.barrier()
+
+
+def finite_on_every_rank(value: torch.Tensor, ctx: DistContext) -> bool:
+    """True if the scalar ``value`` (the loss) is finite on every rank. All ranks get the same answer, so a
+    rank whose loss diverged stops every rank, instead of leaving the others waiting in the next
+    all-reduce. One 8-byte all-reduce per micro-batch; alone, just ``isfinite``."""
+    bad = torch.tensor([0.0 if bool(torch.isfinite(value.detach())) else 1.0], dtype=torch.float64)
+    return float(all_reduce_sum(bad, ctx)[0]) == 0.0
+
+
+def unused_parameters(
+    params: dict[str, torch.nn.Parameter], run_backward: Callable[[], Any], ctx: DistContext
+) -> list[str]:
+    """Names of ``params`` that one ``run_backward()`` (forward + backward, not wrapped in DDP) leaves
+    without a gradient on at least one rank; gradients are cleared before and after."""
+    for p in params.values():
+        p.grad = None
+    run_backward()
+    used = torch.tensor([float(p.grad is not None) for p in params.values()], dtype=torch.float64)
+    for p in params.values():
+        p.grad = None
+    all_reduce_sum(used, ctx)
+    return [name for name, u in zip(params, used.tolist(), strict=True) if u < ctx.world_size]
+
+
+def check_every_parameter_trains(
+    params: dict[str, torch.nn.Parameter], run_backward: Callable[[], Any], ctx: DistContext
+) -> None:
+    """What ``find_unused_parameters=False`` needs: every trained parameter takes part in the loss (checked
+    once, on one batch); otherwise one :class:`ConfigError` naming them, the same on every rank."""
+    unused = unused_parameters(params, run_backward, ctx)
+    if unused:
+        shown = ", ".join(unused[:3]) + (f" and {len(unused) - 3} more" if len(unused) > 3 else "")
+        raise ConfigError(
+            f"find_unused_parameters=false: {len(unused)} trained parameter(s) take no part in the loss "
+            f"({shown}); freeze them (--freeze GLOB) or --set find_unused_parameters=true"
+        )

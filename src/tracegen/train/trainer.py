@@ -44,7 +44,14 @@ from tracegen.io import atomic_write_text
 from tracegen.train import checkpoint as ckpt
 from tracegen.train.config import TrainConfig
 from tracegen.train.datasets import DataBundle, MixtureSampler, collate, draw_seed, open_datasets
-from tracegen.train.distributed import DistContext, all_reduce_sum, barrier, init_from_env
+from tracegen.train.distributed import (
+    DistContext,
+    all_reduce_sum,
+    barrier,
+    check_every_parameter_trains,
+    finite_on_every_rank,
+    init_from_env,
+)
 from tracegen.train.feature_cache import FeatureCache
 from tracegen.train.run_log import RunLogger
 from tracegen.train.schedule import EMA, make_scheduler
@@ -303,6 +310,8 @@ class Trainer:
         if self.resume_from is not None:
             self._restore(self.resume_from)
         self.wrapped: nn.Module = LossModule(model)
+        if self.ctx.distributed and not config.find_unused_parameters:
+            check_every_parameter_trains(self.trained, self._probe_backward, self.ctx)
         if self.ctx.distributed:
             from torch.nn.parallel import DistributedDataParallel
 
@@ -324,13 +333,27 @@ class Trainer:
 
     # ------------------------------------------------------------------ state
 
+    def _probe_backward(self) -> None:
+        """One forward + backward of the first training items, outside DDP (the unused-parameter check)."""
+        n = min(len(self.bundle.train), self.config.batch_size)
+        batch = to_device(collate([self.bundle.train[i] for i in range(n)]), self.ctx.device)
+        torch.manual_seed(draw_seed("ddp-check", self.config.seed, self.ctx.rank))
+        with autocast(self.ctx.device, self.config.precision):
+            loss = self.wrapped(batch, self._frozen(batch))["loss"]
+        loss.float().backward()
+
     def _restore(self, directory: Path) -> None:
         loaded = ckpt.load_checkpoint(directory)
         if loaded.trainer.world_size != self.ctx.world_size:
-            raise InputError(
-                f"--resume: {directory} was written with {loaded.trainer.world_size} process(es), "
-                f"this run has {self.ctx.world_size}; the data order would not match"
+            # weights, optimizer and schedule are the same on every rank; only the epoch's split changes:
+            # the draws the old ranks consumed are re-split (fewer than world_size repeated)
+            consumed = loaded.trainer.position * loaded.trainer.world_size
+            self.log.info(
+                f"resuming a {loaded.trainer.world_size}-process checkpoint on {self.ctx.world_size} "
+                f"process(es): the rest of epoch {loaded.trainer.epoch} is re-split"
             )
+            loaded.trainer.position = consumed // self.ctx.world_size
+            loaded.trainer.world_size = self.ctx.world_size
         with torch.no_grad():
             for name, p in self.trained.items():
                 key = f"param.{name}"
@@ -569,10 +592,10 @@ class Trainer:
                             frozen = self._frozen(batch)
                             out = self.wrapped(batch, frozen)
                         loss = out["loss"]
-                        if not torch.isfinite(loss):
+                        if not finite_on_every_rank(loss, self.ctx):  # every rank stops, none hangs
                             raise InputError(
-                                f"step {self.state.step}: the loss is {float(loss)} (diverged); "
-                                "lower optim.lr"
+                                f"step {self.state.step}: the loss is {float(loss)} on rank {self.ctx.rank} "
+                                "and not finite on at least one rank (diverged); lower optim.lr"
                             )
                         (loss.float() / cfg.grad_accum).backward()
                     window_loss += float(loss.detach())
