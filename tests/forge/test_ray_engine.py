@@ -14,6 +14,7 @@ from tracegen.forge.config import tiny_config
 from tracegen.forge.pipeline import run_forge
 from tracegen.forge.ray_engine import RayRunStats
 from tracegen.forge.sources import discover
+from tracegen.forge.synthetic import make_scene, write_rgbd_episode
 from tracegen.forge.synthetic_sources import synthetic_refs, write_released_episode
 from tracegen.forge.writer import read_card, read_dataset_rows
 from tracegen.trace import TraceSpec
@@ -23,6 +24,7 @@ ray = pytest.importorskip("ray")
 CPUS = 2
 KILL_POLL_S = 0.005
 KILL_TIMEOUT_S = 120.0
+LONG_FRAMES = 48  # episodes long enough (seconds) for the test to catch a worker mid-episode
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -71,12 +73,25 @@ def worker_running(name: str):
     return None
 
 
-def test_a_killed_worker_is_retried_with_no_duplicate_or_missing_episode(tmp_path, rgbd_root, local_dataset):
+@pytest.fixture(scope="module")
+def long_episodes(tmp_path_factory):
+    """Two RGB-D episodes of 48 frames and their dataset from the local engine."""
+    root = tmp_path_factory.mktemp("long")
+    for i, camera in enumerate(("fixed", "handheld")):
+        scene = make_scene(num_frames=LONG_FRAMES, camera=camera, seed=i)
+        write_rgbd_episode(scene, root / camera, extra_meta={"camera": camera})
+    out = tmp_path_factory.mktemp("long_local") / "ds"
+    run_forge(discover(root), out, tiny_config())
+    return root, out
+
+
+def test_a_killed_worker_is_retried_with_no_duplicate_or_missing_episode(tmp_path, long_episodes):
+    root, local_dataset = long_episodes
     out = tmp_path / "killed"
     result: dict = {}
 
     def forge():
-        result["summary"] = run_forge(discover(rgbd_root), out, tiny_config(), engine="ray", workers=CPUS)
+        result["summary"] = run_forge(discover(root), out, tiny_config(), engine="ray", workers=CPUS)
 
     thread = threading.Thread(target=forge)
     thread.start()
