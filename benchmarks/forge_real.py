@@ -192,6 +192,8 @@ def main() -> None:
     parser.add_argument("--per-clip", type=int, default=3, help="overlays per clip in the grid")
     parser.add_argument("--no-before", action="store_true", help="skip the 'before' rows")
     parser.add_argument("--set", action="append", default=[], help="extra config overrides (both rows)")
+    parser.add_argument("--clips", default="", help="only clips whose path has one of these")
+    parser.add_argument("--no-ee", action="store_true", help="skip the EE projection fit (slow)")
     args = parser.parse_args()
 
     import cv2
@@ -209,6 +211,8 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     refs = discover(data)
+    if args.clips:
+        refs = [r for r in refs if any(key in r.path for key in args.clips.split(","))]
     print(
         f"{len(refs)} clips in {data.name}/, forged at {args.side} px; drift and residuals in px at 256 px\n"
     )
@@ -243,7 +247,7 @@ def main() -> None:
                     drift = np.array([still_drift(s.trace) for s in samples])
                     row["drift_median_px"], row["drift_p70_px"] = np.median(drift, axis=0).tolist()
                 trajectory = Path(ref.path).parent / "trajectory.json"
-                if static and trajectory.is_file():
+                if static and trajectory.is_file() and not args.no_ee:
                     row["ee"] = ee_residual(samples, json.loads(trajectory.read_text()))
                 if ref.episode_id not in motions:
                     motions[ref.episode_id] = frame_motions(forger, open_episode(ref))

@@ -80,6 +80,7 @@ class OcclusionConfig:
     dense_fb_px: dense-flow steps whose forward-backward error exceeds this (pixels) do not count
         towards the camera's motion.
     reacquire_radius_px: a lost point may be re-found at most this far from its predicted position.
+    reacquire_every: lost points are looked for every this many frames (the search is the costliest step).
     patch: side (pixels, odd) of the patch compared with the query frame's patch (appearance check).
     min_ncc: a lost textured point is re-found only where the patch's normalised cross-correlation with
         its query patch is at least this.
@@ -106,6 +107,7 @@ class OcclusionConfig:
     dense_preset: int = 1
     dense_fb_px: float = 1.0
     reacquire_radius_px: float = 8.0
+    reacquire_every: int = 1
     patch: int = 9
     min_ncc: float = 0.8
     texture_std: float = 1.5

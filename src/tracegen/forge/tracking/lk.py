@@ -26,7 +26,6 @@ a failed step marks the point lost for the rest of the window.
 from __future__ import annotations
 
 import hashlib
-import warnings
 from collections import OrderedDict
 
 import numpy as np
@@ -251,9 +250,10 @@ class LKTracker:
                     good &= ncc >= cfg.chain_min_ncc
                 cand[chain[good]] = p1[good]
                 ok[chain[good]] = True
-            # Lost textured points are looked for again: LK from their query patch, starting where they
-            # are expected, accepted within reacquire_radius_px where the patch matches (NCC >= min_ncc).
-            lost = np.nonzero(inside0 & ~ok & ~flat)[0]
+            # Lost textured points are looked for again (every reacquire_every frames): LK from their
+            # query patch, starting where they are expected, accepted within reacquire_radius_px where
+            # the patch matches (NCC >= min_ncc).
+            lost = np.nonzero(inside0 & ~ok & ~flat)[0] if t % cfg.reacquire_every == 0 else idx[:0]
             if len(lost):
                 found, status = self._lk(grays[0], grays[t], queries[lost], pred[lost])
                 good = status & (np.linalg.norm(found - pred[lost], axis=1) <= cfg.reacquire_radius_px)
@@ -321,11 +321,14 @@ def flat_prediction(
     disp = (cand - queries)[textured_idx][neighbours]  # (F, K, 2)
     use = near_enough & ok[textured_idx][neighbours]
     count = use.sum(axis=1)
-    masked = np.where(use[..., None], disp, np.nan)
-    with np.errstate(invalid="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        median = np.nanmedian(masked, axis=1)
-        spread = np.nanmax(np.linalg.norm(masked - median[:, None], axis=-1), axis=1)
+    # median of the used neighbours per axis (sorting puts the unused, +inf, last)
+    ranked = np.sort(np.where(use[..., None], disp, np.inf), axis=1)
+    lo = np.maximum(count - 1, 0) // 2
+    hi = np.maximum(count, 1) // 2
+    pick = np.arange(len(fq))
+    median = 0.5 * (ranked[pick, lo] + ranked[pick, np.minimum(hi, ranked.shape[1] - 1)])
+    median = np.where((count > 0)[:, None], median, 0.0)
+    spread = np.where(use, np.linalg.norm(disp - median[:, None], axis=-1), 0.0).max(axis=1)
     agree = (count >= cfg.flat_min_neighbours) & (spread <= cfg.flat_max_spread_px)
     accepted = np.nonzero(ok & ~np.isin(np.arange(len(ok)), flat_idx))[0]
     camera = similarity_step(queries[accepted], cand[accepted])
@@ -337,5 +340,5 @@ def flat_prediction(
         still = (near <= cfg.flat_max_shift_px) & (
             np.linalg.norm(dense - fq, axis=1) <= cfg.flat_max_shift_px
         )
-    out = np.where(agree[:, None], fq + np.nan_to_num(median), dense)
+    out = np.where(agree[:, None], fq + median, dense)
     return out, agree | still
