@@ -80,7 +80,7 @@ class OcclusionConfig:
     dense_fb_px: dense-flow steps whose forward-backward error exceeds this (pixels) do not count
         towards the camera's motion.
     reacquire_radius_px: a lost point may be re-found at most this far from its predicted position.
-    reacquire_every: lost points are looked for every this many frames (the search is the costliest step).
+    reacquire_every: lost points are looked for every this many frames (fewer LK searches).
     patch: side (pixels, odd) of the patch compared with the query frame's patch (appearance check).
     min_ncc: a lost textured point is re-found only where the patch's normalised cross-correlation with
         its query patch is at least this.
