@@ -80,7 +80,8 @@ def hf_dirs(tmp_path_factory) -> dict[str, Path]:
 
 
 def small_config(text_dir: Path, **overrides: object) -> TraceGenConfig:
-    """The ``tiny`` structure shrunk for tests: 32 px, 10x10 grid, width 64, 200 trace tokens, tiny BERT."""
+    """The ``tiny`` structure shrunk for tests: 32 px, 10x10 grid, width 64, 200 trace tokens, tiny BERT;
+    without the end-point head, whose loss would enter every loss comparison (``test_endpoints.py``)."""
     cfg = load_config(
         "tiny",
         [
@@ -97,6 +98,7 @@ def small_config(text_dir: Path, **overrides: object) -> TraceGenConfig:
             "decoder.time_embed_dim=64",
             "decoder.steps_per_frame=4",
             "trace.grid_size=10",
+            "fusion.endpoints=false",
             "autocast_bf16=false",
         ],
     )

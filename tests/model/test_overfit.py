@@ -27,6 +27,10 @@ def trained():
             # the generative schedule (the paper presets'): the solver test below compares ODE integrators,
             # which tiny's regression limit (time_shift 1000) collapses onto one step
             "flow.time_shift=1.0",
+            # without the end-point head: this module tests the flow (losses, solvers), not the head, and
+            # the head's 32 x 32 maps would dominate these tiny 32 px images (benchmarks/model_overfit.py
+            # measures the full preset)
+            "fusion.endpoints=false",
         ],
     )  # fmt: skip
     spec = SyntheticSpec(height=32, width=32, speed=0.04, block=0.5, min_valid=20)
@@ -83,6 +87,9 @@ def test_euler_1000_and_heun_20_agree_on_a_trained_model(trained):
     euler10 = model.sample(batch, num_samples=1, steps=10, solver="euler", seed=1, frozen=frozen)
     gap = (euler - heun)[..., :2].abs().mean().item()
     gap_coarse = (euler - euler10)[..., :2].abs().mean().item()
-    motion = (batch["uvz"] - batch["uvz"][:, :, :1])[..., :2].abs().mean().item()
-    assert gap < 0.05 * motion, (gap, motion)
+    # how far the moving points move (the static majority of the grid would make any gap look large)
+    disp = (batch["uvz"] - batch["uvz"][:, :, :1])[..., :2].abs()
+    moving = disp.amax(dim=(2, 3)) > 1e-6  # (B, N)
+    motion = disp[moving].mean().item()
+    assert gap < 0.05 * motion, (gap, motion, gap_coarse)
     assert gap < gap_coarse  # and Heun 20 is closer to the fine solution than a coarse Euler

@@ -179,3 +179,25 @@ def test_warmup_freezing_keeps_the_pretraining_cache(small_dataset: Path, tmp_pa
         )
         ids.append(trainer.cache.encoder)
     assert ids[0] == ids[1]
+
+
+def test_subnormal_flushing_is_on_only_while_training(tmp_path, monkeypatch):
+    """A run on CPU flushes subnormals (softmax maps underflow into them and run several times slower) and
+    leaves the process as it found it (hypothesis-based tests elsewhere need subnormals)."""
+    import torch
+
+    from tracegen.train.trainer import Trainer
+
+    seen = []
+
+    def fake_run(self, stop_at_step):
+        seen.append(torch.tensor([1e-40], dtype=torch.float32).item())
+        return None
+
+    monkeypatch.setattr(Trainer, "_run", fake_run)
+    trainer = Trainer.__new__(Trainer)
+    trainer.config = type("C", (), {"flush_denormal": True})()
+    trainer.ctx = type("X", (), {"device": torch.device("cpu")})()
+    trainer.run()
+    assert seen == [0.0]
+    assert torch.tensor([1e-40], dtype=torch.float32).item() > 0

@@ -247,8 +247,6 @@ class Trainer:
                 )
             self.resume_from = found
         torch.manual_seed(config.seed)
-        if config.flush_denormal and self.ctx.device.type == "cpu":
-            torch.set_flush_denormal(True)
         if self.resume_from is not None:
             model = self.loader_fn(self.resume_from)
         elif model is None:
@@ -523,7 +521,20 @@ class Trainer:
     # ------------------------------------------------------------------ loop
 
     def run(self, stop_at_step: int | None = None) -> TrainResult:
-        """Train to ``config.steps`` (or stop at ``stop_at_step`` as if interrupted, with a checkpoint)."""
+        """Train to ``config.steps`` (or stop at ``stop_at_step`` as if interrupted, with a checkpoint).
+
+        On CPU with ``flush_denormal``, subnormal floats are flushed to zero while it runs (a process-wide
+        setting, switched back off afterwards)."""
+        flush = self.config.flush_denormal and self.ctx.device.type == "cpu"
+        if flush:
+            torch.set_flush_denormal(True)
+        try:
+            return self._run(stop_at_step)
+        finally:
+            if flush:
+                torch.set_flush_denormal(False)
+
+    def _run(self, stop_at_step: int | None) -> TrainResult:
         cfg = self.config
         end = cfg.steps if stop_at_step is None else min(stop_at_step, cfg.steps)
         if self.ctx.is_main:
