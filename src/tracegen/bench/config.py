@@ -155,16 +155,16 @@ def _smoke() -> BenchConfig:
 
 
 def _quick() -> BenchConfig:
-    """<= 20 min on the 2-core CPU: every experiment, 3 tasks, 2 rollouts, minutes of training (a check
-    that the whole benchmark runs, not a result; 15-demo rows only in ``full``)."""
+    """<= 20 min on the 2-core CPU: every experiment, block and ball, 2 rollouts, a minute of training
+    per run (a check that the whole benchmark runs, not a result; 15-demo rows only in ``full``)."""
     return BenchConfig(
-        tasks=("block", "ball", "brush"),
+        tasks=("block", "ball"),
         rollouts=2,
         demo_counts=(5,),
         human_videos=5,
         corpus_episodes=20,
-        pretrain_steps=60,
-        warmup_steps=25,
+        pretrain_steps=30,
+        warmup_steps=15,
         train_overrides=("save_every=100000", "log_every=5"),
         samples=2,
         steps=10,

@@ -250,7 +250,7 @@ def run_forge(stages: Stages) -> Experiment:
                 "camera": camera,
                 "episodes": c.forge_episodes,
                 "seed": c.forge_seed,
-                "sim": list(c.sim_overrides),
+                "sim": stages.sim_key(),
             },
             lambda folder, cam=camera: _generate_block(stages, folder, cam),
         )
@@ -267,7 +267,7 @@ def run_forge(stages: Stages) -> Experiment:
             return {**summarize(errors), "rejected": rejected, "per_episode": [e.tolist() for e in errors]}
 
         rec = stages.cache.run(
-            f"forge_error_{camera}", {"episodes": episodes.digest, "forge": list(c.forge_overrides)}, measure
+            f"forge_error_{camera}", {"episodes": episodes.digest, "forge": stages.forge_key()}, measure
         ).record
         if rec["windows"] == 0:
             raise InputError(

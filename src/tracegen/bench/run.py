@@ -75,13 +75,17 @@ def previous_settings(out: str | Path) -> dict[str, Any] | None:
         raise InputError(f"{path}: unreadable ({err})") from None
 
 
+def _print(line: str) -> None:
+    print(line, flush=True)
+
+
 def run_bench(
     out: str | Path,
     experiments: Sequence[str],
     config: BenchConfig,
     budget: str = "custom",
     progress: bool = False,
-    log: Callable[[str], None] = print,
+    log: Callable[[str], None] = _print,
 ) -> dict[str, Any]:
     """Run ``experiments`` (names or ``paper``) into ``out``; returns what ``results.json`` holds."""
     os.environ.setdefault("MUJOCO_GL", "egl")

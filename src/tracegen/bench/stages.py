@@ -67,15 +67,29 @@ class Stages:
 
         return resolve_config("default", [*self.config.forge_overrides, *extra])
 
+    def sim_key(self) -> dict[str, Any]:
+        """The resolved sim config (so a changed default in the suite is a changed key)."""
+        from tracegen.config import to_dict
+
+        return to_dict(self.sim_config())
+
+    def forge_key(self, extra: tuple[str, ...] = ()) -> dict[str, Any]:
+        """The resolved TraceForge config."""
+        from tracegen.config import to_dict
+
+        return to_dict(self.forge_config(extra))
+
     # ----- data
 
     def corpus(self) -> StageOutput:
         """The cross-embodiment corpus (``tracegen sim corpus``); held-out checked."""
+        from tracegen.config import to_dict
+        from tracegen.sim.corpus.config import corpus_config
+
         c = self.config
         key = {
             "episodes": c.corpus_episodes,
-            "preset": c.corpus_preset,
-            "overrides": list(c.corpus_overrides),
+            "config": to_dict(corpus_config(c.corpus_preset, list(c.corpus_overrides))),
         }
 
         def build(folder: Path) -> dict[str, Any]:
@@ -103,6 +117,7 @@ class Stages:
             "robot": max(c.demo_counts),
             "eval_seeds": c.split_eval_seeds,
             "resolution": [sim.render.width, sim.render.height],
+            "sim": self.sim_key(),
         }
 
         def build(folder: Path) -> dict[str, Any]:
@@ -124,7 +139,7 @@ class Stages:
     def sorting_demos(self) -> StageOutput:
         """FR3 expert demonstrations of the 4-step sort (seeds ``sorting_seed ..``)."""
         c = self.config
-        key = {"episodes": c.sorting_demos, "seed": c.sorting_seed, "sim": list(c.sim_overrides)}
+        key = {"episodes": c.sorting_demos, "seed": c.sorting_seed, "sim": self.sim_key()}
 
         def build(folder: Path) -> dict[str, Any]:
             from tracegen.sim.generate import generate
@@ -157,7 +172,7 @@ class Stages:
             "upstream": upstream.digest,
             "root": root,
             "selection": selection or {},
-            "forge": [*self.config.forge_overrides, *extra_forge],
+            "forge": self.forge_key(extra_forge),
         }
 
         def build(folder: Path) -> dict[str, Any]:
@@ -170,12 +185,23 @@ class Stages:
             if not refs:
                 raise InputError(f"{upstream.path / root}: no episodes for the {name} dataset")
             dataset = folder / "dataset"
-            run_forge(
-                refs, dataset, self.forge_config(extra_forge), workers=self.config.workers, progress=self.progress
+            summary = run_forge(
+                refs,
+                dataset,
+                self.forge_config(extra_forge),
+                workers=self.config.workers,
+                progress=self.progress,
             )
             samples = _samples(dataset)
             if samples == 0:
-                raise InputError(f"{dataset}: forging produced no samples for the {name} dataset")
+                why = f"{len(summary.failed)} episode(s) failed"
+                if summary.failed:
+                    why += f", e.g. {summary.failed[0][0]}: {summary.failed[0][1]}"
+                rejected = ", ".join(f"{k}={v}" for k, v in summary.rejected.items()) or "none"
+                raise InputError(
+                    f"{dataset}: forging produced no samples for the {name} dataset "
+                    f"({why}; rejected: {rejected})"
+                )
             return {"dataset": str(dataset), "samples": samples, "episodes": len(refs)}
 
         return self.cache.run(f"forged_{name}", key, build)
@@ -209,34 +235,29 @@ class Stages:
 
     def pretrain(self, sources: tuple[str, ...], seed: int) -> StageOutput:
         """The ``tiny`` model trained from random weights on the forged corpus of ``sources``."""
+        from tracegen.config import to_dict
+        from tracegen.train.config import load_train_config
+
         c = self.config
         data = [self.corpus_dataset(s) for s in sources]
-        key = {
-            "data": [d.digest for d in data],
-            "steps": c.pretrain_steps,
-            "batch": c.batch_size,
-            "train": list(c.train_overrides),
-            "model": list(c.model_overrides),
-            "seed": seed,
-        }
+        paths = [d.record["dataset"] for d in data]
+        overrides = [
+            f"data.paths={paths!r}",
+            "data.val_fraction=0.0",
+            "val.every=0",
+            f"steps={c.pretrain_steps}",
+            f"batch_size={c.batch_size}",
+            f"schedule.warmup_steps={max(1, min(PRETRAIN_WARMUP_MAX, c.pretrain_steps // 10))}",
+            f"seed={seed}",
+            *c.train_overrides,
+        ]
+        if c.model_overrides:
+            overrides.append(f"model_overrides={list(c.model_overrides)}")
+        config = load_train_config("tiny", overrides)
+        key = {"data": [d.digest for d in data], "config": to_dict(config)}
 
         def build(folder: Path) -> dict[str, Any]:
-            from tracegen.train.config import load_train_config
-
-            paths = [d.record["dataset"] for d in data]
-            overrides = [
-                f"data.paths={paths!r}",
-                "data.val_fraction=0.0",
-                "val.every=0",
-                f"steps={c.pretrain_steps}",
-                f"batch_size={c.batch_size}",
-                f"schedule.warmup_steps={max(1, min(PRETRAIN_WARMUP_MAX, c.pretrain_steps // 10))}",
-                f"seed={seed}",
-                *c.train_overrides,
-            ]
-            if c.model_overrides:
-                overrides.append(f"model_overrides={list(c.model_overrides)}")
-            return _train(folder / "run", load_train_config("tiny", overrides))
+            return _train(folder / "run", config)
 
         return self.cache.run(f"pretrain_{'+'.join(sources)}", key, build)
 
@@ -245,36 +266,34 @@ class Stages:
     ) -> StageOutput:
         """Warm-up (``tracegen.train.warmup``) from ``init``'s checkpoint, or from random weights with
         ``arch``'s architecture when ``init`` is None, on the forged ``data``."""
+        from tracegen.config import to_dict
+        from tracegen.train.warmup import warmup_config
+
         c = self.config
+        overrides = (
+            f"steps={c.warmup_steps}",
+            f"batch_size={c.batch_size}",
+            f"schedule.warmup_steps={max(1, min(FINETUNE_WARMUP_MAX, c.warmup_steps // 5))}",
+            "val.every=0",
+            f"seed={seed}",
+            *c.train_overrides,
+        )
+        source = init.record["checkpoint"] if init is not None else "scratch"
+        config = warmup_config(
+            source,
+            tuple(d.record["dataset"] for d in data),
+            model=None if init is not None else arch.record["checkpoint"],
+            overrides=overrides,
+        )
         key = {
             "init": init.digest if init is not None else "scratch",
             "arch": arch.digest,
             "data": [d.digest for d in data],
-            "steps": c.warmup_steps,
-            "batch": c.batch_size,
-            "train": list(c.train_overrides),
-            "seed": seed,
+            "config": to_dict(config),
         }
 
         def build(folder: Path) -> dict[str, Any]:
-            from tracegen.train.warmup import warmup_config
-
-            overrides = (
-                f"steps={c.warmup_steps}",
-                f"batch_size={c.batch_size}",
-                f"schedule.warmup_steps={max(1, min(FINETUNE_WARMUP_MAX, c.warmup_steps // 5))}",
-                "val.every=0",
-                f"seed={seed}",
-                *c.train_overrides,
-            )
-            source = init.record["checkpoint"] if init is not None else "scratch"
-            cfg = warmup_config(
-                source,
-                tuple(d.record["dataset"] for d in data),
-                model=None if init is not None else arch.record["checkpoint"],
-                overrides=overrides,
-            )
-            return _train(folder / "run", cfg)
+            return _train(folder / "run", config)
 
         label = "pretrained" if init is not None else "scratch"
         return self.cache.run(f"warmup_{label}", key, build)
@@ -299,7 +318,7 @@ class Stages:
             "policy": policy,
             "checkpoint": checkpoint.digest if checkpoint is not None else None,
             "seeds": [c.eval_seed, n],
-            "sim": list(c.sim_overrides),
+            "sim": self.sim_key(),
             "predict": [c.samples, c.steps, c.sampler] if checkpoint is not None else None,
             "overlays": c.overlays if checkpoint is not None and overlays else 0,
         }
