@@ -64,6 +64,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
+    torch.set_flush_denormal(True)  # as the trainer does on CPU (softmax maps underflow into subnormals)
 
     torch.manual_seed(args.seed)
     overrides = ([*SMALL] if args.small else []) + ["flow.cond_drop_prob=0.1", *args.override]
