@@ -99,10 +99,12 @@ def iter_ray_results(
     """
     ray = import_ray()
     stats = stats if stats is not None else RayRunStats()
+    if not tasks:  # everything already done (a resumed run): no cluster to start
+        return
     started = connect(ray, config)
     try:
         remote = ray.remote(num_cpus=config.cpus_per_task, max_retries=config.max_retries)(fn)
-        shared = ray.put(tasks[0][0]) if tasks else None
+        shared = ray.put(tasks[0][0])
         queue = deque(range(len(tasks)))
         pending: dict[Any, int] = {}
         while queue or pending:
