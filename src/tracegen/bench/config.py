@@ -73,8 +73,8 @@ class BenchConfig:
     corpus_overrides: tuple[str, ...] = ()
     sim_overrides: tuple[str, ...] = RENDER_128
     forge_overrides: tuple[str, ...] = FORGE_FIRST_FRAME
-    pretrain_steps: int = 600
-    warmup_steps: int = 150
+    pretrain_steps: int = 400
+    warmup_steps: int = 100
     batch_size: int = 8
     train_overrides: tuple[str, ...] = ("save_every=250",)
     model_overrides: tuple[str, ...] = ()
@@ -178,7 +178,8 @@ def _quick() -> BenchConfig:
 
 def _full() -> BenchConfig:
     """The paper's counts where the machine allows: 4 tasks, 10 rollouts per task and condition, 5 and
-    15 demos, 600 pretraining steps (estimated ~2 h here; not measured in one piece yet)."""
+    15 demos, 400 pretraining and 100 warm-up steps per run (estimated 2-3 h here from the quick run's
+    per-stage costs under load; not measured in one piece yet)."""
     return BenchConfig()
 
 

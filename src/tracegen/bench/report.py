@@ -29,7 +29,7 @@ CSS = (
 
 
 def _pct(value: float | None) -> str:
-    return "" if value is None else f"{value:.0%}"
+    return "" if value is None else f"{100 * value:g}%"
 
 
 def success_table(rows: list[dict[str, Any]]) -> tuple[list[str], list[list[str]]]:
