@@ -70,6 +70,12 @@ class DataConfig:
     on_corrupt: "error" stops at the first unreadable shard (named); "skip" reports it and goes on.
     normalization_samples: training samples (evenly spaced) that a model with ``flow.normalization =
         "data"`` fits its target scale on, once, before the first step of a run from scratch.
+    streaming: train from :mod:`tracegen.train.streaming` (forged Parquet row groups read one at a time,
+        split over ranks x loader workers, memory flat in the corpus size) instead of the in-memory reader;
+        ``paths`` may then be filesystem URIs. Validation then needs ``val_paths`` or ``val_fraction = 0``
+        (a streamed corpus is not split by episode); normalisation and baselines fit on the first streamed
+        samples of a fixed unaugmented epoch.
+    shuffle_buffer: rows each loader worker holds to shuffle within its share (with ``streaming``).
     """
 
     paths: tuple[str, ...] = ()
@@ -86,6 +92,8 @@ class DataConfig:
     max_cached_shards: int = 8
     on_corrupt: Literal["error", "skip"] = "error"
     normalization_samples: int = 512
+    streaming: bool = False
+    shuffle_buffer: int = 256
     RANGES: ClassVar[dict[str, str]] = {"*": "nonnegative", "image_size": "positive"}  # checked at load
 
 
@@ -205,6 +213,19 @@ class TrainConfig:
             raise ConfigError(f"train.data.val_fraction: expected in [0, 1), got {self.data.val_fraction}")
         if self.schedule.warmup_steps < 0 or not 0 <= self.schedule.final_ratio <= 1:
             raise ConfigError("train.schedule: warmup_steps must be >= 0 and final_ratio in [0, 1]")
+        if self.data.streaming:
+            check_streaming(self.data)
+
+
+def check_streaming(data: DataConfig) -> None:
+    """Refuse ``data.streaming`` combined with what the streaming reader cannot do (one line, keys named)."""
+    if data.val_fraction > 0 and not data.val_paths:
+        raise ConfigError(
+            "train.data.streaming: a streamed corpus is not split by episode; give data.val_paths "
+            f"(--val-data) or set data.val_fraction=0 (got {data.val_fraction})"
+        )
+    if data.on_corrupt != "error":
+        raise ConfigError("train.data.streaming: data.on_corrupt=skip is not supported (use error)")
 
 
 def _tiny() -> TrainConfig:

@@ -264,6 +264,14 @@ def _index(
     return sources, refs, report
 
 
+def open_val_paths(config: DataConfig, spec: TraceSpec) -> tuple[TraceDataset | None, FilterReport | None]:
+    """The in-memory validation set of ``config.val_paths`` and its filter report (None, None without)."""
+    if not config.val_paths:
+        return None, None
+    sources, refs, report = _index(config.val_paths, spec, config)
+    return (TraceDataset(sources, refs, spec, config, train=False) if refs else None), report
+
+
 def open_datasets(config: DataConfig, spec: TraceSpec) -> DataBundle:
     """Index, filter and split the configured data; raises :class:`InputError` if nothing is usable."""
     if not config.paths:

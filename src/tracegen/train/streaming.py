@@ -33,7 +33,7 @@ from tracegen.dataset_format import CARD_NAME, COLUMNS, parse_card
 from tracegen.errors import InputError
 from tracegen.trace import TraceSpec
 from tracegen.train.config import DataConfig
-from tracegen.train.datasets import draw_seed, prepare_sample
+from tracegen.train.datasets import TraceDataset, draw_seed, open_val_paths, prepare_sample
 from tracegen.train.sources import FilterReport, decode_forged_row, filter_reason, prefix_valid_count
 
 _INDEX_COLUMNS = ["source", "num_points", "num_steps", "uvz", "valid"]
@@ -355,3 +355,70 @@ class StreamingForgedDataset(IterableDataset):
         item = prepare_sample(raw, self.config, self.train, seed, self.disable_color_jitter)
         item["draw"] = torch.tensor(position)
         return item
+
+
+class FirstDraws:
+    """The first ``size`` items of one unaugmented epoch of ``dataset``, as a sequence read forward.
+
+    What the normalisation fit, the baselines and the feature-cache probe read (they index in increasing
+    order); one item is held at a time, and indexing backwards starts a new pass.
+    """
+
+    def __init__(self, dataset: StreamingForgedDataset, size: int) -> None:
+        self.dataset = dataset
+        self.size = min(size, dataset.index.num_rows)
+        self._items: Iterator[dict[str, Any]] | None = None
+        self._next = 0
+
+    def __len__(self) -> int:
+        return self.size
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        if not 0 <= i < self.size:
+            raise IndexError(i)
+        if self._items is None or i < self._next:
+            self._items, self._next = iter(self.dataset), 0
+        while True:
+            item = next(self._items)
+            self._next += 1
+            if self._next > i:
+                return item
+
+
+@dataclass
+class StreamBundle:
+    """What :func:`open_streaming` returns: the streamed training set and the in-memory validation set."""
+
+    train: StreamingForgedDataset
+    val: TraceDataset | None
+    report: FilterReport
+    val_report: FilterReport | None
+
+    def first_draws(self, size: int) -> FirstDraws:
+        """Up to ``size`` training samples (one fixed unaugmented epoch, the same on every rank)."""
+        reader = StreamingForgedDataset(
+            self.train.index,
+            self.train.spec,
+            self.train.config,
+            self.train.stream,
+            train=False,
+        )
+        return FirstDraws(reader, size)
+
+    def summary(self) -> str:
+        text = f"train (streamed): {self.train.index.num_rows} samples in {len(self.train.index.segments)} "
+        text += f"row-group segments ({self.report.summary()})"
+        if self.val is not None:
+            text += f"; val: {len(self.val)} samples from {len(self.val.episodes)} episodes"
+        return text
+
+
+def open_streaming(
+    config: DataConfig, spec: TraceSpec, seed: int = 0, rank: int = 0, world_size: int = 1
+) -> StreamBundle:
+    """Index ``config.paths`` for streaming (this rank's share) and read ``config.val_paths`` in memory."""
+    index = index_stream(config.paths, spec, config)
+    stream = StreamConfig(shuffle_buffer=config.shuffle_buffer, shuffle=True, seed=seed)
+    train = StreamingForgedDataset(index, spec, config, stream, train=True, rank=rank, world_size=world_size)
+    val, val_report = open_val_paths(config, spec)
+    return StreamBundle(train, val, index.report, val_report)

@@ -26,7 +26,7 @@ import fnmatch
 import json
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -55,6 +55,7 @@ from tracegen.train.distributed import (
 from tracegen.train.feature_cache import FeatureCache
 from tracegen.train.run_log import RunLogger
 from tracegen.train.schedule import EMA, make_scheduler
+from tracegen.train.streaming import StreamBundle, open_streaming
 
 BATCH_TENSOR_KEYS = ("image", "depth", "has_depth", "uvz", "valid", "visible", "K", "has_K", "image_wh")
 
@@ -232,7 +233,7 @@ class Trainer:
         ctx: DistContext | None = None,
         model_factory: Callable[[TrainConfig, str | None], nn.Module] | None = None,
         model_loader: Callable[[Path], nn.Module] | None = None,
-        bundle: DataBundle | None = None,
+        bundle: DataBundle | StreamBundle | None = None,
     ) -> None:
         self.ctx = ctx or init_from_env(config.device)
         self.run_dir = Path(run_dir)
@@ -268,12 +269,13 @@ class Trainer:
         )
         model.to(self.ctx.device)
         spec = model.config.trace
-        self.bundle = bundle or open_datasets(self.config.data, spec)
+        self.bundle = bundle or self._open_data(spec)
         self.log.info(f"data: {self.bundle.summary()}")
         mcfg = getattr(model, "config", None)
         fresh = self.resume_from is None and config.init_from in (None, "", "scratch")
         if fresh and getattr(getattr(mcfg, "flow", None), "normalization", "fixed") == "data":
-            fitted = fit_normalization(self.bundle.train, mcfg, self.config.data.normalization_samples)
+            n_fit = self.config.data.normalization_samples
+            fitted = fit_normalization(self._fit_samples(n_fit), mcfg, n_fit)
             scale = fitted.trace.increment_scale
             model.config = fitted
             if self.saved_model_config is not None:
@@ -285,7 +287,7 @@ class Trainer:
             )
         self.cache: FeatureCache | None = None
         if self.config.feature_cache:
-            example = collate([self.bundle.train[0]])
+            example = collate([self._fit_samples(1)[0]])
             self.cache = FeatureCache.for_model(self.config.feature_cache, model, example)
             deps = ",".join(self.cache.depends_on) or "nothing"
             self.log.info(f"feature cache: {self.cache.dir} (frozen features depend on: {deps})")
@@ -327,14 +329,16 @@ class Trainer:
         self.history: list[dict[str, float]] = []
         self.baselines: TrainingSetBaselines | None = None
         if self.bundle.val is not None and config.val.baselines:
-            self.baselines = TrainingSetBaselines.fit(self.bundle.train, config.val.baseline_samples)
+            n_fit = config.val.baseline_samples
+            self.baselines = TrainingSetBaselines.fit(self._fit_samples(n_fit), n_fit)
 
     # ------------------------------------------------------------------ state
 
     def _probe_backward(self) -> None:
         """One forward + backward of the first training items, outside DDP (the unused-parameter check)."""
-        n = min(len(self.bundle.train), self.config.batch_size)
-        batch = to_device(collate([self.bundle.train[i] for i in range(n)]), self.ctx.device)
+        samples = self._fit_samples(self.config.batch_size)
+        n = min(len(samples), self.config.batch_size)
+        batch = to_device(collate([samples[i] for i in range(n)]), self.ctx.device)
         torch.manual_seed(draw_seed("ddp-check", self.config.seed, self.ctx.rank))
         with autocast(self.ctx.device, self.config.precision):
             loss = self.wrapped(batch, self._frozen(batch))["loss"]
@@ -342,6 +346,12 @@ class Trainer:
 
     def _restore(self, directory: Path) -> None:
         loaded = ckpt.load_checkpoint(directory)
+        streamed = isinstance(self.bundle, StreamBundle)
+        if streamed and loaded.trainer.world_size != self.ctx.world_size and loaded.trainer.position:
+            raise InputError(
+                f"--resume: {directory} stopped mid-epoch on {loaded.trainer.world_size} process(es); with "
+                f"data.streaming resume it on {loaded.trainer.world_size} (the epoch's spans depend on it)"
+            )
         if loaded.trainer.world_size != self.ctx.world_size:
             # weights, optimizer and schedule are the same on every rank; only the epoch's split changes:
             # the draws the old ranks consumed are re-split (fewer than world_size repeated)
@@ -391,6 +401,61 @@ class Trainer:
                 self.model.config = running
 
     # ------------------------------------------------------------------ data
+
+    def _open_data(self, spec: Any) -> DataBundle | StreamBundle:
+        """The in-memory datasets, or with ``data.streaming`` this rank's streamed share (enough checked for
+        every rank to take at least one optimiser step per epoch)."""
+        data = self.config.data
+        if not data.streaming:
+            return open_datasets(data, spec)
+        bundle = open_streaming(data, spec, self.config.seed, self.ctx.rank, self.ctx.world_size)
+        batches = bundle.train.batches_per_rank(self.config.batch_size, data.num_workers)
+        if batches < self.config.grad_accum:
+            raise InputError(
+                f"data.streaming: {bundle.train.index.num_rows} usable samples give {batches} full "
+                f"batch(es) of {self.config.batch_size} per process, fewer than grad_accum "
+                f"{self.config.grad_accum}; lower batch_size or data.num_workers"
+            )
+        return bundle
+
+    def _fit_samples(self, size: int) -> Any:
+        """Training samples to fit on (normalisation, baselines, probes), indexed without augmentation: the
+        in-memory set (the fits pick up to ``size`` of them), or the first ``size`` streamed ones."""
+        if isinstance(self.bundle, StreamBundle):
+            return self.bundle.first_draws(size)
+        return self.bundle.train
+
+    def _data_sizes(self) -> dict[str, Any]:
+        """Sample and episode counts of the data report (a streamed set's episodes are not counted)."""
+        val = self.bundle.val
+        if isinstance(self.bundle, StreamBundle):
+            train_samples, train_episodes = self.bundle.train.index.num_rows, None
+        else:
+            train_samples, train_episodes = len(self.bundle.train), len(self.bundle.train.episodes)
+        return {
+            "train_samples": train_samples,
+            "val_samples": len(val) if val is not None else 0,
+            "train_episodes": train_episodes,
+            "val_episodes": len(val.episodes) if val is not None else 0,
+            "streaming": isinstance(self.bundle, StreamBundle),
+        }
+
+    def _train_batches(self, loader: Any, sampler: MixtureSampler | None) -> Iterator[dict[str, Any]]:
+        """This rank's batches of epoch ``state.epoch`` from ``state.position`` on (a resume skips the ones
+        already consumed; a streamed epoch stops at the batch count every rank shares)."""
+        if sampler is not None:
+            sampler.set_epoch(self.state.epoch, skip=self.state.position)
+            yield from loader
+            return
+        stream = self.bundle.train
+        stream.set_epoch(self.state.epoch)
+        count = stream.batches_per_rank(self.config.batch_size, self.config.data.num_workers)
+        skip = self.state.position // self.config.batch_size
+        for i, batch in enumerate(loader):
+            if i >= count:
+                return
+            if i >= skip:  # a skipped batch is read and dropped: streamed draws cannot be jumped to
+                yield batch
 
     def _loader(self, dataset, sampler, batch_size: int, drop_last: bool):
         from torch.utils.data import DataLoader
@@ -540,13 +605,7 @@ class Trainer:
         if self.ctx.is_main:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             atomic_write_text(self.run_dir / "train_config.json", json.dumps(to_dict(cfg), indent=2) + "\n")
-            report = {
-                "train": self.bundle.report.to_json(),
-                "train_samples": len(self.bundle.train),
-                "val_samples": len(self.bundle.val) if self.bundle.val is not None else 0,
-                "train_episodes": len(self.bundle.train.episodes),
-                "val_episodes": len(self.bundle.val.episodes) if self.bundle.val is not None else 0,
-            }
+            report = {"train": self.bundle.report.to_json(), **self._data_sizes()}
             if self.bundle.val_report is not None:
                 report["val"] = self.bundle.val_report.to_json()
             mcfg = self.saved_model_config
@@ -559,14 +618,16 @@ class Trainer:
                 }
             atomic_write_text(self.run_dir / "data_report.json", json.dumps(report, indent=2) + "\n")
         per_step = cfg.batch_size * cfg.grad_accum * self.ctx.world_size
-        sampler = MixtureSampler(
-            len(self.bundle.train),
-            self.bundle.probabilities,
-            num_samples=max(len(self.bundle.train), per_step),
-            seed=cfg.seed,
-            rank=self.ctx.rank,
-            world_size=self.ctx.world_size,
-        )
+        sampler: MixtureSampler | None = None
+        if isinstance(self.bundle, DataBundle):
+            sampler = MixtureSampler(
+                len(self.bundle.train),
+                self.bundle.probabilities,
+                num_samples=max(len(self.bundle.train), per_step),
+                seed=cfg.seed,
+                rank=self.ctx.rank,
+                world_size=self.ctx.world_size,
+            )
         loader = self._loader(self.bundle.train, sampler, cfg.batch_size, drop_last=True)
         self.model.train()
         self.optimizer.zero_grad(set_to_none=True)
@@ -584,10 +645,9 @@ class Trainer:
         interrupted = False
         try:
             while self.state.step < end:
-                sampler.set_epoch(self.state.epoch, skip=self.state.position)
                 self.optimizer.zero_grad(set_to_none=True)  # a partial accumulation never crosses epochs
                 micro = 0
-                for batch in loader:
+                for batch in self._train_batches(loader, sampler):
                     if self.state.step >= end:
                         break
                     batch = to_device(batch, self.ctx.device)
@@ -747,7 +807,9 @@ def evaluate_checkpoint(
     cfg = dataclasses.replace(
         cfg,
         init_from=str(checkpoint),
-        data=dataclasses.replace(cfg.data, paths=tuple(data), val_paths=tuple(data), val_fraction=0.0),
+        data=dataclasses.replace(
+            cfg.data, paths=tuple(data), val_paths=tuple(data), val_fraction=0.0, streaming=False
+        ),
         ema_decay=0.0,
         feature_cache=None,
         # fitted on the evaluated data itself, retrieval would find every sample: only zero motion
