@@ -14,11 +14,20 @@ pytest.importorskip("mink")
 
 @pytest.fixture(scope="module")
 def smoke(tmp_path_factory):
+    import torch
+
     from tracegen import cli
 
+    # one thread: the suite runs two test processes on two cores, and spinning OpenMP threads (torch is
+    # imported before OMP_WAIT_POLICY can apply) made this test 4x slower under load
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
     out = tmp_path_factory.mktemp("bench") / "out"
-    assert cli.main(["bench", "paper", "--budget", "smoke", "--out", str(out)]) == 0
-    return out, json.loads((out / "results.json").read_text())
+    try:
+        assert cli.main(["bench", "paper", "--budget", "smoke", "--out", str(out)]) == 0
+        yield out, json.loads((out / "results.json").read_text())
+    finally:
+        torch.set_num_threads(threads)
 
 
 def test_paper_runs_every_experiment_with_references_that_discriminate(smoke):
