@@ -336,13 +336,21 @@ def run_speed(stages: Stages) -> Experiment:
     per = (time.perf_counter() - start) / c.speed_predictions
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     rows = [["prediction (observation -> trace)", f"{60.0 / per:.1f} per minute", f"{per:.3f} s each"]]
-    for out in stages.cache.outputs:
-        if out.name.startswith(("pretrain", "warmup")) and out.record.get("samples_per_s"):
+    for kind in ("pretrain", "warmup"):
+        runs = [
+            o.record
+            for o in stages.cache.outputs
+            if o.name.startswith(kind) and o.record.get("samples_per_s")
+        ]
+        if runs:
+            rates = sorted(r["samples_per_s"] for r in runs)
+            steps = sum(r.get("steps") or 0 for r in runs)
+            seconds = sum(r.get("seconds") or 0 for r in runs)
             rows.append(
                 [
-                    f"training: {out.name} ({out.digest})",
-                    f"{out.record['samples_per_s']:.2f} samples/s",
-                    f"{out.record.get('steps')} steps in {out.record.get('seconds')} s",
+                    f"training: {'pretraining' if kind == 'pretrain' else 'warm-up'} ({len(runs)} run(s))",
+                    f"{rates[len(rates) // 2]:.2f} samples/s (median; {rates[0]:.2f}-{rates[-1]:.2f})",
+                    f"{steps} steps of batch {c.batch_size} in {seconds:.0f} s",
                 ]
             )
     exp.tables.append({"title": "Speed", "header": ["what", "rate", "detail"], "rows": rows})
