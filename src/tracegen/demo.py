@@ -15,8 +15,10 @@
 
 Validation uses its own layouts (``val_seed ..``), disjoint from training and evaluation.
 
-Presets: ``default`` (25-26 min measured on the 2-core CPU with nothing else heavy running; training is
-~83 % of it) and ``smoke`` (seconds; what the test runs).
+Presets: ``default`` (measured 22 min on the 2-core CPU shared with other jobs, load 5-8, with the
+simulation of an earlier run reused — 143 s more from scratch; training is ~80 % of it) and ``smoke``
+(seconds; what the test runs). 600 training steps: with the end-point head, 1500 steps gave 6/30 successes
+and 600 gave 10/30 (docs/control.md).
 """
 
 from __future__ import annotations
@@ -66,13 +68,13 @@ class DemoConfig:
         "chunking.by_motion=false",
         "tracking.max_queries_per_chunk=1",
     )
-    train_steps: int = 1500
+    train_steps: int = 600
     batch_size: int = 8
     train_overrides: tuple[str, ...] = ("save_every=100000",)
     model_overrides: tuple[str, ...] = ()
     val_episodes: int = 5
     val_seed: int = 50_000
-    val_every: int = 250
+    val_every: int = 150
     samples: int = 4
     steps: int = 10
     sampler: str = "heun"

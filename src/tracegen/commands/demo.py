@@ -8,7 +8,7 @@ import argparse
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="outputs/demo", help="output folder (default: outputs/demo)")
     parser.add_argument(
-        "--preset", default="default", help="default (20-30 min on a 2-core CPU), smoke (seconds), or YAML"
+        "--preset", default="default", help="default (~15-25 min on a 2-core CPU), smoke (seconds), or YAML"
     )
     parser.add_argument("--tasks", help="comma-separated tasks (default: block,ball,brush)")
     parser.add_argument("--train-steps", type=int, help="training steps of the tiny model")
