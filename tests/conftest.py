@@ -1,8 +1,36 @@
-"""Shared test settings: offline, deterministic, headless rendering."""
+"""Shared test settings (offline, deterministic, headless rendering) and one tiny forged dataset."""
 
 import os
+from pathlib import Path
+
+import pytest
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
+
+
+@pytest.fixture(scope="session")
+def rgbd_root(tmp_path_factory) -> Path:
+    """Two synthetic RGB-D episodes (a fixed and a hand-held camera); folders may override it."""
+    from tracegen.forge.synthetic import make_scene, write_rgbd_episode
+
+    root = tmp_path_factory.mktemp("shared_rgbd")
+    for name, seed in (("fixed", 0), ("handheld", 1)):
+        scene = make_scene(num_frames=16, size=(96, 72), camera=name, seed=seed)
+        write_rgbd_episode(scene, root / name, extra_meta={"camera": name})
+    return root
+
+
+@pytest.fixture(scope="session")
+def forged_root(tmp_path_factory, rgbd_root) -> Path:
+    """``rgbd_root`` forged with the tiny forge config (read-only: the viewer and export tests share it)."""
+    from tracegen.forge.config import tiny_config
+    from tracegen.forge.pipeline import run_forge
+    from tracegen.forge.sources import discover
+
+    out = tmp_path_factory.mktemp("shared_forged") / "forged"
+    summary = run_forge(discover(rgbd_root), out, tiny_config())
+    assert summary.samples > 0
+    return out

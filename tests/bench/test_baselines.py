@@ -96,9 +96,10 @@ class _Copycat(torch.nn.Module):
         return self.base.predict(batch, "nearest")[:, None]
 
 
-def test_evaluate_heldout_reports_the_model_and_every_baseline_and_sensitivity():
-    train = [_item(s) for s in range(4)]
-    for it in train:
+def _heldout_items(count: int) -> list[dict]:
+    """``_item``s with the metadata a held-out dataset's items carry."""
+    items = [_item(s) for s in range(count)]
+    for it in items:
         it.update(
             {
                 "K": torch.eye(3, dtype=torch.float64),
@@ -110,6 +111,11 @@ def test_evaluate_heldout_reports_the_model_and_every_baseline_and_sensitivity()
                 "source": "s",
             }
         )
+    return items
+
+
+def test_evaluate_heldout_reports_the_model_and_every_baseline_and_sensitivity():
+    train = _heldout_items(4)
     base = TrainingSetBaselines.fit(train)
     out = evaluate_heldout(_Copycat(base), train, base, batch_size=4)
     assert set(out) == {"tracegen", "zero_motion", "mean_trace", "nearest"}
@@ -145,19 +151,7 @@ class _Locator(_Copycat):
 
 
 def test_evaluate_heldout_measures_supervised_keypoints_in_px_on_samples_that_move():
-    train = [_item(s) for s in range(4)]
-    for it in train:
-        it.update(
-            {
-                "K": torch.eye(3, dtype=torch.float64),
-                "has_K": torch.tensor(False),
-                "image_wh": torch.tensor([32.0, 32.0], dtype=torch.float64),
-                "sample_id": "x",
-                "instruction": "go",
-                "episode_id": "e",
-                "source": "s",
-            }
-        )
+    train = _heldout_items(4)
     base = TrainingSetBaselines.fit(train)
     out = evaluate_heldout(_Locator(base), train, base, batch_size=4)["tracegen"]
     assert out["goal_keypoint_px"] == pytest.approx(25.6, rel=1e-5)  # 0.1 of 256 px
