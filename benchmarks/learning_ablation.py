@@ -23,7 +23,10 @@ the RGB-D pixels), ``shift5`` / ``shift10`` (training and sampling times shifted
 ``goalhm`` (``goalkp`` with the heatmap loss instead of the position loss, weight 0.05: at weight 1 its
 gradient is ~25x the trace loss's and the global gradient clipping starves the decoder), ``goalhm2`` (the
 same with only the two supervised keypoints), ``ends02`` (the end-point head's loss at weight 0.2 instead
-of 0.05), ``endsfree`` (the head trained by the trace loss alone).
+of 0.05), ``endsfree`` (the head trained by the trace loss alone), ``lead`` (``goalhm2`` with keypoints 0 / 1
+supervised to where the *lead* ends / starts: the moving points travelling at least 70 % of the farthest,
+the end-effector and what it holds), ``deep`` (four-layer dilated pixel nets for keypoints and end points),
+``follow`` (``lead`` + the end-point head scoring "moves with the lead": query point + keypoint 0 - 1).
 
     .venv/bin/python benchmarks/learning_ablation.py --train DATA/train --heldout DATA/heldout \
         --steps 1500 --variants paper,full,full-norm,full-local,full-tokens,full-disp,full-weight
@@ -86,11 +89,27 @@ EXTRA = {
         "fusion.keypoint_supervision=0.05",
         "fusion.keypoint_loss=heatmap",
     ),
+    "lead": (
+        "fusion.keypoints=2",
+        "fusion.keypoint_source=pixels",
+        "fusion.keypoint_supervision=0.05",
+        "fusion.keypoint_loss=heatmap",
+        "fusion.keypoint_target=lead",
+    ),
+    "deep": ("fusion.keypoint_layers=4",),
+    "follow": (
+        "fusion.keypoints=2",
+        "fusion.keypoint_source=pixels",
+        "fusion.keypoint_supervision=0.05",
+        "fusion.keypoint_loss=heatmap",
+        "fusion.keypoint_target=lead",
+        "fusion.endpoint_follow=true",
+    ),
 }
 """Candidate changes on top of ``full`` (variant ``full+X``), not (yet) in the ``tiny`` preset."""
 PAPER = tuple(o for name, group in OFF.items() if name != "clip20" for o in group)
 """Every change off: the ``tiny`` model as it was before issue 11."""
-COLUMNS = ("ade_px_moving", "fde_px_moving", "static_drift_px", "ade_px")
+COLUMNS = ("ade_px_moving", "fde_px_moving", "fde_px_lead", "static_drift_px", "ade_px")
 
 
 def variant_overrides(name: str) -> tuple[str, ...]:
@@ -168,8 +187,11 @@ def rollouts(args, model) -> dict:
 
 
 def table(rows: list[dict]) -> str:
-    head = "| variant | moving ADE px | moving FDE px | static drift px | ADE px | sensitivity px | success |"
-    lines = [head, "|---|---|---|---|---|---|---|"]
+    head = (
+        "| variant | moving ADE px | moving FDE px | lead FDE px | static drift px | ADE px | sensitivity px"
+        " | success |"
+    )
+    lines = [head, "|---|---|---|---|---|---|---|---|"]
     baselines = rows[0]["metrics"] if rows else {}
     for name in ("zero_motion", "mean_trace", "nearest"):
         if name in baselines:

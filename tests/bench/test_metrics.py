@@ -100,3 +100,18 @@ def test_static_drift_is_the_predictions_own_motion_on_points_that_stay_still():
     zero = TraceErrorAccumulator()
     zero.update(zero_motion(gt), gt, valid, visible, torch.zeros(1, dtype=torch.bool))
     assert zero.compute()["static_drift_px"] == 0.0
+
+
+def test_lead_fde_counts_only_the_points_that_travel_farthest():
+    """fde_px_lead: the final error over moving points whose final displacement is >= 70 % of the
+    largest (the end-effector), computed by hand on two lead points and two slower movers."""
+    gt, valid, visible = _gt(b=1, n=4)
+    gt[0, 2:, :, 0] = torch.linspace(0.1, 0.2, 5)  # points 2, 3 move 0.1 (< 0.7 x 0.4)
+    pred = gt.clone()
+    pred[0, 0, -1, 0] += 4.0 / 256  # lead point 0 ends 4 px off
+    pred[0, 2, -1, 0] += 40.0 / 256  # a slow mover ends 40 px off: not in the lead
+    acc = TraceErrorAccumulator()
+    acc.update(pred, gt, valid, visible, torch.zeros(1, dtype=torch.bool))
+    m = acc.compute()
+    assert math.isclose(m["fde_px_lead"], 2.0, rel_tol=1e-9)  # (4 + 0) / 2
+    assert math.isclose(m["fde_px_moving"], 11.0, rel_tol=1e-6)  # (4 + 0 + 40 + 0) / 4

@@ -89,3 +89,39 @@ def test_endpoint_loss_prefers_maps_on_where_the_traces_end_and_trains_the_head(
     out["loss"].backward()
     assert m.endpoint_head.q_out.weight.grad.abs().sum() > 0
     assert m.endpoint_net.net[0].weight.grad.abs().sum() > 0
+
+
+def test_a_strong_follow_sends_each_point_along_the_lead():
+    """follow: with a strong "moves with the lead" strength and no stay, every point ends at its query
+    position plus the lead's displacement."""
+    torch.manual_seed(0)
+    head = EndpointHead(point_dim=2, cell_dim=1, grid=4, dim=8, num_frequencies=1, follow=True)
+    with torch.no_grad():
+        for lin in (head.q_out, head.stay, head.follow):
+            lin.weight.zero_()
+            lin.bias.zero_()
+        head.stay.bias.fill_(-30.0)
+        head.follow.bias.fill_(20.0)
+    query = cell_centres(4)[[0, 5]][None]  # cells (0, 0) and (1, 1)
+    lead = torch.tensor([[0.5, 0.25]])  # two cells right, one down
+    out = head(torch.zeros(1, 2, 2), query, torch.zeros(1, 16, 1), lead)
+    torch.testing.assert_close(out.positions, query + lead[:, None], atol=1e-4, rtol=0)
+    with pytest.raises(ValueError, match="lead"):
+        head(torch.zeros(1, 2, 2), query, torch.zeros(1, 16, 1))
+
+
+def test_follow_needs_supervised_keypoints_and_trains(make_small_config, batch):
+    with pytest.raises(ConfigError, match="endpoint_follow"):
+        _with_endpoints(make_small_config, endpoint_follow=True)
+    cfg = _with_endpoints(
+        make_small_config,
+        endpoint_follow=True,
+        keypoints=2,
+        keypoint_source="pixels",
+        keypoint_supervision=0.05,
+        keypoint_target="lead",
+    )
+    torch.manual_seed(0)
+    m = TraceGen(cfg).train()
+    m.loss(batch)["loss"].backward()
+    assert m.endpoint_head.follow.weight.grad.abs().sum() > 0

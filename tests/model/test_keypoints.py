@@ -10,6 +10,7 @@ import torch
 
 from tracegen.errors import ConfigError
 from tracegen.model import TraceGen
+from tracegen.model.config import FusionConfig
 from tracegen.model.keypoints import Keypoints, SpatialKeypoints, cell_centres, fourier_features
 
 
@@ -188,3 +189,45 @@ def test_locate_returns_the_keypoints_of_an_observation(make_small_config, small
     assert found.positions.shape == (3, 2, 2) and found.logits.shape[:2] == (3, 2)
     assert ((found.positions >= 0) & (found.positions <= 1)).all()
     assert small_model.locate(batch) == (None, None)  # no keypoints or end points configured
+
+
+def test_lead_keypoints_follow_the_points_that_travel_farthest(make_small_config, batch):
+    """keypoint_target=lead: the goal and start are those of the far-travelling points only (the
+    end-effector), not the mean of every moving point (the arm's links too)."""
+    cfg = make_small_config()
+    fusion = dataclasses.replace(
+        cfg.fusion, keypoints=2, keypoint_supervision=1.0, keypoint_target="lead", lead_fraction=0.7
+    )
+    m = TraceGen(dataclasses.replace(cfg, fusion=fusion))
+    b = {k: (v.clone() if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
+    steps = b["uvz"].shape[2]
+    b["valid"] = torch.ones_like(b["valid"])
+    b["uvz"][..., :2] = 0.5
+    b["uvz"][:, :2, :, 0] = torch.linspace(0.2, 0.6, steps)  # the lead: 0.4 to the right
+    b["uvz"][:, 2:5, :, 1] = torch.linspace(0.5, 0.6, steps)  # "arm": 0.1 down, less than 0.7 x 0.4
+    places, has = m.keypoint_places(b)
+    assert has.all()
+    torch.testing.assert_close(places[0], torch.tensor([[0.6, 0.5], [0.2, 0.5]]), atol=1e-5, rtol=0)
+    every = TraceGen(dataclasses.replace(cfg, fusion=dataclasses.replace(fusion, keypoint_target="moving")))
+    goal_all = every.keypoint_places(b)[0][0, 0]
+    torch.testing.assert_close(goal_all, torch.tensor([(2 * 0.6 + 3 * 0.5) / 5, (2 * 0.5 + 3 * 0.6) / 5]))
+    with pytest.raises(ConfigError, match="lead_fraction"):
+        dataclasses.replace(fusion, lead_fraction=0.0)
+
+
+def test_dilated_pixel_layers_see_farther_than_two_plain_ones():
+    """keypoint_layers=4: a cell's features change when a patch 5 cells away changes (receptive field
+    2 + 2 + 4 = 8 cells), which two 3x3 layers (2 cells) cannot see."""
+    from tracegen.model.keypoints import PixelKeypointNet
+
+    torch.manual_seed(0)
+    pixels = torch.zeros(1, 5, 16, 16)
+    changed = pixels.clone()
+    changed[:, :3, 0, 5] = 1.0  # one pixel at row 0, column 5 of a 16 x 16 grid
+    for layers, sees in ((2, False), (4, True)):
+        net = PixelKeypointNet(grid=16, channels=4, layers=layers)
+        delta = (net(changed) - net(pixels)).abs().sum(-1)[0].reshape(16, 16)
+        assert bool(delta[0, 0] > 1e-7) is sees, layers
+    assert len(PixelKeypointNet(grid=8, channels=4, layers=4).net) == 8
+    with pytest.raises(ConfigError, match="keypoint_layers"):
+        FusionConfig(keypoint_layers=1)

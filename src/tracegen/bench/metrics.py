@@ -26,7 +26,16 @@ import torch
 from tracegen.errors import InputError
 
 REFERENCE_PX = 256.0
-METRIC_KEYS = ("ade_px", "fde_px", "ade_px_moving", "fde_px_moving", "static_drift_px", "ade_cm", "fde_cm")
+METRIC_KEYS = (
+    "ade_px",
+    "fde_px",
+    "ade_px_moving",
+    "fde_px_moving",
+    "fde_px_lead",
+    "static_drift_px",
+    "ade_cm",
+    "fde_cm",
+)
 
 
 def lift_uvz(uvz: torch.Tensor, K: torch.Tensor, image_wh: torch.Tensor) -> torch.Tensor:
@@ -48,6 +57,7 @@ class TraceErrorAccumulator:
 
     reference_px: float = REFERENCE_PX
     moving_threshold_px: float = 5.0
+    lead_fraction: float = 0.7
     sums: dict[str, float] = field(default_factory=dict)
     counts: dict[str, float] = field(default_factory=dict)
 
@@ -117,6 +127,12 @@ class TraceErrorAccumulator:
         moving = (displacement * step_w).amax(dim=-1, keepdim=True) > self.moving_threshold_px  # (B, 1, N, 1)
         self._add("ade_px_moving", d_px, step_w & moving)
         self._add("fde_px_moving", final(d_px), final_w & moving[..., 0])
+        # the lead: moving points whose final displacement is at least `lead_fraction` of the largest —
+        # the end-effector and what it carries, the points a controller follows
+        end_disp = final(displacement)  # (B, 1, N)
+        farthest = torch.where(moving[..., 0], end_disp, 0.0).amax(dim=-1, keepdim=True)
+        lead = moving[..., 0] & (end_disp >= self.lead_fraction * farthest)
+        self._add("fde_px_lead", final(d_px), final_w & lead)
         drift = torch.linalg.vector_norm(
             (pred[..., :2] - pred_uvz.double()[:, :, :, :1, :2]) * self.reference_px, dim=-1
         )

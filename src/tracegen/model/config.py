@@ -131,6 +131,16 @@ class FusionConfig:
     endpoint_dim: width of the head's query and key vectors.
     endpoint_supervision: weight of its loss (the heatmap divergence from where each training trace ends,
         moving points weighted by ``flow.moving_weight``); 0 leaves it to the trace loss alone.
+    keypoint_target: which points' ends and starts supervise keypoints 0 and 1: ``"moving"`` (every
+        moving point: the gripper *and* the arm, whose mean is no place) or ``"lead"`` (the moving points
+        that travel at least ``lead_fraction`` of the farthest one's 2D distance: the end-effector and what
+        it carries, a tight cluster whose end is the place the task goes to).
+    lead_fraction: that share, in (0, 1].
+    keypoint_layers: convolutions of the shallow pixel nets (keypoints and end points): 2 of 3x3, and
+        every further one dilated twice the last (2, 4, ...), so a cell sees the region beside it.
+    endpoint_follow: the end-point head also scores each cell by its distance from "where the point ends
+        if it moves with the lead" (query point + keypoint 0 - keypoint 1), with a learned per-point
+        strength, as it does for "stays where it is" (needs supervised keypoints).
     """
 
     width: int = 256
@@ -145,6 +155,10 @@ class FusionConfig:
     endpoints: bool = False
     endpoint_dim: int = 64
     endpoint_supervision: float = 0.05
+    keypoint_target: Literal["moving", "lead"] = "moving"
+    lead_fraction: float = 0.7
+    keypoint_layers: int = 2
+    endpoint_follow: bool = False
 
     def __post_init__(self) -> None:
         if self.width < 1 or self.keypoints < 0 or self.keypoint_frequencies < 0:
@@ -157,6 +171,12 @@ class FusionConfig:
             raise ConfigError("fusion: keypoint_loss must be 'position' or 'heatmap', keypoint_sigma > 0")
         if self.endpoint_dim < 1 or self.endpoint_supervision < 0:
             raise ConfigError("fusion: endpoint_dim must be >= 1 and endpoint_supervision >= 0")
+        if self.keypoint_target not in ("moving", "lead") or not 0.0 < self.lead_fraction <= 1.0:
+            raise ConfigError("fusion: keypoint_target must be 'moving' or 'lead', lead_fraction in (0, 1]")
+        if self.keypoint_layers < 2:
+            raise ConfigError("fusion.keypoint_layers: must be >= 2")
+        if self.endpoint_follow and not (self.endpoints and self.keypoint_supervision > 0):
+            raise ConfigError("fusion.endpoint_follow: needs endpoints and keypoint_supervision > 0")
 
 
 @dataclass(frozen=True)

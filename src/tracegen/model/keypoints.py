@@ -54,20 +54,21 @@ def cell_centres(grid: int) -> torch.Tensor:
 class PixelKeypointNet(nn.Module):
     """RGB-D (B, 5, H, W) (RGB, depth metres, validity) -> a shallow feature map (B, grid², channels).
 
-    Two 3x3 convolutions at ``grid`` x ``grid`` (the image is resized to it first): enough to tell a
-    colour or a depth edge, which is what a place to go to is in table-top scenes, and it learns in far
-    fewer steps than the deep visual stream the keypoints could otherwise read.
+    ``layers`` 3x3 convolutions at ``grid`` x ``grid`` (the image is resized to it first), the first two
+    plain and every further one dilated twice the last (2, 4, ...): enough to tell a colour or a depth
+    edge, which is what a place to go to is in table-top scenes, and it learns in far fewer steps than the
+    deep visual stream the keypoints could otherwise read; the dilated layers let a cell see the region
+    a few cells away (the gripper ends *above* the region it places on).
     """
 
-    def __init__(self, grid: int, channels: int) -> None:
+    def __init__(self, grid: int, channels: int, layers: int = 2) -> None:
         super().__init__()
         self.grid = grid
-        self.net = nn.Sequential(
-            nn.Conv2d(5, channels, 3, padding=1),
-            nn.GELU(),
-            nn.Conv2d(channels, channels, 3, padding=1),
-            nn.GELU(),
-        )
+        convs: list[nn.Module] = [nn.Conv2d(5, channels, 3, padding=1), nn.GELU()]
+        for i in range(1, layers):
+            dilation = 2 ** max(i - 1, 0)
+            convs += [nn.Conv2d(channels, channels, 3, padding=dilation, dilation=dilation), nn.GELU()]
+        self.net = nn.Sequential(*convs)
 
     def forward(self, pixels: torch.Tensor) -> torch.Tensor:
         x = nn.functional.interpolate(pixels.float(), size=(self.grid, self.grid), mode="area")

@@ -108,7 +108,7 @@ class TraceGen(nn.Module):
         self.keypoints: SpatialKeypoints | None = None
         self.keypoint_net: PixelKeypointNet | None = None
         if num_keypoints and fc.keypoint_source == "pixels":
-            self.keypoint_net = PixelKeypointNet(fc.keypoint_grid, fc.keypoint_channels)
+            self.keypoint_net = PixelKeypointNet(fc.keypoint_grid, fc.keypoint_channels, fc.keypoint_layers)
             self.keypoints = SpatialKeypoints(
                 fc.keypoint_channels, fc.keypoint_grid, num_keypoints, width, fc.keypoint_frequencies
             )
@@ -130,13 +130,14 @@ class TraceGen(nn.Module):
         self.endpoint_net: PixelKeypointNet | None = None
         self.endpoint_head: EndpointHead | None = None
         if fc.endpoints:
-            self.endpoint_net = PixelKeypointNet(fc.keypoint_grid, fc.keypoint_channels)
+            self.endpoint_net = PixelKeypointNet(fc.keypoint_grid, fc.keypoint_channels, fc.keypoint_layers)
             self.endpoint_head = EndpointHead(
                 visual_width + LOCAL_PIXEL_CHANNELS + self.text.dim,
                 fc.keypoint_channels,
                 fc.keypoint_grid,
                 fc.endpoint_dim,
                 fc.keypoint_frequencies,
+                follow=fc.endpoint_follow,
             )
         self.local_proj: nn.Module | None = None
         if local_dim:
@@ -366,7 +367,10 @@ class TraceGen(nn.Module):
             if instruction is None:
                 raise ValueError("TraceGen: the end-point head needs the pooled instruction")
             point_in = torch.cat([per_point, instruction[:, None].expand(-1, per_point.shape[1], -1)], -1)
-            endpoints = self.endpoint_head(point_in, query, self.endpoint_net(pixels))
+            lead = None
+            if self.config.fusion.endpoint_follow and keypoints is not None:
+                lead = keypoints[:, 0].float() - keypoints[:, 1].float()  # (B, 2) goal - start
+            endpoints = self.endpoint_head(point_in, query, self.endpoint_net(pixels), lead)
             end = endpoints.positions
             parts.append(steps((end - query)[:, :, None], depth_at(end)[:, :, None]).flatten(2))
         return self.local_proj(torch.cat(parts, dim=-1)), endpoints
@@ -490,15 +494,23 @@ class TraceGen(nn.Module):
 
     def keypoint_places(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
         """Where supervised keypoints belong, read off the traces: (B, 2, 2) in image fractions — the
-        moving points' mean u/W, v/H at their last valid step (the goal), then at step 0 (the object or
-        tool) — and (B,) bool, whether the sample has moving points at all."""
+        mean u/W, v/H of the ``fusion.keypoint_target`` points (every moving point, or the lead: those
+        that travel at least ``fusion.lead_fraction`` of the farthest's 2D distance) at their last valid
+        step (the goal), then at step 0 (the object or tool) — and (B,) bool, whether the sample has
+        moving points at all."""
         end, is_moving = self.trace_ends(batch)
-        moving = is_moving.float()  # (B, N)
         uvz = batch["uvz"].to(self.device, torch.float32)
+        start_uv = uvz[:, :, 0, :2]
+        chosen = is_moving
+        fc = self.config.fusion
+        if fc.keypoint_target == "lead":
+            travel = torch.where(is_moving, torch.linalg.vector_norm(end - start_uv, dim=-1), 0.0)
+            chosen = is_moving & (travel >= fc.lead_fraction * travel.amax(dim=1, keepdim=True))
+        moving = chosen.float()  # (B, N)
         count = moving.sum(dim=1)
         weight = moving / count.clamp_min(1.0)[:, None]
         goal = (weight[..., None] * end).sum(dim=1)
-        start = (weight[..., None] * uvz[:, :, 0, :2]).sum(dim=1)
+        start = (weight[..., None] * start_uv).sum(dim=1)
         return torch.stack([goal, start], dim=1), count > 0
 
     def keypoint_loss(self, batch: Mapping[str, Any], keypoints: Keypoints) -> torch.Tensor:
