@@ -125,3 +125,27 @@ def test_follow_needs_supervised_keypoints_and_trains(make_small_config, batch):
     m = TraceGen(cfg).train()
     m.loss(batch)["loss"].backward()
     assert m.endpoint_head.follow.weight.grad.abs().sum() > 0
+
+
+def test_endpoint_target_lead_ignores_the_ends_of_the_slower_moving_points(make_small_config, batch):
+    """endpoint_target=lead: a map wrong only on a slow mover (an arm link) costs nothing; wrong on a
+    lead point it does."""
+    cfg = _with_endpoints(make_small_config, endpoint_target="lead", lead_fraction=0.7)
+    m = TraceGen(cfg)
+    b = {k: (v.clone() if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
+    steps = b["uvz"].shape[2]
+    b["valid"] = torch.ones_like(b["valid"])
+    b["visible"] = torch.ones_like(b["visible"])
+    b["uvz"][..., :2] = 0.5
+    b["uvz"][:, 0, :, 0] = torch.linspace(0.5, 0.9, steps)  # point 0: the lead
+    b["uvz"][:, 1, :, 1] = torch.linspace(0.5, 0.6, steps)  # point 1: a slow mover
+    assert m.lead_points(b)[:, :2].tolist() == [[True, False]] * 3
+    ends, _ = m.trace_ends(b)
+    nearest = (ends[..., None, :] - cell_centres(8)).pow(2).sum(-1).argmin(-1)
+    good = torch.full((*nearest.shape, 64), -10.0).scatter(-1, nearest[..., None], 10.0)
+    pos = torch.zeros(*nearest.shape, 2)
+    for point, costs in ((1, False), (0, True)):
+        bad = good.clone()
+        bad[:, point] = good[:, point].roll(27, dims=-1)
+        worse = m.endpoint_loss(b, Endpoints(pos, bad)) - m.endpoint_loss(b, Endpoints(pos, good))
+        assert bool(worse > 1e-3) is costs, point

@@ -138,6 +138,9 @@ class FusionConfig:
     lead_fraction: that share, in (0, 1].
     keypoint_layers: convolutions of the shallow pixel nets (keypoints and end points): 2 of 3x3, and
         every further one dilated twice the last (2, 4, ...), so a cell sees the region beside it.
+    endpoint_target: which points train the end-point head: ``"all"`` (every point, moving ones weighted
+        by ``flow.moving_weight``) or ``"lead"`` (the lead, so weighted, and the static points; the other
+        moving points — the arm's links, whose ends no cell feature tells — are left to the trace loss).
     endpoint_follow: the end-point head also scores each cell by its distance from "where the point ends
         if it moves with the lead" (query point + keypoint 0 - keypoint 1), with a learned per-point
         strength, as it does for "stays where it is" (needs supervised keypoints).
@@ -158,6 +161,7 @@ class FusionConfig:
     keypoint_target: Literal["moving", "lead"] = "moving"
     lead_fraction: float = 0.7
     keypoint_layers: int = 2
+    endpoint_target: Literal["all", "lead"] = "all"
     endpoint_follow: bool = False
 
     def __post_init__(self) -> None:
@@ -173,6 +177,8 @@ class FusionConfig:
             raise ConfigError("fusion: endpoint_dim must be >= 1 and endpoint_supervision >= 0")
         if self.keypoint_target not in ("moving", "lead") or not 0.0 < self.lead_fraction <= 1.0:
             raise ConfigError("fusion: keypoint_target must be 'moving' or 'lead', lead_fraction in (0, 1]")
+        if self.endpoint_target not in ("all", "lead"):
+            raise ConfigError("fusion.endpoint_target: must be 'all' or 'lead'")
         if self.keypoint_layers < 2:
             raise ConfigError("fusion.keypoint_layers: must be >= 2")
         if self.endpoint_follow and not (self.endpoints and self.keypoint_supervision > 0):

@@ -501,11 +501,7 @@ class TraceGen(nn.Module):
         end, is_moving = self.trace_ends(batch)
         uvz = batch["uvz"].to(self.device, torch.float32)
         start_uv = uvz[:, :, 0, :2]
-        chosen = is_moving
-        fc = self.config.fusion
-        if fc.keypoint_target == "lead":
-            travel = torch.where(is_moving, torch.linalg.vector_norm(end - start_uv, dim=-1), 0.0)
-            chosen = is_moving & (travel >= fc.lead_fraction * travel.amax(dim=1, keepdim=True))
+        chosen = self.lead_points(batch) if self.config.fusion.keypoint_target == "lead" else is_moving
         moving = chosen.float()  # (B, N)
         count = moving.sum(dim=1)
         weight = moving / count.clamp_min(1.0)[:, None]
@@ -535,12 +531,23 @@ class TraceGen(nn.Module):
         held, _, _ = hold_after_end(uvz, batch["valid"].to(self.device), batch["visible"].to(self.device))
         return held[:, :, -1, :2], moving
 
+    def lead_points(self, batch: Mapping[str, Any]) -> torch.Tensor:
+        """(B, N) bool: the lead — moving points whose 2D distance from start to end is at least
+        ``fusion.lead_fraction`` of the farthest moving point's (the end-effector and what it carries)."""
+        end, is_moving = self.trace_ends(batch)
+        start_uv = batch["uvz"].to(self.device, torch.float32)[:, :, 0, :2]
+        travel = torch.where(is_moving, torch.linalg.vector_norm(end - start_uv, dim=-1), 0.0)
+        return is_moving & (travel >= self.config.fusion.lead_fraction * travel.amax(dim=1, keepdim=True))
+
     def endpoint_loss(self, batch: Mapping[str, Any], endpoints: Endpoints) -> torch.Tensor:
         """Heatmap divergence of each query point's end distribution from where its trace ends
-        (``fusion.keypoint_sigma`` cells), moving points weighted by ``flow.moving_weight``."""
+        (``fusion.keypoint_sigma`` cells), moving points weighted by ``flow.moving_weight``; with
+        ``fusion.endpoint_target="lead"`` moving points outside the lead (:meth:`lead_points`) weigh 0."""
         ends, moving = self.trace_ends(batch)
         err = heatmap_divergence(endpoints.logits, ends, self.config.fusion.keypoint_sigma)  # (B, N)
         weight = torch.where(moving, self.config.flow.moving_weight, 1.0)
+        if self.config.fusion.endpoint_target == "lead":
+            weight = torch.where(moving & ~self.lead_points(batch), 0.0, weight)
         return (weight * err).sum() / weight.sum()
 
     @torch.no_grad()
