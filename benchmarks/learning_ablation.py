@@ -26,7 +26,8 @@ same with only the two supervised keypoints), ``ends02`` (the end-point head's l
 of 0.05), ``endsfree`` (the head trained by the trace loss alone), ``lead`` (``goalhm2`` with keypoints 0 / 1
 supervised to where the *lead* ends / starts: the moving points travelling at least 70 % of the farthest,
 the end-effector and what it holds), ``deep`` (four-layer dilated pixel nets for keypoints and end points),
-``endlead`` (the end-point head trained on the lead and the static points only), ``follow`` (``lead`` + the
+``endlead`` (the end-point head trained on the lead and the static points only), ``nokeypos`` (the head's cell
+keys without the cell's position code: appearance only), ``follow`` (``lead`` + the
 end-point head scoring "moves with the lead": query point + keypoint 0 - 1).
 
     .venv/bin/python benchmarks/learning_ablation.py --train DATA/train --heldout DATA/heldout \
@@ -99,6 +100,7 @@ EXTRA = {
     ),
     "deep": ("fusion.keypoint_layers=4",),
     "endlead": ("fusion.endpoint_target=lead",),
+    "nokeypos": ("fusion.endpoint_key_position=false",),
     "follow": (
         "fusion.keypoints=2",
         "fusion.keypoint_source=pixels",

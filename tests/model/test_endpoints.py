@@ -149,3 +149,18 @@ def test_endpoint_target_lead_ignores_the_ends_of_the_slower_moving_points(make_
         bad[:, point] = good[:, point].roll(27, dims=-1)
         worse = m.endpoint_loss(b, Endpoints(pos, bad)) - m.endpoint_loss(b, Endpoints(pos, good))
         assert bool(worse > 1e-3) is costs, point
+
+
+def test_keys_without_position_score_the_same_content_the_same_anywhere():
+    """endpoint_key_position=False: two cells showing the same thing get the same logit (no stay pull),
+    so the head cannot tie an end to a place; with position codes they differ."""
+    torch.manual_seed(0)
+    cells = torch.zeros(1, 16, 1)
+    cells[0, [2, 13]] = 1.0  # the same content at two far-apart cells
+    for key_position, same in ((False, True), (True, False)):
+        head = EndpointHead(2, 1, 4, 8, 2, key_position=key_position)
+        with torch.no_grad():
+            head.stay.weight.zero_()
+            head.stay.bias.fill_(-30.0)
+        logits = head(torch.randn(1, 3, 2), cell_centres(4)[[0, 6, 9]][None], cells).logits[0]
+        assert torch.allclose(logits[:, 2], logits[:, 13], atol=1e-5) is same

@@ -141,6 +141,9 @@ class FusionConfig:
     endpoint_target: which points train the end-point head: ``"all"`` (every point, moving ones weighted
         by ``flow.moving_weight``) or ``"lead"`` (the lead, so weighted, and the static points; the other
         moving points — the arm's links, whose ends no cell feature tells — are left to the trace loss).
+    endpoint_key_position: the head's cell keys carry the cell's position code (True) or only what the
+        image shows there (False: a cell's score cannot depend on where it is, so the head cannot learn
+        "in this training image the end was at that cell", only "ends go to cells that look like this").
     endpoint_follow: the end-point head also scores each cell by its distance from "where the point ends
         if it moves with the lead" (query point + keypoint 0 - keypoint 1), with a learned per-point
         strength, as it does for "stays where it is" (needs supervised keypoints).
@@ -163,6 +166,7 @@ class FusionConfig:
     keypoint_layers: int = 2
     endpoint_target: Literal["all", "lead"] = "all"
     endpoint_follow: bool = False
+    endpoint_key_position: bool = True
 
     def __post_init__(self) -> None:
         if self.width < 1 or self.keypoints < 0 or self.keypoint_frequencies < 0:

@@ -37,9 +37,17 @@ class EndpointHead(nn.Module):
     """(point features (B, N, P), query points (B, N, 2), cell features (B, grid², C)) -> Endpoints."""
 
     def __init__(
-        self, point_dim: int, cell_dim: int, grid: int, dim: int, num_frequencies: int, follow: bool = False
+        self,
+        point_dim: int,
+        cell_dim: int,
+        grid: int,
+        dim: int,
+        num_frequencies: int,
+        follow: bool = False,
+        key_position: bool = True,
     ) -> None:
         super().__init__()
+        self.key_position = key_position
         self.num_frequencies = num_frequencies
         self.dim = dim
         code = 2 + 4 * num_frequencies
@@ -48,7 +56,8 @@ class EndpointHead(nn.Module):
         self.q_out = nn.Linear(dim, dim)
         self.stay = nn.Linear(dim, 1)
         self.follow = nn.Linear(dim, 1) if follow else None
-        self.key = nn.Sequential(nn.LayerNorm(cell_dim + code), nn.Linear(cell_dim + code, dim))
+        key_in = cell_dim + (code if key_position else 0)
+        self.key = nn.Sequential(nn.LayerNorm(key_in), nn.Linear(key_in, dim))
         self.register_buffer("centres", cell_centres(grid), persistent=False)
         self.grid = grid
 
@@ -73,8 +82,11 @@ class EndpointHead(nn.Module):
         h = self.query(torch.cat([points.float(), fourier_features(query_xy, f)], dim=-1))
         q = self.q_out(h)  # (B, N, d)
         b = cells.shape[0]
-        pos = fourier_features(self.centres, f)[None].expand(b, -1, -1)
-        k = self.key(torch.cat([cells.float(), pos], dim=-1))  # (B, C, d)
+        if self.key_position:
+            pos = fourier_features(self.centres, f)[None].expand(b, -1, -1)
+            k = self.key(torch.cat([cells.float(), pos], dim=-1))  # (B, C, d)
+        else:  # appearance only: the same cell content scores the same anywhere in the image
+            k = self.key(cells.float())
         with torch.no_grad():  # the query grid is fixed
             d2 = squared_cell_distance(query_xy, self.centres, self.grid)  # (B, N, C)
         stay = nn.functional.softplus(self.stay(h))  # (B, N, 1)

@@ -138,6 +138,7 @@ class TraceGen(nn.Module):
                 fc.endpoint_dim,
                 fc.keypoint_frequencies,
                 follow=fc.endpoint_follow,
+                key_position=fc.endpoint_key_position,
             )
         self.local_proj: nn.Module | None = None
         if local_dim:
