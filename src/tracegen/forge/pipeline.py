@@ -428,10 +428,10 @@ class EpisodeForger:
         start = time.perf_counter()
         for sample in samples:
             result.windows += 1
-            if sample.trace.num_points != self.config.trace.num_points:
+            if sample.num_points != self.config.trace.num_points:
                 rejected["grid_mismatch"] += 1
                 continue
-            if sample.trace.num_valid < self.config.lift.min_valid_steps:
+            if sample.trace is None or sample.trace.num_valid < self.config.lift.min_valid_steps:
                 rejected["too_few_valid_steps"] += 1
                 continue
             result.rows.append(

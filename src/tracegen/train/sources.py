@@ -4,16 +4,14 @@ A *source* indexes its samples once (cheap columns only, with the paper's filter
 then loads one sample at a time as a :class:`RawSample` (numpy, original resolution).
 
 - :class:`ForgedSource`: ``docs/data-format.md`` §3 — ``dataset.json`` + ``shards/*.parquet``.
-- :class:`AuthorsSource`: the official TraceForge output (``official-code.md`` §6.3): episode folders with
-  ``images/<stem>.png``, ``samples/<stem>.npz`` (``traj`` (N, T, 2|3) pixels, -inf padded, ``valid_steps``),
-  optional ``depth/<stem>_raw.npz`` (metres) and ``three_instructions.json``.
+- :class:`AuthorsSource`: the authors' released TraceForge output, read by :mod:`tracegen.released`
+  (the same reader ``tracegen forge`` uses; the layout is described there and in ``docs/design.md``).
 """
 
 from __future__ import annotations
 
 import collections
 import io
-import json
 import math
 from collections import Counter, OrderedDict
 from dataclasses import dataclass, field
@@ -22,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from tracegen import released
 from tracegen.dataset_format import COLUMNS as FORGED_COLUMNS
 from tracegen.dataset_format import DEPTH_PNG_UNIT_M, read_card
 from tracegen.errors import InputError
@@ -29,7 +28,6 @@ from tracegen.trace import TraceSpec
 from tracegen.train.config import FilterConfig
 
 _INDEX_COLUMNS = ["sample_id", "episode_id", "source", "num_points", "num_steps", "uvz", "valid"]
-AUTHORS_DEPTH_PNG_UNIT_M = 1e-4  # the authors' depth PNGs hold 0.1 mm (official-code.md §6.3)
 
 
 @dataclass
@@ -342,25 +340,8 @@ def pad_after_valid(uvz: np.ndarray, num_valid: int) -> np.ndarray:
 # --------------------------------------------------------------------------- the authors' released layout
 
 
-def _authors_instructions(episode: Path) -> list[str]:
-    path = episode / "three_instructions.json"
-    if not path.is_file():
-        return []
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as err:
-        raise InputError(f"{path}: cannot read instructions ({err})") from None
-    if isinstance(data, dict):
-        items = [data[k] for k in sorted(data) if k.startswith("instruction")]
-    elif isinstance(data, list):
-        items = data
-    else:
-        items = []
-    return [str(x).strip() for x in items if isinstance(x, str) and x.strip()]
-
-
 class AuthorsSource:
-    """A root of the authors' TraceForge output: one folder per episode (or the root is one episode)."""
+    """A root of the authors' TraceForge output, read by :mod:`tracegen.released` (the rules forging uses)."""
 
     kind = "authors"
 
@@ -372,75 +353,30 @@ class AuthorsSource:
         self.filt = filt
         self.on_corrupt = on_corrupt
         self.name = self.root.name
-        if (self.root / "samples").is_dir():
-            self.episodes = [self.root]
-        else:
-            self.episodes = sorted(p for p in self.root.iterdir() if (p / "samples").is_dir())
-        if not self.episodes:
-            raise InputError(f"{self.root}: no episode folders with samples/ (authors' layout)")
+        self.episodes = released.episodes(self.root)
         self._instructions: dict[str, list[str]] = {}
 
-    def _read_npz(self, path: Path) -> tuple[np.ndarray, np.ndarray, int]:
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                if "traj" not in data.files or "valid_steps" not in data.files:
-                    raise InputError(f"{path}: sample file lacks 'traj' or 'valid_steps'")
-                traj = np.asarray(data["traj"], dtype=np.float64)
-                valid_steps = np.asarray(data["valid_steps"], dtype=bool).reshape(-1)
-                frame = (
-                    int(np.asarray(data["frame_index"]).reshape(-1)[0]) if "frame_index" in data.files else -1
-                )
-        except (OSError, ValueError) as err:
-            raise InputError(f"{path}: cannot read sample file ({err})") from None
-        if traj.ndim != 3 or traj.shape[-1] not in (2, 3):
-            raise InputError(f"{path}: traj has shape {traj.shape}, expected (N, T, 2|3)")
-        return traj, valid_steps, frame
-
-    def _convert(self, traj: np.ndarray, valid_steps: np.ndarray, width: int, height: int) -> tuple:
-        s = self.spec.num_steps
-        traj = traj[:, :s]
-        if traj.shape[1] < s:
-            pad = np.full((traj.shape[0], s - traj.shape[1], traj.shape[2]), -np.inf)
-            traj = np.concatenate([traj, pad], axis=1)
-        finite = np.isfinite(traj).all(axis=(0, 2))
-        flags = np.zeros(s, bool)
-        flags[: min(s, valid_steps.size)] = valid_steps[:s]
-        num_valid = prefix_valid_count(flags & finite, s)
-        has_depth = traj.shape[-1] == 3
-        uvz = np.zeros((traj.shape[0], s, 3), np.float64)
-        uvz[..., 0] = traj[..., 0] / width
-        uvz[..., 1] = traj[..., 1] / height
-        if has_depth:
-            uvz[..., 2] = traj[..., 2]
-        uvz = np.where(np.isfinite(uvz), uvz, 0.0)
-        if num_valid and has_depth and (uvz[:, :num_valid, 2] <= 0).any():
-            has_depth = False
-        return pad_after_valid(uvz.astype(np.float32), num_valid), num_valid, has_depth
-
     def index(self, source_index: int, report: FilterReport) -> list[SampleRef]:
-        from PIL import Image
-
         refs: list[SampleRef] = []
+        s = self.spec.num_steps
         for episode in self.episodes:
-            for npz in sorted((episode / "samples").glob("*.npz")):
+            for npz in released.sample_files(episode):
                 report.rows += 1
-                png = episode / "images" / f"{npz.stem}.png"
-                if not png.is_file():
-                    report.reject("missing_image")
-                    continue
                 try:
-                    traj, valid_steps, _ = self._read_npz(npz)
-                    with Image.open(png) as img:
-                        width, height = img.size
-                except (InputError, OSError) as err:
+                    file = released.read_sample_file(npz)
+                    if not file.image.is_file():
+                        report.reject("missing_image")
+                        continue
+                    width, height = released.image_size(file.image)
+                except InputError as err:
                     if self.on_corrupt == "error":
                         raise InputError(f"{npz}: corrupt sample ({err})") from None
                     report.corrupt.append(str(npz))
                     continue
-                if traj.shape[0] != self.spec.num_points:
+                if file.traj.shape[0] != self.spec.num_points:
                     report.reject("wrong_trace_shape")
                     continue
-                uvz, num_valid, _ = self._convert(traj, valid_steps, width, height)
+                uvz, num_valid, _ = released.to_uvz(file.traj, file.valid_steps, width, height, s)
                 reason = filter_reason(uvz, num_valid, self.filt)
                 if reason is not None:
                     report.reject(reason)
@@ -452,58 +388,24 @@ class AuthorsSource:
                 )
         return refs
 
-    def _intrinsics(self, episode: Path, frame: int) -> np.ndarray | None:
-        root_npz = episode / f"{episode.name}.npz"
-        if frame < 0 or not root_npz.is_file():
-            return None
-        with np.load(root_npz, allow_pickle=False) as data:
-            if "intrinsics" not in data.files:
-                return None
-            intr = np.asarray(data["intrinsics"], dtype=np.float64)
-        if intr.ndim == 2 and intr.shape == (3, 3):
-            return intr
-        if intr.ndim == 3 and intr.shape[1:] == (3, 3) and frame < intr.shape[0]:
-            return intr[frame]
-        return None
-
     def load(self, ref: SampleRef) -> RawSample:
-        from PIL import Image
-
         npz: Path = ref.locator
-        episode = npz.parent.parent
-        png = episode / "images" / f"{npz.stem}.png"
-        image = decode_png(png.read_bytes(), str(png))
-        height, width = image.shape[:2]
-        traj, valid_steps, frame = self._read_npz(npz)
-        uvz, num_valid, has_depth = self._convert(traj, valid_steps, width, height)
-        depth = None
-        raw_npz = episode / "depth" / f"{npz.stem}_raw.npz"
-        depth_png = episode / "depth" / f"{npz.stem}.png"
-        if raw_npz.is_file():
-            with np.load(raw_npz, allow_pickle=False) as data:
-                depth = np.asarray(data["depth"], dtype=np.float32)
-        elif depth_png.is_file():
-            with Image.open(depth_png) as img:
-                depth = np.asarray(img, dtype=np.uint16).astype(np.float32) * AUTHORS_DEPTH_PNG_UNIT_M
-        if depth is not None:
-            depth = np.where(np.isfinite(depth), depth, 0.0).astype(np.float32)
-            if depth.shape != (height, width):
-                raise InputError(f"{npz}: depth is {depth.shape}, image is {(height, width)}")
-        key = str(episode)
+        sample = released.read_sample(npz, self.spec.num_steps)
+        key = str(sample.file.episode)
         if key not in self._instructions:
-            self._instructions[key] = _authors_instructions(episode)
+            self._instructions[key] = released.read_instructions(sample.file.episode)
         s = self.spec.num_steps
         return RawSample(
             sample_id=ref.sample_id,
             episode_id=ref.episode_id,
             source=ref.source,
-            image=image,
-            depth=depth,
-            K=self._intrinsics(episode, frame),
-            uvz=uvz,
-            valid=np.arange(s) < num_valid,
-            visible=np.ones((uvz.shape[0], s), bool),  # the authors store no per-point visibility
-            has_depth=has_depth,
+            image=sample.image,
+            depth=sample.depth,
+            K=sample.K,
+            uvz=sample.uvz,
+            valid=np.arange(s) < sample.num_valid,
+            visible=np.ones((sample.uvz.shape[0], s), bool),  # the layout stores no per-point visibility
+            has_depth=sample.has_depth,
             instructions=list(self._instructions[key]),
         )
 
