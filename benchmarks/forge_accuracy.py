@@ -71,9 +71,10 @@ def episode_errors(
     first_only: bool = False,
 ) -> dict:
     from tracegen import geometry
-    from tracegen.forge.config import resolve_config
-    from tracegen.forge.pipeline import EpisodeForger, StageTimer, with_overrides
+    from tracegen.forge.config import resolve_config, with_overrides
+    from tracegen.forge.forger import EpisodeForger
     from tracegen.forge.sources import discover, open_episode
+    from tracegen.forge.timing import StageTimer
     from tracegen.sim.ground_truth import SimGroundTruth
     from tracegen.sim.robots.fr3 import fr3_tcp_pose
 

@@ -153,7 +153,7 @@ def ee_residual(samples, trajectory: list[dict]) -> dict:
 def frame_motions(forger, episode) -> dict[int, float]:
     """Chunking's per-frame motion (fraction of the diagonal) of every sampled frame."""
     from tracegen.forge.chunking import analysis_gray, frame_motion
-    from tracegen.forge.pipeline import StageTimer
+    from tracegen.forge.timing import StageTimer
 
     cfg = forger.config.chunking
     out, prev = {}, None
@@ -200,7 +200,7 @@ def main() -> None:
 
     cv2.setNumThreads(1)
     from tracegen.forge.config import resolve_config
-    from tracegen.forge.pipeline import EpisodeForger
+    from tracegen.forge.forger import EpisodeForger
     from tracegen.forge.sources import discover, open_episode
     from tracegen.forge.writer import row_to_sample
     from tracegen.viz.overlay import render_overlay, save_png

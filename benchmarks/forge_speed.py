@@ -46,10 +46,11 @@ def main() -> None:
     torch.set_num_threads(1)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from tracegen.errors import BackendUnavailableError
-    from tracegen.forge.config import resolve_config
-    from tracegen.forge.pipeline import STAGES, run_forge, with_overrides
+    from tracegen.forge.config import resolve_config, with_overrides
+    from tracegen.forge.pipeline import run_forge
     from tracegen.forge.sources import discover
     from tracegen.forge.synthetic import make_scene, write_rgbd_episode
+    from tracegen.forge.timing import STAGES
 
     tmp = Path(tempfile.mkdtemp(prefix="forge_speed_"))
     for i in range(args.episodes):

@@ -13,8 +13,9 @@ import pytest
 
 from tracegen.cli import main
 from tracegen.errors import BackendUnavailableError, InputError
-from tracegen.forge.config import tiny_config
-from tracegen.forge.pipeline import EpisodeForger, run_forge, with_overrides
+from tracegen.forge.config import tiny_config, with_overrides
+from tracegen.forge.forger import EpisodeForger
+from tracegen.forge.pipeline import run_forge
 from tracegen.forge.sources import discover
 from tracegen.forge.writer import DatasetWriter, iter_samples, read_card, read_dataset_rows
 
@@ -363,7 +364,8 @@ KILL_SCRIPT = """
 import sys, time
 from dataclasses import replace
 from tracegen.forge.config import tiny_config
-from tracegen.forge.pipeline import EpisodeForger, run_forge
+from tracegen.forge.forger import EpisodeForger
+from tracegen.forge.pipeline import run_forge
 from tracegen.forge.sources import discover
 original = EpisodeForger.forge
 def slow(self, ref):
@@ -450,7 +452,7 @@ def test_long_videos_are_streamed_with_a_bounded_frame_buffer(monkeypatch, scene
     """At most about one window of frames is alive at any time, however long the episode."""
     import weakref
 
-    from tracegen.forge import pipeline
+    from tracegen.forge import forger as forger_module
     from tracegen.forge.episode import Episode, EpisodeRef, Frame
 
     rgb = [scenes["handheld"].render(t)[0] for t in range(scenes["handheld"].num_frames)]
@@ -465,7 +467,7 @@ def test_long_videos_are_streamed_with_a_bounded_frame_buffer(monkeypatch, scene
             yield frame
 
     episode = Episode("long.video", "long", "video", 10.0, (96, 72), None, False, reader)
-    monkeypatch.setattr(pipeline, "open_episode", lambda ref: episode)
+    monkeypatch.setattr(forger_module, "open_episode", lambda ref: episode)
     config = with_overrides(tiny_config(), chunking={"by_motion": False})
     result = EpisodeForger(config).forge(EpisodeRef("video", "long.mp4", "long", "video"))
     assert result.error is None and result.frames == 120 and result.windows > 20

@@ -92,7 +92,7 @@ def test_released_episode_is_forged_without_tracking(tmp_path):
     from dataclasses import replace
 
     from tracegen.forge.config import tiny_config
-    from tracegen.forge.pipeline import EpisodeForger
+    from tracegen.forge.forger import EpisodeForger
     from tracegen.trace import TraceSpec
 
     write_released_episode(tmp_path / "vid")

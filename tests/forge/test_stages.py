@@ -172,7 +172,7 @@ def test_frame_motion_ignores_camera_motion_but_sees_object_motion():
 
 
 def test_implausible_homographies_are_refused():
-    from tracegen.forge.pipeline import plausible_homography
+    from tracegen.forge.homography import plausible_homography
 
     assert plausible_homography(np.eye(3), (100, 80))
     shift = np.array([[1.0, 0, 5], [0, 1, -3], [0, 0, 1]])
@@ -193,7 +193,7 @@ def test_depth_jumps_mark_points_that_slip_across_an_edge():
 
 
 def test_homography_smoothing_removes_jitter_but_keeps_a_steady_pan():
-    from tracegen.forge.pipeline import smooth_homographies
+    from tracegen.forge.homography import smooth_homographies
 
     t = np.arange(12)
     pan = np.stack([np.array([[1.0, 0, -2.0 * k], [0, 1, 0], [0, 0, 1]]) for k in t])

@@ -33,8 +33,9 @@ def endpoint_error_cm(episode_dir: str | Path, forge_config: Any) -> np.ndarray 
     None when TraceForge rejected the window."""
     from tracegen import geometry
     from tracegen.forge.depth_pose import resolve_backend
-    from tracegen.forge.pipeline import EpisodeForger, StageTimer
+    from tracegen.forge.forger import EpisodeForger
     from tracegen.forge.sources import discover, open_episode
+    from tracegen.forge.timing import StageTimer
     from tracegen.sim.ground_truth import SimGroundTruth
     from tracegen.sim.robots.fr3 import fr3_tcp_pose
 

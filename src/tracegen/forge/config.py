@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import ClassVar, Literal
+from typing import Any, ClassVar, Literal
 
 from tracegen import config as config_lib
 from tracegen import validate
@@ -402,3 +402,10 @@ def resolve_config(
 ) -> ForgeConfig:
     """A preset name or YAML file, then ``key=value`` overrides."""
     return config_lib.resolve(ForgeConfig, PRESETS, name_or_path, list(overrides))
+
+
+def with_overrides(config: ForgeConfig, **sections: dict[str, Any]) -> ForgeConfig:
+    """``config`` with some fields of named sections replaced (``tracking={"backend": "lk"}``)."""
+    return replace(
+        config, **{name: replace(getattr(config, name), **values) for name, values in sections.items()}
+    )

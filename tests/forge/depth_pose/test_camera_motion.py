@@ -6,9 +6,10 @@ import json
 
 import numpy as np
 
-from tracegen.forge.config import CameraMotionConfig, tiny_config
+from tracegen.forge.config import CameraMotionConfig, tiny_config, with_overrides
 from tracegen.forge.depth_pose.camera_motion import background_mask, is_still
-from tracegen.forge.pipeline import EpisodeForger, with_overrides
+from tracegen.forge.forger import EpisodeForger
+from tracegen.forge.homography import camera_homographies, fit_homographies
 from tracegen.forge.sources import discover
 from tracegen.forge.tracking.base import TrackResult
 
@@ -47,7 +48,7 @@ def test_background_only_fit_ignores_a_moving_region_that_wins_some_frames():
     uv, vis = tracks(background=50, moving=40, camera_px=1.0, object_px=2.5)
     vis[:20, 1:4] = False
     track = TrackResult(uv, vis)
-    forger = EpisodeForger(tiny_config())
+    config = tiny_config().depth_pose
     size = (100, 130)
 
     def background_error(H):
@@ -55,9 +56,9 @@ def test_background_only_fit_ignores_a_moving_region_that_wins_some_frames():
         mapped = np.einsum("tij,ntj->nti", H, pts)
         return np.abs(mapped[..., :2] / mapped[..., 2:] - uv[20:50, :1]).max()
 
-    plain, _ = forger._homographies(track, size)
+    plain = fit_homographies(track, size, config.homography_smoothing).H
     assert background_error(plain) > 2.0  # the moving region became "camera" motion in frames 1-3
-    refit, failed = forger._background_homographies(track, size)
+    refit, failed = camera_homographies(track, size, config)
     assert background_error(refit) < 0.3 and not failed.any()
 
 
