@@ -69,3 +69,21 @@ def test_bad_overrides_fail_with_the_key_named(overrides, message):
 def test_unknown_preset_lists_the_known_ones():
     with pytest.raises(ConfigError, match="big, tiny"):
         cfg.resolve(Run, PRESETS, "huge")
+
+
+def test_shipped_yaml_configs_are_package_data(tmp_path, monkeypatch):
+    """``model/tiny.yaml`` resolves to tracegen/configs/ from any working directory; a real file wins."""
+    import yaml
+
+    from tracegen.model import PRESETS as MODEL_PRESETS
+    from tracegen.model import TraceGenConfig
+
+    monkeypatch.chdir(tmp_path)
+    shipped = cfg.packaged_config("model/tiny.yaml")
+    assert shipped is not None and shipped.is_file() and "tracegen" in shipped.parts
+    assert cfg.packaged_config("model/none.yaml") is None and cfg.packaged_config("../pyproject.toml") is None
+    assert cfg.resolve(TraceGenConfig, {}, "model/tiny.yaml") == MODEL_PRESETS["tiny"]()
+    (tmp_path / "model").mkdir()
+    run = Run(steps=7)
+    (tmp_path / "model" / "tiny.yaml").write_text(yaml.safe_dump(cfg.to_dict(run)))
+    assert cfg.resolve(Run, PRESETS, "model/tiny.yaml") == run

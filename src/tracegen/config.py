@@ -1,19 +1,21 @@
 """Typed dataclass configs: named presets, YAML files, and ``key=value`` overrides.
 
 Every component's config is a frozen dataclass. This module gives them one common way to be
-built from a preset name or a YAML file, overridden from the command line (``a.b=3``), and written
-back to JSON/YAML. Nested dataclass fields are addressed with dots.
+built from a preset name, a YAML file or a YAML shipped with the package (``tracegen/configs/``, e.g.
+``model/paper.yaml``), overridden from the command line (``a.b=3``), and written back to JSON/YAML.
+Nested dataclass fields are addressed with dots.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 import json
 import math
 import types
 import typing
 from collections.abc import Callable, Mapping, Sequence
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any, TypeVar
 
 import yaml
@@ -197,16 +199,36 @@ def save_json(config: Any, path: str | Path) -> None:
     atomic_write_text(Path(path), json.dumps(to_dict(config), indent=2, sort_keys=True) + "\n")
 
 
+PACKAGED_CONFIGS = "configs"
+"""The folder of YAML configs shipped inside the ``tracegen`` package."""
+
+
+def packaged_config(name: str) -> Path | None:
+    """The shipped config ``tracegen/configs/<name>`` (``"model/paper.yaml"``), or None if there is none.
+
+    Read through :mod:`importlib.resources`; the package is installed unzipped, so the result is a path.
+    """
+    parts = PurePosixPath(str(name)).parts
+    if not parts or ".." in parts or PurePosixPath(str(name)).is_absolute():
+        return None
+    node = importlib.resources.files("tracegen").joinpath(PACKAGED_CONFIGS, *parts)
+    return Path(str(node)) if node.is_file() else None
+
+
 def resolve(
     cls: type[C],
     presets: Mapping[str, Callable[[], C]],
     name_or_path: str | Path,
     overrides: Sequence[str] = (),
 ) -> C:
-    """A preset by name (``"tiny"``) or a YAML file path, then ``key=value`` overrides."""
+    """A preset by name (``"tiny"``), a YAML file path, or a shipped YAML (:func:`packaged_config`),
+    then ``key=value`` overrides. A file path wins over a shipped YAML of the same name."""
     text = str(name_or_path)
+    shipped = None if Path(text).is_file() else packaged_config(text)
     if text in presets:
         config = presets[text]()
+    elif shipped is not None:
+        config = load_yaml(cls, shipped)
     elif text.endswith((".yaml", ".yml", ".json")) or Path(text).is_file():
         config = load_yaml(cls, text)
     else:

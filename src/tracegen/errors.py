@@ -15,7 +15,3 @@ class ConfigError(TracegenError, ValueError):
 
 class BackendUnavailableError(TracegenError, ImportError):
     """An optional backend (package, model weights) is missing; the message says what to install or pass."""
-
-
-class NotImplementedYetError(TracegenError, NotImplementedError):
-    """A documented capability that has not been built yet."""

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 
 from tracegen.errors import ConfigError
@@ -11,13 +9,10 @@ from tracegen.model import PRESETS, TraceGenConfig, load_config
 from tracegen.model.config import MINILM_SOURCE
 from tracegen.trace import TraceSpec
 
-REPO = Path(__file__).resolve().parents[2]
-
 
 @pytest.mark.parametrize("name", sorted(PRESETS))
 def test_yaml_copies_equal_the_presets(name):
-    path = REPO / "configs" / "model" / f"{name}.yaml"
-    assert load_config(path) == PRESETS[name]()
+    assert load_config(f"model/{name}.yaml") == PRESETS[name]()  # shipped in tracegen/configs/
 
 
 def test_presets_follow_the_issue():

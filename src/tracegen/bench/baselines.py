@@ -18,6 +18,7 @@ import torch.nn.functional as F
 
 from tracegen.bench.metrics import zero_motion
 from tracegen.errors import InputError
+from tracegen.trace import TraceSpec
 
 BASELINES = ("zero_motion", "mean_trace", "nearest")
 
@@ -105,7 +106,9 @@ class BaselinePredictor:
     """A baseline as a closed-loop trace source (``tracegen.control.policy.TracePredictor``): the
     observation's query grid and depth there, moved by the baseline's displacements."""
 
-    def __init__(self, baselines: TrainingSetBaselines, kind: str, grid_size: int = 20) -> None:
+    def __init__(
+        self, baselines: TrainingSetBaselines, kind: str, grid_size: int = TraceSpec.grid_size
+    ) -> None:
         if kind not in BASELINES:
             raise InputError(f"baseline {kind!r}: unknown (known: {', '.join(BASELINES)})")
         self.baselines, self.kind, self.grid_size = baselines, kind, grid_size

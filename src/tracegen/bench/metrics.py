@@ -1,6 +1,6 @@
 """Trace accuracy on **absolute** traces: ADE and FDE in pixels of a 256-px image and in cm.
 
-Conventions (DESIGN.md §2): ``uvz`` is (u/W, v/H, z metres) of the query camera. Errors are computed on the
+Conventions (docs/design.md): ``uvz`` is (u/W, v/H, z metres) of the query camera. Errors are computed on the
 L future steps (step 0 is the given query grid), over the points visible in the ground truth at that step,
 and only over the ground truth's valid steps.
 

@@ -1,7 +1,7 @@
 """The one type every source produces: an :class:`Episode`, a lazily streamed sequence of frames.
 
 Frames are read on demand (``iter_frames``) so long videos never sit in memory whole. Everything
-follows DESIGN.md §3: uint8 RGB (H, W, 3), float32 depth in metres with 0 meaning "no measurement",
+follows docs/design.md: uint8 RGB (H, W, 3), float32 depth in metres with 0 meaning "no measurement",
 intrinsics K (3, 3) in pixels, poses ``T_world_cam`` (4, 4) mapping camera to world coordinates.
 """
 

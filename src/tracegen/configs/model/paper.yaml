@@ -1,5 +1,5 @@
 # TraceGen model preset 'paper' (a copy of tracegen.model.config.PRESETS['paper']; tests keep them equal).
-# Load with tracegen.model.load_config('configs/model/paper.yaml', overrides=['decoder.num_layers=8']).
+# Load with tracegen.model.load_config('model/paper.yaml', overrides=['decoder.num_layers=8']).
 trace:
   grid_size: 20
   horizon: 32

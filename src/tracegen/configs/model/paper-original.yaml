@@ -1,5 +1,5 @@
-# TraceGen model preset 'paper-large' (a copy of tracegen.model.config.PRESETS['paper-large']; tests keep them equal).
-# Load with tracegen.model.load_config('configs/model/paper-large.yaml', overrides=['decoder.num_layers=8']).
+# TraceGen model preset 'paper-original' (a copy of tracegen.model.config.PRESETS['paper-original']; tests keep them equal).
+# Load with tracegen.model.load_config('model/paper-original.yaml', overrides=['decoder.num_layers=8']).
 trace:
   grid_size: 20
   horizon: 32
@@ -7,7 +7,7 @@ trace:
   - 0.05
   - 0.05
   - 0.04
-  increment_clip: 20.0
+  increment_clip: 1.0
   retarget_interval: 0.05
   retarget_top_fraction: 0.02
 rgb_primary:
@@ -96,8 +96,8 @@ fusion:
   keypoint_grid: 32
   keypoint_channels: 32
 decoder:
-  num_layers: 12
-  num_heads: 16
+  num_layers: 6
+  num_heads: 12
   head_dim: 64
   time_embed_dim: 512
   steps_per_frame: 2
@@ -106,7 +106,7 @@ decoder:
   mask_text_padding: true
   spatial_interpolation_scale: 1.875
   dropout: 0.0
-  local_condition_dim: 64
+  local_condition_dim: 0
 flow:
   time_sampling: uniform
   logit_normal_mean: 0.0
@@ -114,13 +114,13 @@ flow:
   cond_drop_prob: 0.1
   text_drop_prob: 0.0
   mask_invisible: false
-  target: displacement
-  normalization: data
-  moving_weight: 3.0
+  target: increments
+  normalization: fixed
+  moving_weight: 1.0
   moving_threshold: 0.02
   time_shift: 1.0
-  hold_end: true
-  prediction: sample
+  hold_end: false
+  prediction: velocity
   min_sample_time: 0.05
   steps: 10
   solver: heun
