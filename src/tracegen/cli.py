@@ -33,8 +33,8 @@ VERBS: dict[str, str] = {
     "bench": "the benchmarks (trace accuracy, success rates, speed) as tables and plots",
     "serve": "a network inference server for robot controllers",
     "demo": "the whole loop end to end on an embedded default, offline, on a laptop CPU",
-    "view": "a forged dataset, RGB-D/sim episode or prediction in a 3D viewer (Rerun; --save, --serve)",
-    "export": "a forged dataset in another format: export lerobot DATASET OUT (LeRobot v3.0)",
+    "view": "a forged dataset, RGB-D/sim episode or prediction in a 3D viewer (Rerun; -o FILE.rrd, --serve)",
+    "export": "a forged dataset in another format: export lerobot DATASET -o OUT (LeRobot v3.0)",
 }
 
 EXIT_ERROR = 1

@@ -1,4 +1,4 @@
-"""``tracegen bench paper --budget smoke`` end to end (the CI's run): every experiment, honest reference
+"""``tracegen bench paper --config smoke`` end to end (the CI's run): every experiment, honest reference
 rows from the same seeds, the paper's figures beside ours, reports, and a resume that redoes only what a
 changed setting touches."""
 
@@ -24,7 +24,7 @@ def smoke(tmp_path_factory):
     torch.set_num_threads(1)
     out = tmp_path_factory.mktemp("bench") / "out"
     try:
-        assert cli.main(["bench", "paper", "--budget", "smoke", "--out", str(out)]) == 0
+        assert cli.main(["bench", "paper", "--config", "smoke", "--out", str(out)]) == 0
         yield out, json.loads((out / "results.json").read_text())
     finally:
         torch.set_num_threads(threads)
@@ -76,7 +76,7 @@ def test_resume_with_one_changed_setting_redoes_only_the_stages_it_touches(smoke
     from tracegen import cli
 
     out, _ = smoke
-    argv = ["bench", "human", "--budget", "smoke", "--out", str(out)]
+    argv = ["bench", "human", "--config", "smoke", "--out", str(out)]
     assert cli.main(argv) == 1  # an existing run needs --resume or --overwrite
     assert "--resume" in capsys.readouterr().err
     assert cli.main([*argv, "--resume", "--set", "warmup_steps=3"]) == 0

@@ -4,22 +4,22 @@ from __future__ import annotations
 
 import pytest
 
-from tracegen.bench.config import BUDGETS, bench_config
+from tracegen.bench.config import BUDGETS, resolve_config
 from tracegen.bench.run import expand_experiments
 from tracegen.errors import ConfigError, InputError
 
 
 def test_every_budget_resolves_and_full_runs_the_papers_ten_rollouts_on_four_tasks():
     for name in BUDGETS:
-        bench_config(name)
-    full = bench_config("full")
+        resolve_config(name)
+    full = resolve_config("full")
     assert full.rollouts == 10 and full.tasks == ("block", "ball", "brush", "clothes")
     assert full.demo_counts == (5, 15) and full.human_videos == 5
-    assert bench_config("quick").rollouts < full.rollouts
+    assert resolve_config("quick").rollouts < full.rollouts
 
 
 def test_overrides_replace_fields():
-    cfg = bench_config("smoke", ["rollouts=3", "tasks=[ball]"])
+    cfg = resolve_config("smoke", ["rollouts=3", "tasks=[ball]"])
     assert cfg.rollouts == 3 and cfg.tasks == ("ball",)
 
 
@@ -35,7 +35,7 @@ def test_overrides_replace_fields():
 )
 def test_bad_values_are_refused_naming_the_field(override, needle):
     with pytest.raises(ConfigError, match=needle):
-        bench_config("smoke", [override])
+        resolve_config("smoke", [override])
 
 
 def test_paper_expands_to_every_experiment_in_order_and_unknown_names_are_refused():

@@ -143,8 +143,11 @@ def test_fps_option_sets_timestamps(forged_root, tmp_path, capsys):
     summary = export_lerobot(forged_root, tmp_path / "ds", LeRobotExportConfig(fps=5))
     info = json.loads((tmp_path / "ds" / "meta" / "info.json").read_text())
     assert summary.fps == info["fps"] == 5
-    assert cli.main(["export", "lerobot", str(forged_root), str(tmp_path / "cli"), "--fps", "4"]) == 0
+    assert cli.main(["export", "lerobot", str(forged_root), "-o", str(tmp_path / "cli"), "--fps", "4"]) == 0
     assert "at 4 fps" in capsys.readouterr().out
+    # the old positional OUT still works, with a deprecation line
+    assert cli.main(["export", "lerobot", str(forged_root), str(tmp_path / "old"), "--fps", "4"]) == 0
+    assert "deprecated; use -o/--out" in capsys.readouterr().err and (tmp_path / "old").is_dir()
 
 
 def test_existing_output_and_bad_input_are_one_line_errors_without_output(forged_root, tmp_path, capsys):
@@ -152,7 +155,7 @@ def test_existing_output_and_bad_input_are_one_line_errors_without_output(forged
     out.mkdir()
     with pytest.raises(InputError, match="already exists"):
         export_lerobot(forged_root, out)
-    assert cli.main(["export", "lerobot", str(tmp_path / "nope"), str(tmp_path / "o")]) == 1
+    assert cli.main(["export", "lerobot", str(tmp_path / "nope"), "-o", str(tmp_path / "o")]) == 1
     err = capsys.readouterr().err
     assert "not a forged dataset" in err and "Traceback" not in err
     assert not (tmp_path / "o").exists()
@@ -160,6 +163,7 @@ def test_existing_output_and_bad_input_are_one_line_errors_without_output(forged
 
 
 def test_unknown_codec_is_one_clear_error_without_output(forged_root, tmp_path, capsys):
-    assert cli.main(["export", "lerobot", str(forged_root), str(tmp_path / "o"), "--codec", "nope"]) == 1
+    argv = ["export", "lerobot", str(forged_root), "-o", str(tmp_path / "o"), "--codec", "nope"]
+    assert cli.main(argv) == 1
     assert "codec 'nope': not available" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []

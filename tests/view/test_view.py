@@ -52,10 +52,10 @@ def test_save_writes_an_rrd_that_rerun_verifies_with_every_layer(forged_root, tm
 
 def test_cli_save_and_one_line_errors_leave_no_file(forged_root, tmp_path, capsys):
     out = tmp_path / "v.rrd"
-    assert cli.main(["view", str(forged_root), "--save", str(out), "--limit", "2"]) == 0
+    assert cli.main(["view", str(forged_root), "-o", str(out), "--limit", "2"]) == 0
     assert out.is_file() and "2 sample(s)" in capsys.readouterr().out
     bad = tmp_path / "bad.rrd"
-    assert cli.main(["view", str(tmp_path / "missing"), "--save", str(bad)]) == 1
+    assert cli.main(["view", str(tmp_path / "missing"), "--out", str(bad)]) == 1
     err = capsys.readouterr().err
     assert "missing: no such file" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert not bad.exists()
@@ -141,7 +141,7 @@ def test_no_flag_without_a_display_asks_for_save_or_serve(forged_root, monkeypat
     monkeypatch.setattr(sys, "platform", "linux")
     assert cli.main(["view", str(forged_root)]) == 1
     err = capsys.readouterr().err
-    assert "use --save FILE.rrd or --serve" in err and "Traceback" not in err
+    assert "use -o FILE.rrd or --serve" in err and "Traceback" not in err
 
 
 def test_serve_on_a_taken_port_is_one_clear_error(forged_root):

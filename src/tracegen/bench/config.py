@@ -1,7 +1,7 @@
 """What ``tracegen bench`` runs: one frozen config, three budgets (``smoke``, ``quick``, ``full``).
 
 Every count, step number and size of the benchmark lives here; the stages and experiments read them
-from :class:`BenchConfig` and nowhere else. ``bench_config(budget, overrides)`` resolves a budget (or a
+from :class:`BenchConfig` and nowhere else. ``resolve_config(budget, overrides)`` resolves a budget (or a
 YAML file) and ``key=value`` overrides with :func:`tracegen.config.resolve`.
 
 Seeds: evaluation rollouts use ``eval_seed ..`` (layouts the human -> robot split keeps its FR3 warm-up
@@ -186,7 +186,7 @@ def _full() -> BenchConfig:
 BUDGETS: dict[str, Callable[[], BenchConfig]] = {"smoke": _smoke, "quick": _quick, "full": _full}
 
 
-def bench_config(budget: str = "quick", overrides: tuple[str, ...] | list[str] = ()) -> BenchConfig:
+def resolve_config(budget: str = "quick", overrides: tuple[str, ...] | list[str] = ()) -> BenchConfig:
     """A budget (``smoke``, ``quick``, ``full``) or YAML file, then ``key=value`` overrides."""
     return resolve(BenchConfig, BUDGETS, budget, list(overrides))
 
@@ -199,5 +199,5 @@ __all__ = [
     "PRETRAIN_SOURCES",
     "REFERENCES",
     "BenchConfig",
-    "bench_config",
+    "resolve_config",
 ]

@@ -7,6 +7,8 @@ import shutil
 import sys
 from pathlib import Path
 
+from tracegen.commands.common import add_config, add_out, add_set
+
 CHOICES = ("paper", "warmup", "human", "ablation", "sorting", "forge", "speed")
 
 
@@ -17,23 +19,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="EXPERIMENT",
         help=f"one or more of: {', '.join(CHOICES)} (paper = all)",
     )
-    parser.add_argument("--out", default="outputs/bench", help="output folder (default: outputs/bench)")
-    parser.add_argument(
-        "--budget",
-        default="quick",
-        help="quick (<= 20 min here), full (the paper's counts where the machine allows), smoke, or YAML",
+    add_out(parser, "output folder (default: outputs/bench)", required=False, default="outputs/bench")
+    add_config(
+        parser,
+        "quick",
+        "budget: quick (<= 20 min here), full (the paper's counts where the machine allows), smoke, or YAML",
+        aliases=("--budget",),
     )
     parser.add_argument("--tasks", help="comma-separated evaluation tasks (default: the budget's)")
     parser.add_argument("--rollouts", type=int, help="closed-loop episodes per task and condition")
     parser.add_argument("--workers", type=int, help="parallel processes for simulation and forging")
-    parser.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="any BenchConfig field, e.g. pretrain_steps=600 (repeatable)",
-    )
+    add_set(parser, "pretrain_steps=600", "any BenchConfig field")
     parser.add_argument(
         "--resume", action="store_true", help="continue in an existing folder: finished stages are reused"
     )
@@ -42,7 +38,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from tracegen.bench.cache import STAGE_FILE
-    from tracegen.bench.config import bench_config
+    from tracegen.bench.config import resolve_config
     from tracegen.bench.run import expand_experiments, previous_settings, run_bench
     from tracegen.rundir import cap_workers, differences, prepare_output
 
@@ -54,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
         overrides.append(f"rollouts={args.rollouts}")
     if args.workers is not None:
         overrides.append(f"workers={cap_workers(args.workers)}")
-    config = bench_config(args.budget, [*overrides, *args.overrides])
+    config = resolve_config(args.config, [*overrides, *args.overrides])
     mode = prepare_output(args.out, resume=args.resume, overwrite=args.overwrite)
     if mode == "resume":
         saved = previous_settings(args.out)
@@ -70,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
                 )
     out = Path(args.out)
     try:
-        run_bench(out, names, config, budget=str(args.budget), progress=sys.stderr.isatty())
+        run_bench(out, names, config, budget=str(args.config), progress=sys.stderr.isatty())
     except BaseException:
         # a fresh run that finished no stage leaves nothing behind; otherwise --resume continues it
         if mode != "resume" and out.is_dir() and not any(out.glob(f"stages/*/{STAGE_FILE}")):

@@ -4,25 +4,23 @@ from __future__ import annotations
 
 import argparse
 
+from tracegen.commands.common import add_config, add_out, add_set
+
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", default="outputs/demo", help="output folder (default: outputs/demo)")
-    parser.add_argument(
-        "--preset", default="default", help="default (~15-25 min on a 2-core CPU), smoke (seconds), or YAML"
+    add_out(parser, "output folder (default: outputs/demo)", required=False, default="outputs/demo")
+    add_config(
+        parser,
+        "default",
+        "demo preset: default (~15-25 min on a 2-core CPU), smoke (seconds), or YAML",
+        aliases=("--preset",),
     )
     parser.add_argument("--tasks", help="comma-separated tasks (default: block,ball,brush)")
     parser.add_argument("--train-steps", type=int, help="training steps of the tiny model")
     parser.add_argument("--train-episodes", type=int, help="simulated training episodes per task")
     parser.add_argument("--eval-episodes", type=int, help="unseen evaluation episodes per task")
     parser.add_argument("--workers", type=int, help="parallel processes for simulation and forging")
-    parser.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="any DemoConfig field, e.g. replan_every_frames=10 (repeatable)",
-    )
+    add_set(parser, "replan_every_frames=10", "any DemoConfig field")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -42,6 +40,6 @@ def run(args: argparse.Namespace) -> int:
     ):
         if value is not None:
             overrides.append(f"{key}={value}")
-    config = demo_config(args.preset, [*overrides, *args.overrides])
+    config = demo_config(args.config, [*overrides, *args.overrides])
     run_demo(args.out, config)
     return 0

@@ -4,27 +4,22 @@ from __future__ import annotations
 
 import argparse
 
+from tracegen.commands.common import add_config, add_out, add_set
+
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("trace", help="trace file (.npz) from `tracegen predict` (needs depth and K)")
     parser.add_argument(
         "--T-base-cam", dest="T_base_cam", required=True, help="JSON with the 4x4 camera -> base pose"
     )
-    parser.add_argument("--out", required=True, help="output stem: writes OUT.json and OUT.npz")
+    add_out(parser, "output stem: writes OUT.json and OUT.npz", metavar="STEM")
     parser.add_argument("--q0", help="joint angles at the query frame: 'a,b,...' or a JSON file (else: home)")
     parser.add_argument("--opening", type=float, default=1.0, help="gripper opening at the query frame (0-1)")
     parser.add_argument("--depth", help="sensor depth (PNG/NPY) for depth rescaling")
     parser.add_argument("--reference-depth", help="the depth the model was given, if not the sensor's")
     parser.add_argument("--depth-unit", help="unit of the depth files: m, mm, 0.1mm, cm or metres per unit")
-    parser.add_argument("--config", default="default", help="control preset (default, tiny) or YAML file")
-    parser.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="config override, e.g. depth_rescale.method=median (repeatable)",
-    )
+    add_config(parser, "default", "control preset (default, tiny) or a YAML file")
+    add_set(parser, "depth_rescale.method=median")
     parser.add_argument("--robot", default="fr3", help="built-in robot (fr3)")
     parser.add_argument("--robot-path", default="", help="a user MJCF/URDF robot instead")
     parser.add_argument(

@@ -1,8 +1,10 @@
-"""``tracegen export lerobot DATASET OUT``: a forged dataset as a LeRobot v3.0 dataset."""
+"""``tracegen export lerobot DATASET -o OUT``: a forged dataset as a LeRobot v3.0 dataset."""
 
 from __future__ import annotations
 
 import argparse
+
+from tracegen.commands.common import add_out
 
 FORMATS = ("lerobot",)
 
@@ -10,7 +12,8 @@ FORMATS = ("lerobot",)
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("format", choices=FORMATS, help="target format (lerobot: LeRobot v3.0)")
     parser.add_argument("dataset", help="forged dataset folder (dataset.json + shards/)")
-    parser.add_argument("out", help="output folder (must not exist; written beside it, then renamed)")
+    add_out(parser, "output folder (must not exist; written beside it, then renamed)", required=False)
+    parser.add_argument("legacy_out", nargs="?", metavar="OUT", help=argparse.SUPPRESS)  # deprecated
     parser.add_argument("--fps", type=float, help="frames per second (default: from the samples' spacing)")
     parser.add_argument("--codec", help="video codec (default libx264; libsvtav1 for AV1)")
     parser.add_argument("--robot-type", help="info.json robot_type (default: the samples' embodiment)")
@@ -18,10 +21,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import dataclasses
+    import sys
 
     from tracegen.errors import InputError
     from tracegen.export import LeRobotExportConfig, export_lerobot
 
+    if args.legacy_out is not None:
+        if args.out is not None:
+            raise InputError("OUT: give the output once, as -o/--out")
+        print("tracegen export: a positional OUT is deprecated; use -o/--out", file=sys.stderr)
+        args.out = args.legacy_out
+    if args.out is None:
+        raise InputError("-o/--out: required (the output folder)")
     config = LeRobotExportConfig()
     if args.fps is not None and args.fps < 1:
         raise InputError(f"--fps: expected >= 1, got {args.fps}")

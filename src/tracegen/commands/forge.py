@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from tracegen.commands.common import add_config, add_out, add_set, require_out
+
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
@@ -14,11 +16,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="video file, image folder, RGB-D/sim episode folder, LeRobot root, released "
         "TraceForge episode, or a folder holding any of these",
     )
-    parser.add_argument(
-        "-o",
-        "--output",
-        required=True,
-        help="dataset folder (created; an existing one needs --resume/--overwrite)",
+    add_out(
+        parser,
+        "dataset folder (created; an existing one needs --resume/--overwrite)",
+        metavar="DIR",
+        aliases=("--output",),
     )
     parser.add_argument(
         "--kind",
@@ -28,15 +30,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--source-name", help="dataset name recorded per sample (default: the source path's name)"
     )
-    parser.add_argument("--config", default="default", help="preset (default, tiny, paper) or a YAML file")
-    parser.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="config override, e.g. tracking.window_frames=32 (repeatable)",
-    )
+    add_config(parser, "default", "forge preset (default, tiny, paper) or a YAML file")
+    add_set(parser, "tracking.window_frames=32")
     parser.add_argument(
         "--depth-backend",
         choices=["auto", "sensor", "rgbd-odometry", "monocular", "none"],
@@ -66,10 +61,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--no-resume", action="store_true", help=argparse.SUPPRESS)  # the default now
     parser.add_argument(
-        "--previews", type=int, default=0, metavar="N", help="write N trace-overlay PNGs to OUTPUT/previews"
+        "--previews", type=int, default=0, metavar="N", help="write N trace-overlay PNGs to OUT/previews"
     )
     parser.add_argument(
-        "--report", action="store_true", help="write OUTPUT/report.html (counts, rejections, overlays)"
+        "--report", action="store_true", help="write OUT/report.html (counts, rejections, overlays)"
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -83,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
     from tracegen.forge.pipeline import run_forge
     from tracegen.forge.sources import discover
 
+    output = require_out(args)
     overrides = list(args.overrides)
     if args.depth_backend:
         overrides.append(f"depth_pose.backend={args.depth_backend}")
@@ -119,11 +115,11 @@ def run(args: argparse.Namespace) -> int:
         refs.extend(discover(source, kind=args.kind, source=args.source_name, options=options))
     if not refs:
         raise InputError(f"{', '.join(args.sources)}: no episode found to forge")
-    rundir.prepare_output(args.output, args.resume, args.overwrite, inputs=args.sources, flag="--output")
+    rundir.prepare_output(output, args.resume, args.overwrite, inputs=args.sources)
     workers = rundir.cap_workers(args.workers, len(refs)) if args.engine == "local" else args.workers
     summary = run_forge(
         refs,
-        args.output,
+        output,
         config,
         workers=workers,
         engine=args.engine,
@@ -138,13 +134,13 @@ def run(args: argparse.Namespace) -> int:
 
         from tracegen.forge.preview import write_previews
 
-        paths = write_previews(args.output, Path(args.output) / "previews", args.previews)
-        print(f"previews: {len(paths)} PNG(s) in {Path(args.output) / 'previews'}")
+        paths = write_previews(output, Path(output) / "previews", args.previews)
+        print(f"previews: {len(paths)} PNG(s) in {Path(output) / 'previews'}")
     if args.report:
         from pathlib import Path
 
         from tracegen.viz.report import write_report
 
-        if (Path(args.output) / "dataset.json").is_file():
-            print(f"report: {write_report(args.output, Path(args.output) / 'report.html', summary)}")
+        if (Path(output) / "dataset.json").is_file():
+            print(f"report: {write_report(output, Path(output) / 'report.html', summary)}")
     return 0 if summary.samples or summary.episodes_resumed or not summary.failed else 1

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import os
 
+from tracegen.commands.common import add_set
+
 TOKEN_ENV = "TRACEGEN_TOKEN"
 
 
@@ -39,14 +41,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="seconds one request may take (504 beyond)",
     )
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
-    parser.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="model config override after loading, e.g. autocast_bf16=false (repeatable)",
-    )
+    add_set(parser, "autocast_bf16=false", "model config override after loading")
     parser.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"))
 
 

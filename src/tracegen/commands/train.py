@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 import os
 
+from tracegen.commands.common import add_config, add_out, add_set
+
 RESUME_MUST_MATCH = (
     "model",
     "model_overrides",
@@ -32,7 +34,7 @@ def add_common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--data", nargs="+", required=True, metavar="DIR", help="forged dataset(s) or authors' layout"
     )
-    parser.add_argument("--out", required=True, metavar="RUN_DIR", help="run directory (checkpoints, logs)")
+    add_out(parser, "run directory (checkpoints, logs)", metavar="RUN_DIR")
     parser.add_argument("--weights", nargs="+", type=float, metavar="W", help="mixing weight per --data path")
     parser.add_argument("--val-data", nargs="+", metavar="DIR", help="separate validation dataset(s)")
     parser.add_argument("--val-fraction", type=float, help="share of episodes held out for validation")
@@ -64,7 +66,7 @@ def add_common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--overwrite", action="store_true", help="replace an existing, non-empty --out run directory"
     )
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="any config field")
+    add_set(parser, "optim.lr=3e-4", "any training config field")
 
 
 def common_overrides(args: argparse.Namespace) -> list[str]:
@@ -92,7 +94,7 @@ def common_overrides(args: argparse.Namespace) -> list[str]:
         out.append("wandb=true")
     if args.no_progress:
         out.append("progress=false")
-    return out + list(args.set)
+    return out + list(args.overrides)
 
 
 def _capped(workers: int | None) -> int | None:
@@ -170,9 +172,7 @@ def report(result) -> None:
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--config", default="tiny", metavar="NAME|YAML", help="training preset: tiny, paper, warmup"
-    )
+    add_config(parser, "tiny", "training preset (tiny, paper, warmup) or a YAML file")
     parser.add_argument(
         "--model", metavar="PRESET|PATH", help="model preset, config file or checkpoint (architecture)"
     )

@@ -4,13 +4,23 @@ from __future__ import annotations
 
 import argparse
 
+from tracegen.commands.common import DeprecatedAlias, add_out
+
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "source", help="forged dataset, RGB-D/sim episode folder, prediction folder, or trace .npz"
     )
     out = parser.add_mutually_exclusive_group()
-    out.add_argument("--save", metavar="FILE.rrd", help="write a Rerun recording (open it with: rerun FILE)")
+    add_out(out, "write a Rerun recording (open it with: rerun FILE)", required=False, metavar="FILE.rrd")
+    out.add_argument(
+        "--save",
+        dest="out",
+        action=DeprecatedAlias,
+        new="-o/--out",
+        metavar="FILE.rrd",
+        help=argparse.SUPPRESS,
+    )
     out.add_argument("--serve", action="store_true", help="serve a local web viewer until Ctrl-C")
     parser.add_argument("--port", type=int, default=9090, help="web viewer port with --serve (default 9090)")
     parser.add_argument("--grpc-port", type=int, default=9876, help="data port with --serve (default 9876)")
@@ -34,8 +44,8 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"--limit: expected >= 1, got {args.limit}")
         config = dataclasses.replace(config, max_samples=args.limit)
     items = load_items(args.source, config, args.rgb, args.depth, args.depth_unit, args.intrinsics)
-    if args.save:
-        path = save_view(items, args.save, config)
+    if args.out:
+        path = save_view(items, args.out, config)
         print(f"wrote {path} ({len(items)} sample(s)); open it with: rerun {path}")
         return 0
     if args.serve:

@@ -100,7 +100,7 @@ def spawn_view(items: list[ViewItem], config: ViewConfig | None = None) -> None:
 
     config = config or ViewConfig()
     if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY") or sys.platform != "linux"):
-        raise BackendUnavailableError("no display for Rerun's native viewer; use --save FILE.rrd or --serve")
+        raise BackendUnavailableError("no display for Rerun's native viewer; use -o FILE.rrd or --serve")
     beside = Path(sys.executable).with_name("rerun")
     executable = str(beside) if beside.is_file() else shutil.which("rerun")
     if executable is None:
@@ -112,5 +112,5 @@ def spawn_view(items: list[ViewItem], config: ViewConfig | None = None) -> None:
         rec.flush()
     except RuntimeError as err:
         raise BackendUnavailableError(
-            f"Rerun's viewer did not start ({str(err).splitlines()[0]}); use --save FILE.rrd or --serve"
+            f"Rerun's viewer did not start ({str(err).splitlines()[0]}); use -o FILE.rrd or --serve"
         ) from None
