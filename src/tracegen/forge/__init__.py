@@ -4,8 +4,10 @@ Stages (one module each): ``sources`` (videos, image folders, RGB-D/sim episodes
 authors' released layout -> :class:`Episode`), ``chunking`` (event labels or motion), ``tracking``
 (OpenCV LK with forward-backward visibility; optional CoTracker3), ``depth_pose`` (sensor,
 rgbd-odometry, learned monocular depth), ``lift`` (3D lift, world -> query camera, then
-``Trace.retargeted``), ``instructions`` (OpenAI-compatible VLM client or offline labels),
-``writer`` (Parquet shards + ``dataset.json``) and ``pipeline`` (local, multi-process or Ray).
+``Trace.retargeted``), ``homography`` (2D camera motion without depth), ``instructions``
+(OpenAI-compatible VLM client or offline labels), ``writer`` (Parquet shards + ``dataset.json``),
+``forger`` (every stage for one episode), ``pipeline`` (a run: local, multi-process or Ray), with
+``timing`` (seconds per stage) and ``summary`` (per-episode results, the run's summary).
 """
 
 from __future__ import annotations
