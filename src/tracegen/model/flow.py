@@ -96,7 +96,8 @@ def solve(
     euler_last_step: bool = False,
     time_shift: float = 1.0,
 ) -> torch.Tensor:
-    """Integrate dx/dt = v from t = 1 (noise ``x1``) to t = 0 in ``steps`` steps.
+    """Integrate dx/dt = v from t = 1 (noise ``x1``) to t = 0 in ``steps`` steps with the named sampler of
+    :data:`tracegen.model.samplers.SAMPLERS` (``euler``, ``heun``, ``midpoint``, ``dpm2m``, ``ab2``).
 
     The time grid is uniform (dt = 1/steps), then shifted by ``time_shift`` (:func:`shift_time`, as in
     training), so that more steps fall at high noise. ``euler``: one velocity evaluation per step.
@@ -105,23 +106,8 @@ def solve(
     sample has no velocity at t = 0 (x_0 carries no trace of the noise), so its last step is an Euler step,
     as in EDM's sampler.
     """
+    from tracegen.model.samplers import get_sampler
+
     if steps < 1:
         raise InputError(f"steps: expected >= 1, got {steps}")
-    if solver not in ("euler", "heun"):
-        raise InputError(f"solver: expected 'euler' or 'heun', got {solver!r}")
-    b = x1.shape[0]
-    x = x1
-    times = shift_time(torch.linspace(1.0, 0.0, steps + 1, device=x1.device, dtype=torch.float64), time_shift)
-    for i in range(steps):
-        t, t_next = float(times[i]), float(times[i + 1])
-        dt = t_next - t  # negative
-        v = velocity(x, torch.full((b,), t, device=x.device))
-        x_euler = x + dt * v
-        if solver == "euler" or (euler_last_step and i == steps - 1):
-            x = x_euler
-        else:
-            v_next = velocity(x_euler, torch.full((b,), t_next, device=x.device))
-            x = x + dt * 0.5 * (v + v_next)
-        if progress is not None:
-            progress(i)
-    return x
+    return get_sampler(solver, euler_last_step)(velocity, x1, steps, time_shift, progress)

@@ -34,9 +34,9 @@ from tracegen.model.keypoints import (
     SpatialKeypoints,
     heatmap_divergence,
 )
-from tracegen.model.normalization import hold_after_end, moving_points, raw_targets, to_absolute
+from tracegen.model.normalization import hold_after_end, moving_points, raw_targets
 from tracegen.model.preprocessing import grid_fractions, sample_grid_depth
-from tracegen.trace import Trace, TraceMeta, denormalize_increments, normalize_increments
+from tracegen.trace import Trace, normalize_increments
 
 
 class Located(NamedTuple):
@@ -582,64 +582,14 @@ class TraceGen(nn.Module):
 
         Encoders run once; with ``guidance_scale != 1`` the conditional and null branches run in one
         batched decoder call per evaluation: v = v_null + s (v_cond - v_null). dt = 1 / steps.
+        ``solver``: a name of :data:`tracegen.model.samplers.SAMPLERS` or a sampler instance. Runs
+        :meth:`tracegen.model.pipeline.TraceGenPipeline.sample` (without its text cache).
         Samples without depth return z = 0 everywhere.
         """
-        f, spec = self.config.flow, self.config.trace
-        steps = f.steps if steps is None else int(steps)
-        solver = f.solver if solver is None else solver
-        scale = f.guidance_scale if guidance_scale is None else float(guidance_scale)
-        if num_samples < 1:
-            raise InputError(f"num_samples: expected >= 1, got {num_samples}")
-        b = check_observation(batch)
-        cond, cmask, local = self.conditions(batch, frozen)
-        k = num_samples
-        cond, cmask = cond.repeat_interleave(k, 0), cmask.repeat_interleave(k, 0)
-        if local is not None:
-            local = local.repeat_interleave(k, 0)
-        guided = scale != 1.0
-        if guided:
-            cond = torch.cat([cond, self.null_condition[None].expand_as(cond).float()])
-            cmask = torch.cat([cmask, torch.ones_like(cmask)])
-            if local is not None:
-                local = torch.cat([local, torch.zeros_like(local)])
-        g, s = spec.grid_size, self.decoder.steps_per_frame
-        shape = (b * k, self.decoder.num_frames, self.decoder.channels, g, g)
-        if seed is None:
-            x1 = torch.randn(shape, device=self.device)
-        elif isinstance(seed, int | np.integer):
-            gen = torch.Generator(device=self.device).manual_seed(int(seed))
-            x1 = torch.randn(shape, device=self.device, generator=gen)
-        else:  # one seed per observation: row i's noise is what a batch of one with seed[i] draws
-            if len(seed) != b:
-                raise InputError(f"seed: expected one seed per observation ({b}), got {len(seed)}")
-            gens = [torch.Generator(device=self.device).manual_seed(int(s)) for s in seed]
-            x1 = torch.cat([torch.randn((k, *shape[1:]), device=self.device, generator=g_) for g_ in gens])
+        from tracegen.model.pipeline import TraceGenPipeline
 
-        def network(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-            if guided:  # conditional and null branches in one decoder call
-                x, t = torch.cat([x, x]), torch.cat([t, t])
-            out = self.decoder(x, t, cond, cmask, local).float()
-            if f.prediction == "sample":
-                out = flow.velocity_from_sample(x, out, t, f.min_sample_time)
-            return out
-
-        def velocity(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-            with self._autocast():
-                v = network(x, t)
-            if not guided:
-                return v
-            v_cond, v_null = v.chunk(2)
-            return v_null + scale * (v_cond - v_null)
-
-        x0 = flow.solve(
-            velocity, x1, steps, solver, euler_last_step=f.prediction == "sample", time_shift=f.time_shift
-        )
-        inc = denormalize_increments(unpack(x0, s), spec.increment_scale)  # (B K, N, L, 3)
-        has_depth = batch["has_depth"].to(self.device).repeat_interleave(k)
-        inc[..., 2] = torch.where(has_depth[:, None, None], inc[..., 2], torch.zeros_like(inc[..., 2]))
-        start = self.start_points(batch).repeat_interleave(k, 0)
-        uvz = to_absolute(start, inc, self.config.flow.target)
-        return uvz.reshape(b, k, spec.num_points, spec.num_steps, 3)
+        pipe = TraceGenPipeline(self, text_cache=False)
+        return pipe.sample(batch, num_samples, steps, solver, guidance_scale, seed, frozen)
 
     def predict(
         self,
@@ -659,67 +609,10 @@ class TraceGen(nn.Module):
         (then the traces are 2D: ``has_depth=False``, z = 0). K: (3, 3) intrinsics in pixels, stored in
         the traces' metadata. Predicted z is kept at least ``config.min_predicted_depth`` metres.
         """
-        rgb = np.asarray(rgb)
-        if rgb.ndim != 3 or rgb.shape[-1] != 3:
-            raise InputError(f"rgb: expected shape (H, W, 3), got {rgb.shape}")
-        h, w = rgb.shape[:2]
-        image = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None]
-        image = image.float() / 255.0 if rgb.dtype == np.uint8 else image.float()
-        if depth is None:
-            depth_t = torch.zeros(1, 1, h, w)
-            has_depth = False
-        else:
-            d = np.asarray(depth, dtype=np.float32)
-            if d.shape != (h, w):
-                raise InputError(f"depth: expected shape {(h, w)} to match rgb, got {d.shape}")
-            if np.isinf(d).any() or (np.nan_to_num(d) < 0).any():
-                raise InputError("depth: inf or negative values (metres expected; 0 or NaN = missing)")
-            d = np.nan_to_num(d, nan=0.0)
-            if not (d > 0).any():
-                raise InputError("depth: no valid pixel; pass depth=None for a 2D prediction")
-            depth_t = torch.from_numpy(d)[None, None]
-            has_depth = True
-        if not isinstance(instruction, str):
-            raise InputError(f"instruction: expected a string, got {type(instruction).__name__}")
-        batch = {
-            "image": image,
-            "depth": depth_t,
-            "has_depth": torch.tensor([has_depth]),
-            "instruction": [instruction],
-        }
-        f = self.config.flow
-        steps = f.steps if steps is None else steps
-        sampler = f.solver if sampler is None else sampler
-        guidance = f.guidance_scale if guidance is None else guidance
-        uvz = self.sample(batch, num_samples, steps, sampler, guidance, seed)[0].cpu().numpy()
-        if has_depth:
-            uvz[..., 2] = np.maximum(uvz[..., 2], self.config.min_predicted_depth)
-        spec = self.config.trace
-        traces = []
-        for i in range(num_samples):
-            meta = TraceMeta(
-                image_size=(w, h),
-                K=None if K is None else np.asarray(K, dtype=np.float64),
-                source="tracegen.predict",
-                extra={
-                    "instruction": instruction,
-                    "sampler": sampler,
-                    "steps": int(steps),
-                    "guidance": float(guidance),
-                    "seed": seed,
-                    "sample_index": i,
-                },
-            )
-            traces.append(
-                Trace(
-                    uvz[i],
-                    np.ones(spec.num_steps, bool),
-                    np.ones((spec.num_points, spec.num_steps), bool),
-                    has_depth,
-                    meta,
-                )
-            )
-        return traces
+        from tracegen.model.pipeline import TraceGenPipeline
+
+        pipe = TraceGenPipeline(self, text_cache=False)
+        return pipe.predict(rgb, depth, instruction, K, num_samples, steps, sampler, guidance, seed)
 
     # ------------------------------------------------------------------ checkpoints
 

@@ -1,0 +1,320 @@
+"""Inference pipeline, diffusers style: the :class:`~tracegen.model.TraceGen` module holds the networks and
+the loss; :class:`TraceGenPipeline` runs a prediction with a swappable sampler object:
+
+    preprocess -> encode once -> sampler (NFE decoder calls) -> de-normalise -> :class:`~tracegen.trace.Trace`
+
+What runs once per prediction, not once per decoder call: the encoders, the fusion, the local condition,
+the classifier-free-guidance batch layout, the start points, and (``text_cache``) the instruction's text
+tokens across predictions with the same instruction (a robot re-planning on one task). Device and weight
+dtype are set once with :meth:`TraceGenPipeline.to`; ``dtype=torch.bfloat16`` stores the decoder's weights in
+bf16 (no per-call autocast weight casts; measured in ``docs/performance.md``), everything else keeps the
+model's own precision.
+
+    pipe = TraceGenPipeline.from_pretrained("run/best", sampler="euler").to("cpu", torch.bfloat16)
+    traces = pipe.predict(rgb, depth, "put the cup on the plate", steps=1)
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections import OrderedDict
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from tracegen.errors import InputError
+from tracegen.model import flow
+from tracegen.model.batch import check_observation
+from tracegen.model.decoder import unpack
+from tracegen.model.normalization import to_absolute
+from tracegen.model.samplers import Sampler, get_sampler
+from tracegen.trace import Trace, TraceMeta, denormalize_increments
+
+TEXT_CACHE_SIZE = 64
+"""Instructions whose frozen text-encoder tokens a pipeline keeps (least recently used dropped first)."""
+
+
+def observation_batch(rgb: np.ndarray, depth: np.ndarray | None, instruction: str) -> dict[str, Any]:
+    """One RGB(-D) observation -> a batch of one (the model's batch dict; see ``docs/model.md``).
+
+    rgb: (H, W, 3) uint8 or float in [0, 1]; depth: (H, W) metres, 0 or NaN = missing, or None (2D).
+    """
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[-1] != 3:
+        raise InputError(f"rgb: expected shape (H, W, 3), got {rgb.shape}")
+    h, w = rgb.shape[:2]
+    image = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1)[None]
+    image = image.float() / 255.0 if rgb.dtype == np.uint8 else image.float()
+    if depth is None:
+        depth_t = torch.zeros(1, 1, h, w)
+        has_depth = False
+    else:
+        d = np.asarray(depth, dtype=np.float32)
+        if d.shape != (h, w):
+            raise InputError(f"depth: expected shape {(h, w)} to match rgb, got {d.shape}")
+        if np.isinf(d).any() or (np.nan_to_num(d) < 0).any():
+            raise InputError("depth: inf or negative values (metres expected; 0 or NaN = missing)")
+        d = np.nan_to_num(d, nan=0.0)
+        if not (d > 0).any():
+            raise InputError("depth: no valid pixel; pass depth=None for a 2D prediction")
+        depth_t = torch.from_numpy(d)[None, None]
+        has_depth = True
+    if not isinstance(instruction, str):
+        raise InputError(f"instruction: expected a string, got {type(instruction).__name__}")
+    return {
+        "image": image,
+        "depth": depth_t,
+        "has_depth": torch.tensor([has_depth]),
+        "instruction": [instruction],
+    }
+
+
+class TraceGenPipeline:
+    """A :class:`~tracegen.model.TraceGen` + a :class:`~tracegen.model.samplers.Sampler` -> traces.
+
+    ``sampler``: a name of :data:`~tracegen.model.samplers.SAMPLERS`, an instance, or None (the checkpoint's
+    ``flow.solver``). ``text_cache``: keep frozen text tokens per instruction (see :data:`TEXT_CACHE_SIZE`).
+    """
+
+    def __init__(self, model: Any, sampler: str | Sampler | None = None, text_cache: bool = True) -> None:
+        self.model = model
+        self.sampler = sampler
+        self.text_cache = text_cache
+        self._text: OrderedDict[str, tuple[torch.Tensor, torch.Tensor]] = OrderedDict()
+        self.decoder_dtype: torch.dtype | None = None
+
+    @classmethod
+    def from_pretrained(
+        cls,
+        directory: str | Path,
+        sampler: str | Sampler | None = None,
+        device: str | torch.device = "cpu",
+        dtype: torch.dtype | None = None,
+        **kwargs: Any,
+    ) -> TraceGenPipeline:
+        """:meth:`TraceGen.from_pretrained` (``kwargs`` go there) + :meth:`to`."""
+        from tracegen.model.tracegen import TraceGen
+
+        model = TraceGen.from_pretrained(directory, **kwargs).eval()
+        return cls(model, sampler).to(device, dtype)
+
+    @property
+    def device(self) -> torch.device:
+        return self.model.device
+
+    def to(
+        self, device: str | torch.device | None = None, dtype: torch.dtype | None = None
+    ) -> TraceGenPipeline:
+        """Move the model to ``device``; ``dtype`` (float32 or bfloat16) is the decoder's weight dtype."""
+        if device is not None:
+            self.model.to(device)
+            self._text.clear()
+        if dtype is not None:
+            if dtype not in (torch.float32, torch.bfloat16):
+                raise InputError(f"dtype: expected torch.float32 or torch.bfloat16, got {dtype}")
+            self.model.decoder.to(dtype)
+            self.decoder_dtype = None if dtype == torch.float32 else dtype
+        return self
+
+    def get_sampler(self, solver: str | Sampler | None = None) -> Sampler:
+        """The sampler a call uses: ``solver``, else the pipeline's, else the checkpoint's default."""
+        f = self.model.config.flow
+        chosen = solver if solver is not None else self.sampler if self.sampler is not None else f.solver
+        return get_sampler(chosen, euler_last_step=f.prediction == "sample")
+
+    # ------------------------------------------------------------------ stages
+
+    def _frozen_text(self, batch: Mapping[str, Any], frozen: Mapping[str, torch.Tensor] | None):
+        """``frozen`` plus cached text tokens for the batch's instructions (frozen text encoders only)."""
+        model = self.model
+        if not self.text_cache or not model.text.cacheable or (frozen is not None and "text" in frozen):
+            return frozen
+        tokens, masks = [], []
+        for instruction in batch["instruction"]:
+            hit = self._text.get(instruction)
+            if hit is None:
+                with torch.no_grad(), model._autocast():
+                    tok, mask = model.text.backbone_tokens([instruction], model.device)
+                hit = (tok.float(), mask)
+                self._text[instruction] = hit
+                while len(self._text) > TEXT_CACHE_SIZE:
+                    self._text.popitem(last=False)
+            self._text.move_to_end(instruction)
+            tokens.append(hit[0])
+            masks.append(hit[1])
+        return {**(frozen or {}), "text": torch.cat(tokens), "text_mask": torch.cat(masks)}
+
+    def encode(
+        self,
+        batch: Mapping[str, Any],
+        num_samples: int = 1,
+        guided: bool = False,
+        frozen: Mapping[str, torch.Tensor] | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """Encoders + fusion once: (cond (B K [x2], S, width), mask, local or None), repeated for the K
+        samples of each observation, then (``guided``) the null-condition branch appended."""
+        model = self.model
+        cond, cmask, local = model.conditions(batch, self._frozen_text(batch, frozen))
+        k = num_samples
+        cond, cmask = cond.repeat_interleave(k, 0), cmask.repeat_interleave(k, 0)
+        if local is not None:
+            local = local.repeat_interleave(k, 0)
+        if guided:
+            cond = torch.cat([cond, model.null_condition[None].expand_as(cond).float()])
+            cmask = torch.cat([cmask, torch.ones_like(cmask)])
+            if local is not None:
+                local = torch.cat([local, torch.zeros_like(local)])
+        if self.decoder_dtype is not None:
+            cond = cond.to(self.decoder_dtype)
+            local = None if local is None else local.to(self.decoder_dtype)
+        return cond, cmask, local
+
+    def initial_noise(self, b: int, k: int, seed: int | Sequence[int] | None) -> torch.Tensor:
+        """x1 (B K, F, C, G, G): one int seeds the whole batch; B ints seed each observation's K rows."""
+        model, device = self.model, self.model.device
+        g = model.config.trace.grid_size
+        shape = (b * k, model.decoder.num_frames, model.decoder.channels, g, g)
+        if seed is None:
+            return torch.randn(shape, device=device)
+        if isinstance(seed, int | np.integer):
+            gen = torch.Generator(device=device).manual_seed(int(seed))
+            return torch.randn(shape, device=device, generator=gen)
+        if len(seed) != b:
+            raise InputError(f"seed: expected one seed per observation ({b}), got {len(seed)}")
+        gens = [torch.Generator(device=device).manual_seed(int(s)) for s in seed]
+        return torch.cat([torch.randn((k, *shape[1:]), device=device, generator=g_) for g_ in gens])
+
+    def velocity_fn(
+        self,
+        cond: torch.Tensor,
+        cmask: torch.Tensor,
+        local: torch.Tensor | None,
+        scale: float,
+    ):
+        """v(x, t) for the sampler: one decoder call per evaluation (both CFG branches batched)."""
+        model = self.model
+        f = model.config.flow
+        guided = scale != 1.0
+        dtype = self.decoder_dtype
+        # bf16 weights run without autocast; otherwise the model's own autocast setting applies
+        precision = contextlib.nullcontext if dtype is not None else model._autocast
+
+        def network(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+            if guided:  # conditional and null branches in one decoder call
+                x, t = torch.cat([x, x]), torch.cat([t, t])
+            xin = x if dtype is None else x.to(dtype)
+            out = model.decoder(xin, t, cond, cmask, local).float()
+            if f.prediction == "sample":
+                out = flow.velocity_from_sample(x, out, t, f.min_sample_time)
+            return out
+
+        def velocity(x: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+            with precision():
+                v = network(x, t)
+            if not guided:
+                return v
+            v_cond, v_null = v.chunk(2)
+            return v_null + scale * (v_cond - v_null)
+
+        return velocity
+
+    def decode(self, x0: torch.Tensor, batch: Mapping[str, Any], k: int) -> torch.Tensor:
+        """Sampled video x0 (B K, F, C, G, G) -> absolute traces (B, K, N, L+1, 3) (z = 0 without depth)."""
+        model = self.model
+        spec = model.config.trace
+        b = x0.shape[0] // k
+        inc = denormalize_increments(unpack(x0, model.decoder.steps_per_frame), spec.increment_scale)
+        has_depth = batch["has_depth"].to(model.device).repeat_interleave(k)
+        inc[..., 2] = torch.where(has_depth[:, None, None], inc[..., 2], torch.zeros_like(inc[..., 2]))
+        start = model.start_points(batch).repeat_interleave(k, 0)
+        uvz = to_absolute(start, inc, model.config.flow.target)
+        return uvz.reshape(b, k, spec.num_points, spec.num_steps, 3)
+
+    # ------------------------------------------------------------------ entry points
+
+    @torch.no_grad()
+    def sample(
+        self,
+        batch: Mapping[str, Any],
+        num_samples: int = 1,
+        steps: int | None = None,
+        solver: str | Sampler | None = None,
+        guidance_scale: float | None = None,
+        seed: int | Sequence[int] | None = None,
+        frozen: Mapping[str, torch.Tensor] | None = None,
+    ) -> torch.Tensor:
+        """Absolute traces (B, num_samples, N, L+1, 3); the contract of :meth:`TraceGen.sample`."""
+        f = self.model.config.flow
+        steps = f.steps if steps is None else int(steps)
+        scale = f.guidance_scale if guidance_scale is None else float(guidance_scale)
+        if num_samples < 1:
+            raise InputError(f"num_samples: expected >= 1, got {num_samples}")
+        if steps < 1:
+            raise InputError(f"steps: expected >= 1, got {steps}")
+        sampler = self.get_sampler(solver)
+        b = check_observation(batch)
+        cond, cmask, local = self.encode(batch, num_samples, scale != 1.0, frozen)
+        x1 = self.initial_noise(b, num_samples, seed)
+        x0 = sampler(self.velocity_fn(cond, cmask, local, scale), x1, steps, f.time_shift)
+        return self.decode(x0, batch, num_samples)
+
+    @torch.no_grad()
+    def predict(
+        self,
+        rgb: np.ndarray,
+        depth: np.ndarray | None,
+        instruction: str,
+        K: np.ndarray | None = None,
+        num_samples: int = 1,
+        steps: int | None = None,
+        sampler: str | None = None,
+        guidance: float | None = None,
+        seed: int | None = None,
+    ) -> list[Trace]:
+        """One observation -> ``num_samples`` :class:`Trace` objects (the contract of
+        :meth:`TraceGen.predict`)."""
+        model = self.model
+        batch = observation_batch(rgb, depth, instruction)
+        has_depth = bool(batch["has_depth"][0])
+        h, w = batch["image"].shape[-2:]
+        f = model.config.flow
+        steps = f.steps if steps is None else steps
+        sampler_name = self.get_sampler(sampler).name
+        guidance = f.guidance_scale if guidance is None else guidance
+        uvz = self.sample(batch, num_samples, steps, sampler_name, guidance, seed)[0].cpu().numpy()
+        if has_depth:
+            uvz[..., 2] = np.maximum(uvz[..., 2], model.config.min_predicted_depth)
+        spec = model.config.trace
+        traces = []
+        for i in range(num_samples):
+            meta = TraceMeta(
+                image_size=(int(w), int(h)),
+                K=None if K is None else np.asarray(K, dtype=np.float64),
+                source="tracegen.predict",
+                extra={
+                    "instruction": instruction,
+                    "sampler": sampler_name,
+                    "steps": int(steps),
+                    "guidance": float(guidance),
+                    "seed": seed,
+                    "sample_index": i,
+                },
+            )
+            traces.append(
+                Trace(
+                    uvz[i],
+                    np.ones(spec.num_steps, bool),
+                    np.ones((spec.num_points, spec.num_steps), bool),
+                    has_depth,
+                    meta,
+                )
+            )
+        return traces
+
+    __call__ = predict
+
+
+__all__ = ["TEXT_CACHE_SIZE", "TraceGenPipeline", "observation_batch"]
