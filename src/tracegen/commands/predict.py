@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import argparse
 
+SAMPLER_NAMES = ("euler", "heun", "midpoint", "dpm2m", "ab2")
+"""The names of ``tracegen.model.samplers.SAMPLERS`` (kept here so that ``--help`` needs no torch)."""
+
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
@@ -18,9 +21,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--samples", type=int, default=4, help="traces to sample (default 4)")
     parser.add_argument("--steps", type=int, help="sampler steps (default: the checkpoint's)")
-    parser.add_argument("--sampler", choices=("euler", "heun"), help="ODE solver (default: the checkpoint's)")
+    parser.add_argument("--sampler", choices=SAMPLER_NAMES, help="ODE solver (default: the checkpoint's)")
     parser.add_argument("--guidance", type=float, help="classifier-free guidance scale (1 = off)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--device", default="cpu", help="torch device to predict on (cpu, cuda, cuda:1, ...)")
     parser.add_argument("--out", required=True, help="output folder")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing, non-empty --out")
 
@@ -36,7 +40,9 @@ def run(args: argparse.Namespace) -> int:
     observation = load_observation(args.rgb, args.instruction, args.depth, args.depth_unit, args.intrinsics)
     from tracegen.model import TraceGen
 
-    model = TraceGen.from_pretrained(args.checkpoint)
+    model = TraceGen.from_pretrained(args.checkpoint)  # on the CPU
+    if args.device != "cpu":
+        model = model.to(args.device)
     traces = predict_traces(
         model, observation, args.samples, args.steps, args.sampler, args.guidance, args.seed
     )

@@ -85,6 +85,7 @@ class TraceGenPipeline:
         self.text_cache = text_cache
         self._text: OrderedDict[str, tuple[torch.Tensor, torch.Tensor]] = OrderedDict()
         self.decoder_dtype: torch.dtype | None = None
+        self._fp32_decoder: dict[str, torch.Tensor] | None = None
 
     @classmethod
     def from_pretrained(
@@ -108,15 +109,28 @@ class TraceGenPipeline:
     def to(
         self, device: str | torch.device | None = None, dtype: torch.dtype | None = None
     ) -> TraceGenPipeline:
-        """Move the model to ``device``; ``dtype`` (float32 or bfloat16) is the decoder's weight dtype."""
+        """Move the model to ``device``; ``dtype`` (float32 or bfloat16) is the decoder's weight dtype.
+
+        Going to bf16 keeps a float32 copy of the decoder's weights, which going back to float32 restores
+        exactly (a plain ``.to(bfloat16).to(float32)`` would keep the rounded weights).
+        """
+        if dtype is not None and dtype not in (torch.float32, torch.bfloat16):
+            raise InputError(f"dtype: expected torch.float32 or torch.bfloat16, got {dtype}")
         if device is not None:
             self.model.to(device)
             self._text.clear()
-        if dtype is not None:
-            if dtype not in (torch.float32, torch.bfloat16):
-                raise InputError(f"dtype: expected torch.float32 or torch.bfloat16, got {dtype}")
-            self.model.decoder.to(dtype)
-            self.decoder_dtype = None if dtype == torch.float32 else dtype
+            if self._fp32_decoder is not None:
+                self._fp32_decoder = {k: v.to(device) for k, v in self._fp32_decoder.items()}
+        decoder = self.model.decoder
+        if dtype == torch.bfloat16 and self.decoder_dtype is None:
+            self._fp32_decoder = {k: v.detach().clone() for k, v in decoder.state_dict().items()}
+            decoder.to(dtype)
+            self.decoder_dtype = dtype
+        elif dtype == torch.float32 and self.decoder_dtype is not None:
+            decoder.float()
+            if self._fp32_decoder is not None:
+                decoder.load_state_dict(self._fp32_decoder)
+            self._fp32_decoder, self.decoder_dtype = None, None
         return self
 
     def get_sampler(self, solver: str | Sampler | None = None) -> Sampler:
