@@ -20,7 +20,7 @@ instead of being downloaded; the MiniLM tokenizer stands in for T5's.
 
 The first line prints matmul throughput and the load average, to show how loaded the machine was.
 
-    nice .venv/bin/python benchmarks/model_speed.py --presets tiny paper --batch 1
+    nice .venv/bin/python benchmarks/model_speed.py --presets tiny paper
     nice .venv/bin/python benchmarks/model_speed.py --presets paper --official-repo ~/src/TraceGen
     nice .venv/bin/python benchmarks/model_speed.py --presets --sweep /tmp/demo_v6/run/best \\
         --heldout /tmp/exp/heldout_v2
@@ -35,6 +35,7 @@ import os
 import statistics
 import sys
 import time
+import types
 from collections.abc import Callable
 from pathlib import Path
 
@@ -154,6 +155,11 @@ def official_decoder(repo: Path) -> tuple[torch.nn.Module, Callable]:
     if not (repo / "models" / "decoder" / "cogvideox_flow.py").is_file():
         raise SystemExit(f"--official-repo: {repo} has no models/decoder/cogvideox_flow.py")
     sys.path.insert(0, str(repo))
+    # their models/__init__.py imports every backbone (timm, ...); the decoder needs none of them, so the
+    # package is registered bare and only models.decoder.* is executed
+    package = types.ModuleType("models")
+    package.__path__ = [str(repo / "models")]
+    sys.modules.setdefault("models", package)
     try:
         module = importlib.import_module("models.decoder.cogvideox_flow")
     except ImportError as err:
@@ -214,7 +220,7 @@ def time_recipe(
         )
         for name, steps in fast:
             for dtype in (None, torch.bfloat16):
-                pipe = TraceGenPipeline(model, name).to(dtype=dtype)
+                pipe = TraceGenPipeline(model, name, text_cache=False).to(dtype=dtype)
                 whole = median_time(
                     lambda pipe=pipe, steps=steps: pipe.sample(data, steps=steps, seed=0), repeats
                 )
@@ -392,13 +398,16 @@ def sweep(
     )
     print(
         "| sampler | steps | NFE | ADE px | moving ADE px | FDE px | vs 100 Euler ADE "
-        "| distance to 100-Euler trace px | latency fp32 weights (autocast) s | latency bf16 weights s |"
+        "| distance to 100-Euler trace px | latency fp32 weights (autocast) s "
+        "| bf16 decoder copy: latency s (held-out ADE, distance) |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|")
-    reference = None
+    reference, ref_ade = None, 0.0
     runs = [("euler", AUTHORS_STEPS)] + [parse_fast(s) for s in solvers]
     for name, steps in runs:
-        for dtype in (None, torch.bfloat16):
+        cells = []
+        # the 100-step reference is evaluated once (fp32 decoder weights); every other run also with bf16
+        for dtype in (None,) if reference is None else (None, torch.bfloat16):
             pipe = TraceGenPipeline(model, name).to(dtype=dtype)
             rec = Recorder(model, pipe)
             torch.manual_seed(0)
@@ -412,25 +421,22 @@ def sweep(
                 torch.linalg.vector_norm((a - b)[..., 1:, :2], dim=-1).mean()
                 for a, b in zip(rec.outputs, reference, strict=True)
             ]
-            dist_px = float(torch.stack(dist).mean()) * REFERENCE_PX
-            if dtype is None:
-                row = (
-                    f"| {name} | {steps} | {pipe.get_sampler().evaluations(steps)} | {m['ade_px']:.2f} | "
-                    f"{m.get('ade_px_moving', float('nan')):.2f} | {m['fde_px']:.2f} | "
-                    f"{m['ade_px'] / ref_ade - 1:+.1%} | {dist_px:.3f}"
-                )
-                lat32 = median_time(
-                    lambda pipe=pipe, steps=steps: pipe.sample(one, steps=steps, seed=0), repeats
-                )
-            else:
-                lat16 = median_time(
-                    lambda pipe=pipe, steps=steps: pipe.sample(one, steps=steps, seed=0), repeats
-                )
-                row += (
-                    f" (bf16 weights: ADE {m['ade_px']:.2f}, {dist_px:.3f} px) | {lat32:.3f} | {lat16:.3f} |"
-                )
-                print(row, flush=True)
-            pipe.to(dtype=torch.float32)
+            latency = median_time(
+                lambda pipe=pipe, steps=steps: pipe.sample(one, steps=steps, seed=0), repeats
+            )
+            cells.append((m, float(torch.stack(dist).mean()) * REFERENCE_PX, latency))
+        (m, dist_px, lat32), low = cells[0], cells[1:]
+        row = (
+            f"| {name} | {steps} | {pipe.get_sampler().evaluations(steps)} | {m['ade_px']:.2f} | "
+            f"{m.get('ade_px_moving', float('nan')):.2f} | {m['fde_px']:.2f} | "
+            f"{m['ade_px'] / ref_ade - 1:+.1%} | {dist_px:.3f} | {lat32:.3f} |"
+        )
+        if low:
+            (m16, dist16, lat16) = low[0]
+            row += f" {lat16:.3f} (ADE {m16['ade_px']:.2f}, {dist16:.3f} px) |"
+        else:
+            row += " |"
+        print(row, flush=True)
 
 
 def main() -> None:

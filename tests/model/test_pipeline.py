@@ -38,18 +38,17 @@ def test_text_cache_gives_the_same_traces(small_model, batch):
     torch.testing.assert_close(first, plain, rtol=0, atol=1e-4)
 
 
-def test_bf16_decoder_weights_stay_close_and_back_to_fp32(small_model, batch):
+def test_bf16_decoder_copy_stays_close_and_leaves_the_model_alone(small_model, batch):
     ref = small_model.sample(batch, steps=2, seed=0)
     pipe = TraceGenPipeline(small_model).to(dtype=torch.bfloat16)
-    try:
-        assert next(small_model.decoder.parameters()).dtype == torch.bfloat16
-        out = pipe.sample(batch, steps=2, seed=0)
-        assert out.dtype == torch.float32 and torch.isfinite(out).all()
-        assert (out - ref)[..., :2].abs().max() < 0.05  # image fractions
-    finally:
-        pipe.to(dtype=torch.float32)
+    assert next(pipe.decoder.parameters()).dtype == torch.bfloat16
+    out = pipe.sample(batch, steps=2, seed=0)
+    assert out.dtype == torch.float32 and torch.isfinite(out).all()
+    assert (out - ref)[..., :2].abs().max() < 0.05  # image fractions
+    # the model keeps its float32 weights: its own sampling is unchanged
     assert next(small_model.decoder.parameters()).dtype == torch.float32
     assert small_model.sample(batch, steps=2, seed=0).equal(ref)
+    assert pipe.to(dtype=torch.float32).sample(batch, steps=2, seed=0).equal(ref)
     with pytest.raises(InputError, match="dtype"):
         pipe.to(dtype=torch.float16)
 

@@ -6,9 +6,9 @@ the loss; :class:`TraceGenPipeline` runs a prediction with a swappable sampler o
 What runs once per prediction, not once per decoder call: the encoders, the fusion, the local condition,
 the classifier-free-guidance batch layout, the start points, and (``text_cache``) the instruction's text
 tokens across predictions with the same instruction (a robot re-planning on one task). Device and weight
-dtype are set once with :meth:`TraceGenPipeline.to`; ``dtype=torch.bfloat16`` stores the decoder's weights in
-bf16 (no per-call autocast weight casts; measured in ``docs/performance.md``), everything else keeps the
-model's own precision.
+dtype are set once with :meth:`TraceGenPipeline.to`; ``dtype=torch.bfloat16`` runs a bf16 copy of the decoder
+(no per-call autocast weight casts; measured in ``docs/performance.md``); everything else keeps the model's
+own precision.
 
     pipe = TraceGenPipeline.from_pretrained("run/best", sampler="euler").to("cpu", torch.bfloat16)
     traces = pipe.predict(rgb, depth, "put the cup on the plate", steps=1)
@@ -17,6 +17,7 @@ model's own precision.
 from __future__ import annotations
 
 import contextlib
+import copy
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -85,7 +86,7 @@ class TraceGenPipeline:
         self.text_cache = text_cache
         self._text: OrderedDict[str, tuple[torch.Tensor, torch.Tensor]] = OrderedDict()
         self.decoder_dtype: torch.dtype | None = None
-        self._fp32_decoder: dict[str, torch.Tensor] | None = None
+        self._low_decoder: torch.nn.Module | None = None
 
     @classmethod
     def from_pretrained(
@@ -111,27 +112,28 @@ class TraceGenPipeline:
     ) -> TraceGenPipeline:
         """Move the model to ``device``; ``dtype`` (float32 or bfloat16) is the decoder's weight dtype.
 
-        Going to bf16 keeps a float32 copy of the decoder's weights, which going back to float32 restores
-        exactly (a plain ``.to(bfloat16).to(float32)`` would keep the rounded weights).
+        bfloat16 runs a bf16 copy of the decoder made now (the model itself keeps its float32 weights, so
+        ``model.sample`` and training are unaffected; call ``to(dtype=torch.bfloat16)`` again after changing
+        the weights); float32 drops the copy.
         """
         if dtype is not None and dtype not in (torch.float32, torch.bfloat16):
             raise InputError(f"dtype: expected torch.float32 or torch.bfloat16, got {dtype}")
         if device is not None:
             self.model.to(device)
             self._text.clear()
-            if self._fp32_decoder is not None:
-                self._fp32_decoder = {k: v.to(device) for k, v in self._fp32_decoder.items()}
-        decoder = self.model.decoder
-        if dtype == torch.bfloat16 and self.decoder_dtype is None:
-            self._fp32_decoder = {k: v.detach().clone() for k, v in decoder.state_dict().items()}
-            decoder.to(dtype)
+            if self._low_decoder is not None:
+                self._low_decoder.to(device)
+        if dtype == torch.bfloat16:
+            self._low_decoder = copy.deepcopy(self.model.decoder).to(dtype).eval()
             self.decoder_dtype = dtype
-        elif dtype == torch.float32 and self.decoder_dtype is not None:
-            decoder.float()
-            if self._fp32_decoder is not None:
-                decoder.load_state_dict(self._fp32_decoder)
-            self._fp32_decoder, self.decoder_dtype = None, None
+        elif dtype == torch.float32:
+            self._low_decoder, self.decoder_dtype = None, None
         return self
+
+    @property
+    def decoder(self) -> torch.nn.Module:
+        """The decoder the sampler calls (the model's, or its bf16 copy)."""
+        return self._low_decoder if self._low_decoder is not None else self.model.decoder
 
     def get_sampler(self, solver: str | Sampler | None = None) -> Sampler:
         """The sampler a call uses: ``solver``, else the pipeline's, else the checkpoint's default."""
@@ -212,7 +214,7 @@ class TraceGenPipeline:
         model = self.model
         f = model.config.flow
         guided = scale != 1.0
-        dtype = self.decoder_dtype
+        dtype, decoder = self.decoder_dtype, self.decoder
         # bf16 weights run without autocast; otherwise the model's own autocast setting applies
         precision = contextlib.nullcontext if dtype is not None else model._autocast
 
@@ -220,7 +222,7 @@ class TraceGenPipeline:
             if guided:  # conditional and null branches in one decoder call
                 x, t = torch.cat([x, x]), torch.cat([t, t])
             xin = x if dtype is None else x.to(dtype)
-            out = model.decoder(xin, t, cond, cmask, local).float()
+            out = decoder(xin, t, cond, cmask, local).float()
             if f.prediction == "sample":
                 out = flow.velocity_from_sample(x, out, t, f.min_sample_time)
             return out
