@@ -22,8 +22,7 @@ The first line prints matmul throughput and the load average, to show how loaded
 
     nice .venv/bin/python benchmarks/model_speed.py --presets tiny paper
     nice .venv/bin/python benchmarks/model_speed.py --presets paper --official-repo ~/src/TraceGen
-    nice .venv/bin/python benchmarks/model_speed.py --presets --sweep /tmp/demo_v6/run/best \\
-        --heldout /tmp/exp/heldout_v2
+    nice .venv/bin/python benchmarks/model_speed.py --presets --sweep RUN/best --heldout HELDOUT
 """
 
 from __future__ import annotations
@@ -379,7 +378,13 @@ class Recorder:
 
 
 def sweep(
-    checkpoint: str, heldout: str, solvers: list[str], repeats: int, max_batches: int, image_size: int
+    checkpoint: str,
+    heldout: str,
+    solvers: list[str],
+    repeats: int,
+    max_batches: int,
+    image_size: int,
+    bf16: bool = True,
 ) -> None:
     from tracegen.bench.heldout import evaluate_heldout
     from tracegen.bench.metrics import REFERENCE_PX
@@ -407,7 +412,7 @@ def sweep(
     for name, steps in runs:
         cells = []
         # the 100-step reference is evaluated once (fp32 decoder weights); every other run also with bf16
-        for dtype in (None,) if reference is None else (None, torch.bfloat16):
+        for dtype in (None,) if reference is None or not bf16 else (None, torch.bfloat16):
             pipe = TraceGenPipeline(model, name).to(dtype=dtype)
             rec = Recorder(model, pipe)
             torch.manual_seed(0)
@@ -481,6 +486,7 @@ def main() -> None:
             "ab2:10",
         ],
     )
+    parser.add_argument("--no-sweep-bf16", action="store_true", help="sweep without the bf16-copy pass")
     parser.add_argument("--max-batches", type=int, default=0, help="held-out batches of 8 (0: all)")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     args = parser.parse_args()
@@ -507,7 +513,13 @@ def main() -> None:
             raise SystemExit("--sweep needs --heldout DATASET")
         for checkpoint in args.sweep:
             sweep(
-                checkpoint, args.heldout, args.sweep_solvers, args.repeats, args.max_batches, args.image_size
+                checkpoint,
+                args.heldout,
+                args.sweep_solvers,
+                args.repeats,
+                args.max_batches,
+                args.image_size,
+                not args.no_sweep_bf16,
             )
     print(f"\nload average at the end: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
 
