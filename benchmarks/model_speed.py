@@ -277,7 +277,7 @@ def time_stages(
     pipe = TraceGenPipeline(model, solver, text_cache=text_cache)
     pipe.to(dtype=torch.bfloat16 if bf16_weights else None)
     data = example_batch(model, 1)
-    tr = model.decoder.transformer
+    tr = pipe.decoder.transformer  # the bf16 copy when there is one
     parts: dict[str, torch.nn.Module] = {f"encoder {n}": s.backbone for n, s in model.streams.items()}
     parts["encoder text"] = model.text.backbone
     decoder_parts = {
@@ -292,7 +292,7 @@ def time_stages(
         b.norm2 for b in blocks
     ]
     decoder_parts["decoder output norm + projection"] = tr.proj_out
-    timer = StageTimer({**parts, **decoder_parts, "decoder (whole call)": model.decoder})
+    timer = StageTimer({**parts, **decoder_parts, "decoder (whole call)": pipe.decoder})
     encode = pipe.encode
     spent = [0.0]
 
@@ -317,6 +317,7 @@ def time_stages(
     per = {k: v / repeats for k, v in timer.total.items()}
     dec_total = per["decoder (whole call)"]
     what = "bf16 decoder weights" if bf16_weights else "bf16 autocast"
+    what += ", text tokens cached per instruction" if text_cache else ", no text cache"
     print(
         f"\n## {preset}: stages of one `sample` call ({solver} {steps} steps = {nfe} NFE, batch 1, {what}; "
         f"mean of {repeats})"
