@@ -1,8 +1,8 @@
 """Does the end-point head find where the trace ends? Its errors on training and held-out layouts.
 
 For a checkpoint (``--checkpoint``): per dataset, the median / mean 2D error (px at 256) of the head's
-expected end and of its most likely cell, for the lead points (``TraceGen.lead_points``: the moving points that travel
-at least ``fusion.lead_fraction`` of the farthest, the gripper) and for every moving point, with the maps'
+expected end and of its most likely cell, for the lead points (``TraceGen.lead_points``: the moving points
+that travel at least ``fusion.lead_fraction`` of the farthest, the gripper) and for every moving point, with the maps'
 entropy (nats; uniform is ln(grid²)). With ``--head-only STEPS`` a fresh ``tiny`` model is instead trained on
 the head's own loss alone (lead target, weight 1) and evaluated every ``--every`` steps: can the head
 localise the lead's end at all, and does that carry over to unseen layouts?
@@ -88,7 +88,8 @@ def main() -> None:
             print(
                 f"{label} {name}: lead ({e['lead_points']} points) expected "
                 f"{e['lead_expected_median_px']:.1f} / {e['lead_expected_mean_px']:.1f} px (median / mean), "
-                f"argmax {e['lead_argmax_median_px']:.1f}, entropy {e['lead_entropy_nats']:.2f} of {e['uniform_entropy_nats']:.2f} nats; moving "
+                f"argmax {e['lead_argmax_median_px']:.1f}, "
+                f"entropy {e['lead_entropy_nats']:.2f} of {e['uniform_entropy_nats']:.2f} nats; moving "
                 f"expected {e['moving_expected_median_px']:.1f} / {e['moving_expected_mean_px']:.1f} px",
                 flush=True,
             )
