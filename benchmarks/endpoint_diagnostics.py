@@ -2,10 +2,10 @@
 
 For a checkpoint (``--checkpoint``): per dataset, the median / mean 2D error (px at 256) of the head's
 expected end and of its most likely cell, for the lead points (``TraceGen.lead_points``: the moving points
-that travel at least ``fusion.lead_fraction`` of the farthest, the gripper) and for every moving point, with the maps'
-entropy (nats; uniform is ln(grid²)). With ``--head-only STEPS`` a fresh ``tiny`` model is instead trained on
-the head's own loss alone (lead target, weight 1) and evaluated every ``--every`` steps: can the head
-localise the lead's end at all, and does that carry over to unseen layouts?
+that travel at least ``fusion.lead_fraction`` of the farthest, the gripper) and for every moving point, with
+the maps' entropy (nats; uniform is ln(grid²)). With ``--head-only STEPS`` a fresh ``tiny`` model is instead
+trained on the head's own loss alone (lead target, weight 1) and evaluated every ``--every`` steps: can the
+head localise the lead's end at all, and does that carry over to unseen layouts?
 
     .venv/bin/python benchmarks/endpoint_diagnostics.py --checkpoint RUN/final --data DATA/train DATA/heldout
     .venv/bin/python benchmarks/endpoint_diagnostics.py --head-only 400 --data DATA/train DATA/heldout
