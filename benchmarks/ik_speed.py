@@ -42,9 +42,9 @@ def _paths(ik, home_q: np.ndarray) -> dict[str, np.ndarray]:
 
 def main() -> None:
     from tracegen.control.config import TimingConfig
-    from tracegen.control.ik import MinkIK
     from tracegen.control.timing import interpolate_poses, sample_times, time_parameterize
-    from tracegen.sim.robots.fr3 import FR3_HOME_Q
+    from tracegen.robots.fr3 import FR3_HOME_Q
+    from tracegen.robots.ik import MinkIK
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -82,8 +82,8 @@ def main() -> None:
 def _ground_truth_paths(episodes: int) -> dict[str, np.ndarray]:
     """TCP paths extracted by tracegen.control from the exact GT traces of simulated block episodes."""
     from tracegen.control.ee_path import ee_path_from_trace
-    from tracegen.control.ik import MinkIK
     from tracegen.control.policy import expert_ground_truth_traces
+    from tracegen.robots.ik import MinkIK
     from tracegen.sim.config import sim_config
     from tracegen.sim.env import SimEnv
     from tracegen.sim.tasks import make_task

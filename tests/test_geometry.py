@@ -126,3 +126,50 @@ def test_bad_inputs_raise_one_line_input_errors(call, message):
     with pytest.raises(InputError, match=message) as info:
         call()
     assert "\n" not in str(info.value)
+
+
+# ---------------------------------------------------------------------------------------- rotations
+
+
+def test_rotvec_matrix_and_quaternion_round_trip_at_every_angle():
+    rng = np.random.default_rng(0)
+    for k in range(200):
+        axis = rng.normal(size=3)
+        angle = np.pi if k % 4 == 0 else rng.uniform(0, np.pi)  # top-down TCP poses are exactly pi
+        rv = axis / np.linalg.norm(axis) * angle
+        R = g.rotvec_to_matrix(rv)
+        np.testing.assert_allclose(g.rotvec_to_matrix(g.matrix_to_rotvec(R)), R, atol=1e-12)
+        np.testing.assert_allclose(g.quat_to_matrix(g.matrix_to_quat(R)), R, atol=1e-12)
+        assert abs(float(g.rotation_angle(R)) - angle) < 1e-6
+    small = np.array([1e-12, -2e-12, 3e-12])
+    np.testing.assert_allclose(g.matrix_to_rotvec(g.rotvec_to_matrix(small)), small, atol=1e-18)
+
+
+def test_quaternions_are_wxyz_and_yaw_helpers_agree():
+    yaw = 0.7
+    q = np.asarray(g.yaw_quat(yaw))
+    np.testing.assert_allclose(g.quat_to_matrix(q), g.yaw_matrix(yaw), atol=1e-12)
+    np.testing.assert_allclose(g.matrix_to_quat(g.yaw_matrix(yaw)), q, atol=1e-12)
+    R = g.tcp_down_rotation(yaw)
+    assert g.yaw_angle(R) == pytest.approx(yaw)
+    np.testing.assert_allclose(R[:, 2], [0.0, 0.0, -1.0], atol=1e-12)  # tool z points down
+
+
+def test_kabsch_is_exact_batched_and_weighted():
+    rng = np.random.default_rng(1)
+    src = rng.normal(size=(4, 6, 3))
+    R_true = np.stack([random_rotation(rng) for _ in range(4)])
+    t_true = rng.normal(size=(4, 3))
+    dst = np.einsum("bij,bmj->bmi", R_true, src) + t_true[:, None]
+    R, t = g.kabsch(src, dst)
+    np.testing.assert_allclose(R, R_true, atol=1e-10)
+    np.testing.assert_allclose(t, t_true, atol=1e-10)
+    outlier = dst[0].copy()
+    outlier[0] += 5.0
+    w = np.ones(6)
+    w[0] = 0.0
+    R0, t0 = g.kabsch(src[0], outlier, w)  # a zero weight ignores the corrupted point
+    np.testing.assert_allclose(R0, R_true[0], atol=1e-10)
+    np.testing.assert_allclose(t0, t_true[0], atol=1e-10)
+    with pytest.raises(InputError, match=">= 3 points"):
+        g.kabsch(src[0, :2], dst[0, :2])

@@ -1,11 +1,13 @@
-"""Camera maths: OpenCV pinhole projection, intrinsics scaling, rigid transforms named by their frames.
+"""Geometry, once: OpenCV pinhole projection, intrinsics scaling, rigid transforms named by their frames,
+and rotations (rotation vector <-> matrix, wxyz quaternions, yaw helpers, Kabsch rigid fits).
 
 Conventions (DESIGN.md §3): OpenCV cameras (x right, y down, z forward); pixel
 (u, v) = (fx X/Z + cx, fy Y/Z + cy); lengths in metres. A transform ``T_a_b`` is a (4, 4) matrix
 that maps coordinates in frame ``b`` to frame ``a`` (``p_a = T_a_b @ p_b``).
 
-Every function takes numpy arrays or torch tensors and returns the same kind; leading batch
-dimensions broadcast.
+The camera and transform functions take numpy arrays or torch tensors and return the same kind;
+leading batch dimensions broadcast. The rotation helpers (bottom of the module) are numpy only.
+Quaternions are (w, x, y, z) like MuJoCo's.
 """
 
 from __future__ import annotations
@@ -284,3 +286,149 @@ class Pose:
     @property
     def translation(self) -> np.ndarray:
         return self.matrix[:3, 3]
+
+
+# ---------------------------------------------------------------------------------------- rotations
+
+SMALL_ANGLE = 1e-9
+"""Rotation angles (rad) below this use the first-order formulas."""
+
+
+def skew(w: np.ndarray) -> np.ndarray:
+    """(3,) -> (3, 3) cross-product matrix ``[w]x``."""
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
+    """Rodrigues: rotation vector (..., 3) (axis * angle, rad) -> (..., 3, 3)."""
+    rotvec = np.asarray(rotvec, dtype=np.float64)
+    flat = rotvec.reshape(-1, 3)
+    out = np.empty((len(flat), 3, 3))
+    for i, w in enumerate(flat):
+        theta = float(np.linalg.norm(w))
+        if theta < SMALL_ANGLE:
+            out[i] = np.eye(3) + skew(w)
+            continue
+        k = skew(w / theta)
+        out[i] = np.eye(3) + np.sin(theta) * k + (1.0 - np.cos(theta)) * (k @ k)
+    return out.reshape(*rotvec.shape[:-1], 3, 3)
+
+
+def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotation matrices -> rotation vectors (..., 3), angle in [0, pi] (via the quaternion,
+    accurate at every angle; at exactly pi either of the two equivalent vectors)."""
+    R = np.asarray(R, dtype=np.float64)
+    flat = R.reshape(-1, 3, 3)
+    out = np.empty((len(flat), 3))
+    for i, m in enumerate(flat):
+        q = matrix_to_quat(m)
+        if q[0] < 0:
+            q = -q
+        s = float(np.linalg.norm(q[1:]))
+        out[i] = 2.0 * q[1:] / q[0] if s < SMALL_ANGLE else (2.0 * np.arctan2(s, q[0]) / s) * q[1:]
+    return out.reshape(*R.shape[:-2], 3)
+
+
+def rotation_angle(R: np.ndarray) -> np.ndarray:
+    """Rotation angle(s) in radians of (..., 3, 3)."""
+    R = np.asarray(R, dtype=np.float64)
+    return np.arccos(np.clip((np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0))
+
+
+def quat_to_matrix(quat: np.ndarray) -> np.ndarray:
+    """wxyz quaternions (..., 4) (normalised here) -> rotation matrices (..., 3, 3)."""
+    q = np.asarray(quat, float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+def matrix_to_quat(R: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation matrix -> unit wxyz quaternion (4,) (Shepperd's method, as MuJoCo's mju_mat2Quat)."""
+    m = np.asarray(R, dtype=np.float64).reshape(3, 3)
+    trace = m[0, 0] + m[1, 1] + m[2, 2]
+    if trace > 0:
+        s = np.sqrt(trace + 1.0) * 2.0
+        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2.0
+        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2.0
+        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
+    else:
+        s = np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2.0
+        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
+    q = np.asarray(q)
+    return q / np.linalg.norm(q)
+
+
+def yaw_quat(yaw: float) -> list[float]:
+    """wxyz quaternion (as a list, for ``MjSpec``) of a rotation by ``yaw`` (rad) about z."""
+    return [float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))]
+
+
+def yaw_matrix(yaw: float) -> np.ndarray:
+    """(3, 3) rotation by ``yaw`` (rad) about z."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def yaw_angle(R: np.ndarray) -> float:
+    """Yaw (rad) of a rotation's x axis about z: ``atan2(R[1, 0], R[0, 0])`` ((3, 3) or (4, 4))."""
+    R = np.asarray(R, dtype=np.float64)
+    return float(np.arctan2(R[1, 0], R[0, 0]))
+
+
+def tcp_down_rotation(yaw: float) -> np.ndarray:
+    """(3, 3) tool orientation pointing straight down (z = -world z), rotated by ``yaw`` about world z."""
+    return yaw_matrix(yaw) @ np.diag([1.0, -1.0, -1.0])
+
+
+def kabsch(
+    source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Best rigid fit ``target ≈ R @ source + t`` of corresponding points, batched.
+
+    source, target: (..., K, 3); weights: optional (..., K) non-negative. Returns R (..., 3, 3) and
+    t (..., 3). Weighted least squares (Kabsch / Umeyama without scale); the reflection case is
+    corrected so R is a proper rotation. Needs K >= 3 points that are not all collinear for a unique
+    rotation.
+    """
+    source = np.asarray(source, dtype=np.float64)
+    target = np.asarray(target, dtype=np.float64)
+    if source.ndim < 2 or source.shape[-1] != 3 or source.shape != target.shape:
+        raise InputError(
+            f"kabsch: expected two (..., K, 3) arrays of the same shape, got {source.shape}, {target.shape}"
+        )
+    if source.shape[-2] < 3:
+        raise InputError(f"kabsch: a rigid fit needs >= 3 points, got {source.shape[-2]}")
+    if weights is None:
+        cs = source.mean(axis=-2, keepdims=True)
+        ct = target.mean(axis=-2, keepdims=True)
+        H = np.swapaxes(source - cs, -1, -2) @ (target - ct)
+    else:
+        w = np.asarray(weights, dtype=np.float64)
+        if w.shape != source.shape[:-1] or (w < 0).any() or (w.sum(axis=-1) <= 0).any():
+            raise InputError("kabsch: weights must be (..., K) non-negative with a positive sum")
+        w = (w / w.sum(axis=-1, keepdims=True))[..., None]
+        cs = (w * source).sum(axis=-2, keepdims=True)
+        ct = (w * target).sum(axis=-2, keepdims=True)
+        H = np.swapaxes(source - cs, -1, -2) @ ((target - ct) * w)
+    U, _, Vt = np.linalg.svd(H)
+    V = np.swapaxes(Vt, -1, -2)
+    d = np.sign(np.linalg.det(V @ np.swapaxes(U, -1, -2)))
+    D = np.zeros(H.shape)
+    D[..., 0, 0] = 1.0
+    D[..., 1, 1] = 1.0
+    D[..., 2, 2] = np.where(d == 0, 1.0, d)
+    R = V @ D @ np.swapaxes(U, -1, -2)
+    t = ct[..., 0, :] - (R @ cs[..., 0, :, None])[..., 0]
+    return R, t

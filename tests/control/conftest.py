@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from tracegen import geometry
-from tracegen.control.rotations import rotvec_to_matrix
+from tracegen.geometry import rotvec_to_matrix
 from tracegen.trace import Trace, TraceMeta, query_grid
 
 WIDTH, HEIGHT = 96, 96
@@ -69,11 +68,3 @@ def motion_sequence(
         M[:3, 3] = centre + f * np.asarray(translation, float) - Rm @ centre
         out.append(M)
     return out
-
-
-@pytest.fixture(scope="session")
-def fr3_ik():
-    pytest.importorskip("mink")
-    from tracegen.control.ik import MinkIK
-
-    return MinkIK.fr3()

@@ -11,8 +11,8 @@ from tracegen.control.ee_path import (
     select_ee_points,
     select_moving_cluster,
 )
-from tracegen.control.rotations import kabsch, matrix_to_rotvec, rotation_angle, rotvec_to_matrix
 from tracegen.errors import InputError
+from tracegen.geometry import kabsch, matrix_to_rotvec, rotation_angle, rotvec_to_matrix
 
 from .conftest import motion_sequence, rigid_scene_trace
 

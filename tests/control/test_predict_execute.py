@@ -121,8 +121,8 @@ def test_identical_samples_do_not_disagree(inputs):
 def _gripper_trace(tmp_path, lift: float = 0.0, far: float = 0.0):
     """A camera looking at the FR3's home TCP; grid points within 6 cm of it move +y 10 cm (and up by
     ``lift``, and ``far`` metres more along +y); the rest is a static backdrop 0.5 m behind."""
+    from tracegen.robots.fr3 import FR3_HOME_Q, fr3_tcp_pose
     from tracegen.sim.camera import look_at_pose
-    from tracegen.sim.robots.fr3 import FR3_HOME_Q, fr3_tcp_pose
 
     tcp = fr3_tcp_pose(np.array(FR3_HOME_Q))[:3, 3]
     T_base_cam = look_at_pose(tcp + np.array([0.9, 0.0, 0.3]), tcp)
@@ -154,8 +154,8 @@ def test_execute_writes_a_reachable_joint_trajectory_with_gripper_events(tmp_pat
     data = json.loads((tmp_path / "plan.json").read_text())
     assert data["unreachable_samples"] == []
     assert [e["action"] for e in data["gripper_events"]] == ["open"]  # held object released at the end
-    from tracegen.control.ik import MinkIK
     from tracegen.control.trajectory import RobotTrajectory
+    from tracegen.robots.ik import MinkIK
 
     traj = RobotTrajectory.load(tmp_path / "plan.npz")
     ik = MinkIK.fr3()

@@ -36,7 +36,7 @@ def expert_episode(sim_config):
 
 def test_gripper_selection_lands_on_the_rendered_gripper(expert_episode):
     from tracegen.control.ee_path import select_ee_points
-    from tracegen.control.ik import MinkIK
+    from tracegen.robots.ik import MinkIK
     from tracegen.trace import sample_depth_at
 
     gt, obs = expert_episode["gt"], expert_episode["obs"]
@@ -71,6 +71,7 @@ def test_ground_truth_trace_execution_succeeds_and_no_motion_fails(sim_config):
 def test_replanning_executes_k_frames_per_prediction_then_the_rest(sim_config):
     from tracegen.control.policy import ExpertTracePredictor, PolicyConfig, TracePolicy
     from tracegen.sim.env import SimEnv
+    from tracegen.sim.policy import episode_info
     from tracegen.sim.tasks import make_task
 
     class CountingPredictor(ExpertTracePredictor):
@@ -82,7 +83,7 @@ def test_replanning_executes_k_frames_per_prediction_then_the_rest(sim_config):
 
     policy = TracePolicy(CountingPredictor(), PolicyConfig(replan_every_frames=4, max_replans=2))
     with SimEnv(make_task("block"), SEED, sim_config, record=False) as env:
-        policy.reset(env)
+        policy.reset(episode_info(env))
         lengths = []
         for _ in range(5):
             traj = policy.act(env.observe())

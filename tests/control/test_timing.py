@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 from tracegen.control.config import TimingConfig
-from tracegen.control.rotations import pose, rotvec_to_matrix
 from tracegen.control.timing import (
     TimedPath,
     interpolate_poses,
@@ -13,12 +12,13 @@ from tracegen.control.timing import (
     time_parameterize,
 )
 from tracegen.errors import InputError
+from tracegen.geometry import make_transform, rotvec_to_matrix
 
 
 def _line(length: float, steps: int = 30, turn: float = 0.0) -> np.ndarray:
     return np.stack(
         [
-            pose(
+            make_transform(
                 rotvec_to_matrix(np.array([0, 0, turn * s / (steps - 1)])),
                 np.array([length * s / (steps - 1), 0, 0]),
             )

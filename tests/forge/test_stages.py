@@ -11,12 +11,13 @@ from tracegen import geometry
 from tracegen.errors import BackendUnavailableError
 from tracegen.forge.chunking import Chunk, chunks_from_events, chunks_from_motion, frame_motion
 from tracegen.forge.config import ChunkingConfig, OdometryConfig, TrackingConfig
-from tracegen.forge.depth_pose.odometry import estimate_poses, kabsch, ransac_kabsch
+from tracegen.forge.depth_pose.odometry import estimate_poses, ransac_kabsch
 from tracegen.forge.episode import Event
 from tracegen.forge.lift import forward_fill, lift_2d, lift_with_depth
 from tracegen.forge.synthetic import rotation_xyz, texture
 from tracegen.forge.tracking import make_tracker
 from tracegen.forge.tracking.base import TrackResult
+from tracegen.geometry import kabsch
 from tracegen.trace import TraceMeta, query_grid
 
 

@@ -51,7 +51,7 @@ def test_saved_ground_truth_equals_the_in_memory_one(recorded_block, tmp_path):
 
 
 def test_ground_truth_depth_encoding_round_trips():
-    from tracegen.sim.episode import SIM_DEPTH_UNIT_M, encode_sim_depth, load_sim_depth
+    from tracegen.sim.state import SIM_DEPTH_UNIT_M, encode_sim_depth, load_sim_depth
 
     rng = np.random.default_rng(0)
     depth = rng.uniform(0.0, 6.0, (5, 8, 8)).astype(np.float32)

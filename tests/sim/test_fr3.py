@@ -7,9 +7,8 @@ import numpy as np
 import pytest
 
 from tracegen.errors import InputError
-from tracegen.sim.config import SimConfig
-from tracegen.sim.robots import robot_builder
-from tracegen.sim.robots.fr3 import (
+from tracegen.robots import robot_builder
+from tracegen.robots.fr3 import (
     FR3_HOME_Q,
     FR3_Q_MAX,
     FR3_Q_MIN,
@@ -17,7 +16,8 @@ from tracegen.sim.robots.fr3 import (
     fr3_flange_pose,
     fr3_tcp_pose,
 )
-from tracegen.sim.robots.mjcf import MjcfRobotBuilder, MjcfRobotNames
+from tracegen.robots.mjcf import MjcfRobotBuilder, MjcfRobotNames
+from tracegen.sim.config import SimConfig
 from tracegen.sim.scene import new_spec
 
 
@@ -93,11 +93,12 @@ def test_bad_robot_inputs_raise_one_line_errors(tmp_path):
         _build(MjcfRobotBuilder(path, MjcfRobotNames(tcp_site="nope")))
 
 
-def test_mink_solves_ik_on_the_exposed_fr3_model():
+def test_mink_solves_ik_on_the_fr3_alone():
     mink = pytest.importorskip("mink")
-    from tracegen.sim.robots.fr3 import fr3_model
+    from tracegen.robots import robot_model
 
-    model, rs = fr3_model()
+    alone = robot_model("fr3")
+    model, rs = alone.model, alone.spec
     q_goal = np.array([0.2, -0.4, 0.1, -2.2, 0.05, 1.9, 0.6])
     target = fr3_tcp_pose(q_goal)
     config = mink.Configuration(model)

@@ -8,9 +8,10 @@ import pytest
 
 from tracegen import geometry
 from tracegen.errors import InputError
+from tracegen.geometry import quat_to_matrix
 from tracegen.sim.camera import OrbitingCameraRig
 from tracegen.sim.env import SimEnv
-from tracegen.sim.ground_truth import SimGroundTruth, _quat_to_mat
+from tracegen.sim.ground_truth import SimGroundTruth
 from tracegen.sim.policy import ExpertPolicy, rollout
 from tracegen.sim.tasks import make_task
 from tracegen.trace import query_grid, query_grid_fractions, sample_depth_at
@@ -57,7 +58,7 @@ def test_points_on_the_moving_block_follow_its_pose_exactly(handheld_block):
         R = np.zeros(9)
         mujoco.mju_quat2Mat(R, xquat[t])
         local = (tracked.points_world[idx, t] - xpos[t]) @ R.reshape(3, 3)
-        local0 = (tracked.points_world[idx, 0] - xpos[0]) @ _quat_to_mat(xquat[0])
+        local0 = (tracked.points_world[idx, 0] - xpos[0]) @ quat_to_matrix(xquat[0])
         np.testing.assert_allclose(local, local0, atol=1e-9)
     half = env.task.block_half
     assert (np.abs(local0) <= half + 2e-3).all(), "tracked points must lie on the block's surface"

@@ -15,25 +15,23 @@ def test_sim_corpus_is_a_sub_verb_of_tracegen_sim(capsys):
 
 
 def test_every_arm_of_the_corpus_is_in_the_robot_registry():
-    from tracegen.sim.robots import ROBOTS, robot_builder
+    from tracegen.robots import ROBOTS, robot_builder
 
     assert {"fr3", "ur5e", "small_arm", "bimanual"} <= set(ROBOTS)
     assert type(robot_builder("ur5e")).__name__ == "UR5eBuilder"
 
 
-def test_policy_aliases_resolve_to_the_trace_execution_policies(monkeypatch):
+def test_policy_aliases_resolve_to_the_trace_execution_policies():
     from tracegen.errors import InputError
     from tracegen.sim.policy import make_policy
 
     assert type(make_policy("ground_truth")).__name__ == "TracePolicy"
-    monkeypatch.delenv("TRACEGEN_CHECKPOINT", raising=False)
-    with pytest.raises(InputError, match="TRACEGEN_CHECKPOINT"):
+    with pytest.raises(InputError, match="--checkpoint"):
         make_policy("tracegen")
 
 
 def test_eval_checkpoint_flag_selects_the_tracegen_policy(monkeypatch, tmp_path, capsys):
     monkeypatch.delenv("TRACEGEN_CHECKPOINT", raising=False)
-    monkeypatch.delenv("TRACEGEN_REPLAN_EVERY", raising=False)
     missing = tmp_path / "no_such_checkpoint"
     code = main(
         [
@@ -50,7 +48,7 @@ def test_eval_checkpoint_flag_selects_the_tracegen_policy(monkeypatch, tmp_path,
         ]
     )
     assert code == 1  # the policy tried to load the checkpoint it was given
-    assert os.environ["TRACEGEN_CHECKPOINT"] == str(missing)
+    assert "TRACEGEN_CHECKPOINT" not in os.environ  # passed as an option, not through the environment
     assert str(missing) in capsys.readouterr().err
     assert main(["sim", "eval", "--task", "block", "--policy", "expert", "--checkpoint", "x"]) == 1
 

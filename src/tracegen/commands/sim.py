@@ -143,20 +143,21 @@ def _eval(args, config) -> int:
             f"--no-render: policy {args.policy!r} needs image observations; drop --no-render "
             "(it is only for state-based policies such as expert / no_motion)"
         )
-    from tracegen.sim.policy import policy_factory
+    from tracegen.sim.policy import PolicyOptions, policy_factory
 
     policy_factory(args.policy)  # a bad policy name fails before any episode runs
     if args.json and (os.path.isdir(args.json) or args.json.endswith(os.sep)):
         raise InputError(f"--json {args.json}: a folder; give a file name, e.g. results.json")
     if args.checkpoint and args.server:
         raise InputError("--checkpoint/--server: pass one (a local checkpoint or a server)")
-    if args.checkpoint or args.server or args.replan_every:
-        if args.policy != "tracegen":
-            raise InputError("--checkpoint/--server/--replan-every: only for --policy tracegen")
-        # Worker processes build the policy by name, so the settings travel in the environment.
-        os.environ["TRACEGEN_CHECKPOINT"] = args.checkpoint
-        os.environ["TRACEGEN_SERVER"] = args.server
-        os.environ["TRACEGEN_REPLAN_EVERY"] = str(args.replan_every)
+    if (args.checkpoint or args.server or args.replan_every) and args.policy != "tracegen":
+        raise InputError("--checkpoint/--server/--replan-every: only for --policy tracegen")
+    options = PolicyOptions(
+        checkpoint=args.checkpoint,
+        server=args.server,
+        token=os.environ.get("TRACEGEN_TOKEN") or None,
+        replan_every=args.replan_every,
+    )
     names = list(TASKS) if args.task == "all" else [t.strip() for t in args.task.split(",") if t.strip()]
     unknown = [n for n in names if n not in TASKS]
     if unknown:
@@ -171,6 +172,7 @@ def _eval(args, config) -> int:
             not args.no_render,
             workers=args.workers,
             save_dir=args.save,
+            options=options,
         )
         for n in names
     ]

@@ -3,7 +3,8 @@
 Pipeline (:func:`tracegen.control.plan.plan_from_trace`): rescale the trace's depth to the sensor
 (:mod:`depth_rescale`) -> select the end-effector's points and aggregate them into a TCP path in the
 robot base frame (:mod:`ee_path`) -> time it under velocity/acceleration limits (:mod:`timing`) -> mink
-IK on the simulator's FR3 model (:mod:`ik`) -> a joint trajectory with explicit gripper events
-(:mod:`trajectory`). :mod:`policy` closes the loop in simulation; :mod:`predict` runs a checkpoint.
+IK on the robot alone (:mod:`tracegen.robots.ik`) -> a joint trajectory with explicit gripper events
+(:mod:`trajectory`). Execution needs :mod:`tracegen.robots`, never the simulator. :mod:`policy` closes
+the loop in simulation; :mod:`predict` runs a checkpoint.
 Heavy imports (mujoco, mink, torch) happen inside the functions that need them.
 """

@@ -14,6 +14,7 @@ from typing import Literal
 
 from tracegen.config import resolve
 from tracegen.errors import ConfigError
+from tracegen.robots.ik import IKConfig
 
 
 @dataclass(frozen=True)
@@ -148,41 +149,6 @@ class TimingConfig:
             )
         if len(self.joint_speed_limits) != len(self.joint_accel_limits):
             raise ConfigError("timing: joint_speed_limits and joint_accel_limits must have the same length")
-
-
-@dataclass(frozen=True)
-class IKConfig:
-    """Differential IK with mink (QP over joint velocities, joint limits as constraints).
-
-    solver: qpsolvers backend.  step_dt_s: mink integration step per iteration.
-    position_cost / orientation_cost: frame-task weights (orientation_cost 0 = free orientation).
-    posture_cost: pull towards the previous waypoint's solution (smoothness across waypoints).
-    lm_damping: Levenberg-Marquardt damping of the frame task (keeps singular poses stable).
-    max_iters / converge_m / converge_rad: iterations per waypoint and the early-stop tolerance.
-    reach_tolerance_m / reach_tolerance_rad: a waypoint whose final error exceeds these is reported
-        unreachable (never silently clipped).
-    on_unreachable: what the trajectory does at unreachable samples: ``hold`` the last reachable joint
-        angles, or ``best-effort`` (the closest the solver got, within joint limits). Both are reported.
-    """
-
-    solver: str = "daqp"
-    step_dt_s: float = 0.05
-    position_cost: float = 1.0
-    orientation_cost: float = 0.3
-    posture_cost: float = 1e-3
-    lm_damping: float = 1e-4
-    max_iters: int = 60
-    converge_m: float = 2e-4
-    converge_rad: float = 2e-3
-    reach_tolerance_m: float = 0.005
-    reach_tolerance_rad: float = 0.05
-    on_unreachable: Literal["hold", "best-effort"] = "hold"
-
-    def __post_init__(self) -> None:
-        if self.max_iters < 1 or self.step_dt_s <= 0:
-            raise ConfigError("ik: max_iters must be >= 1 and step_dt_s > 0")
-        if self.reach_tolerance_m <= 0 or self.reach_tolerance_rad <= 0:
-            raise ConfigError("ik: reach tolerances must be > 0")
 
 
 @dataclass(frozen=True)

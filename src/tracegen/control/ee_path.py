@@ -22,8 +22,8 @@ import numpy as np
 
 from tracegen import geometry
 from tracegen.control.config import PathConfig, SelectionConfig
-from tracegen.control.rotations import kabsch, matrix_to_rotvec, pose, rotation_angle, rotvec_to_matrix
 from tracegen.errors import InputError
+from tracegen.geometry import kabsch, make_transform, matrix_to_rotvec, rotation_angle, rotvec_to_matrix
 from tracegen.trace import Trace
 
 SelectionMethod = Literal["gripper", "moving-cluster", "none"]
@@ -254,7 +254,7 @@ def aggregate_path(
     if T_base_tcp0 is None:
         if selection.count == 0:
             raise InputError("end-effector path: no robot state and no moving point in the trace")
-        start = pose(np.diag([1.0, -1.0, -1.0]), points[selection.indices, 0].mean(axis=0))
+        start = make_transform(np.diag([1.0, -1.0, -1.0]), points[selection.indices, 0].mean(axis=0))
         notes.append("start pose from the selected points' centroid (top-down)")
     else:
         start = np.asarray(T_base_tcp0, dtype=np.float64)
@@ -304,7 +304,7 @@ def aggregate_path(
     for s in range(steps):
         R = rotvec_to_matrix(rotvecs[s])
         # Motion M_s = rotate about centroid0 by R, then translate; applied to the start pose.
-        motion = pose(R, centroid0 + translations[s] - R @ centroid0)
+        motion = make_transform(R, centroid0 + translations[s] - R @ centroid0)
         poses[s] = motion @ start
     return EEPath(poses, selection, inlier_fraction, "kabsch" if use_rotation else "fixed", notes)
 

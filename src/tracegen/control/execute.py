@@ -20,19 +20,14 @@ from tracegen.validate import depth_plausible, intrinsics_for_image
 
 
 def build_ik(robot: str = "fr3", robot_path: str = "", config: ControlConfig | None = None):
-    """mink IK on the simulator's robot model: the built-in FR3, or a user MJCF/URDF (``robot_path``)."""
-    from tracegen.control.ik import MinkIK
+    """mink IK on the robot alone (:func:`tracegen.robots.robot_model`): a built-in robot by name, or a
+    user MJCF/URDF (``robot_path``); ``.description`` is the robot's :class:`~tracegen.robots.RobotSpec`."""
+    from tracegen.robots import robot_model
+    from tracegen.robots.ik import MinkIK
 
     cfg = config or ControlConfig()
-    if not robot_path and robot == "fr3":
-        return MinkIK.fr3(cfg.ik)
-    from tracegen.sim.config import SimConfig
-    from tracegen.sim.robots import robot_builder
-    from tracegen.sim.scene import ROBOT_PREFIX, new_spec
-
-    spec = new_spec(SimConfig())
-    robot_spec = robot_builder(robot, robot_path).build(spec, ROBOT_PREFIX, (0.0, 0.0, 0.0), 0.0)
-    return MinkIK.from_robot(spec.compile(), robot_spec, cfg.ik)
+    alone = robot_model(robot, robot_path)
+    return MinkIK.from_robot_model(alone, cfg.ik)
 
 
 def check_output_stem(out_stem: str | Path, overwrite: bool = False) -> None:
@@ -99,11 +94,7 @@ def execute_files(
         raise InputError(f"opening: expected a value in [0, 1], got {opening}")
     ik = build_ik(robot, robot_path, cfg)
     state = None if q0 is None else RobotState(parse_vector(q0, ik.num_joints, "q0"), opening)
-    home = None
-    if state is None:
-        from tracegen.sim.robots.fr3 import FR3_HOME_Q
-
-        home = np.asarray(FR3_HOME_Q) if ik.num_joints == len(FR3_HOME_Q) else (ik.q_min + ik.q_max) / 2
+    home = np.asarray(ik.description.home_q, float) if state is None else None
     plan = plan_from_trace(
         trace, T_base_cam, ik, state, cfg, sensor_depth=sensor, reference_depth=ref, home_q=home
     )

@@ -18,7 +18,6 @@ from tracegen.control.config import ControlConfig
 from tracegen.control.depth_rescale import RescaleResult, rescale_trace
 from tracegen.control.ee_path import EEPath, ee_path_from_trace
 from tracegen.control.gripper import gripper_plan
-from tracegen.control.ik import IKPath, MinkIK
 from tracegen.control.timing import (
     TimedPath,
     interpolate_poses,
@@ -28,6 +27,7 @@ from tracegen.control.timing import (
 )
 from tracegen.control.trajectory import GripperEvent, RobotTrajectory
 from tracegen.errors import InputError
+from tracegen.robots.ik import IKPath, MinkIK
 from tracegen.trace import Trace
 
 

@@ -6,10 +6,11 @@ every k frames if asked.
 executed); :class:`ExpertTracePredictor` is a privileged reference that replays the exact ground-truth
 trace of the scripted expert's episode with the same seed, which isolates control from prediction.
 
-The policy reads, from the env it is reset with, only what a real robot's controller knows about
-itself: its MuJoCo model (for IK), the frame rate and its own gripper command. It never reads object
-state. ``keep_gripper_tasks`` names tasks whose tool stays in the hand (a brush); like a real operator
-the evaluator says so per task.
+The policy is never given the environment: at reset it gets a :class:`tracegen.sim.policy.EpisodeInfo`
+(the task's name, the seed, the frame rate and the robot's description and robot-only model, from which
+it builds its IK), then observations (images, camera, joint state, its own gripper command). It never
+reads object state. ``keep_gripper_tasks`` names tasks whose tool stays in the hand (a brush); like a
+real operator the evaluator says so per task.
 """
 
 from __future__ import annotations
@@ -21,15 +22,16 @@ import numpy as np
 
 from tracegen.control.config import ControlConfig
 from tracegen.errors import InputError
-from tracegen.trace import Trace
+from tracegen.trace import Trace, TraceSpec
 
 
 class TracePredictor(Protocol):
-    """Anything that gives a trace for an observation (``reset`` is called once per episode)."""
+    """Anything that gives a trace for an observation (``reset`` is called once per episode with the
+    episode's :class:`tracegen.sim.policy.EpisodeInfo`)."""
 
     name: str
 
-    def reset(self, env: Any) -> None: ...
+    def reset(self, episode: Any) -> None: ...
 
     def predict(self, observation: Any) -> Trace: ...
 
@@ -89,7 +91,7 @@ class ModelPredictor:
 
         return cls(TraceGen.from_pretrained(checkpoint), **kwargs)
 
-    def reset(self, env: Any) -> None:
+    def reset(self, episode: Any) -> None:
         self._calls = 0
 
     def predict(self, observation: Any) -> Trace:
@@ -117,14 +119,14 @@ class ExpertTracePredictor:
 
     name = "gt_trace"
 
-    def __init__(self, grid_size: int = 20, horizon: int = 32) -> None:
+    def __init__(self, grid_size: int = TraceSpec.grid_size, horizon: int = TraceSpec.horizon) -> None:
         self.grid_size = grid_size
         self.horizon = horizon
         self._traces: list[Trace] = []
 
-    def reset(self, env: Any) -> None:
+    def reset(self, episode: Any) -> None:
         self._traces = expert_ground_truth_traces(
-            env.task.name, env.seed, env.config, self.grid_size, self.horizon
+            episode.task, episode.seed, episode.sim_config, self.grid_size, self.horizon
         )
 
     def predict(self, observation: Any) -> Trace:
@@ -134,7 +136,11 @@ class ExpertTracePredictor:
 
 
 def expert_ground_truth_traces(
-    task_name: str, seed: int, config: Any, grid_size: int = 20, horizon: int = 32
+    task_name: str,
+    seed: int,
+    config: Any,
+    grid_size: int = TraceSpec.grid_size,
+    horizon: int = TraceSpec.horizon,
 ) -> list[Trace]:
     """Run the scripted expert on (task, seed) and return each subtask's ground-truth trace, queried at the
     frame where the policy would start acting (after the scripted set-up) and ending with the subtask."""
@@ -166,7 +172,7 @@ class TracePolicy:
         self.predictor = predictor
         self.config = config or PolicyConfig()
         self.name = name or predictor.name
-        self._env: Any = None
+        self._fps: float | None = None
         self._ik: Any = None
         self._calls: dict[int, int] = {}
         self._done: set[int] = set()
@@ -177,26 +183,27 @@ class TracePolicy:
         """The execution plans of this episode, in order."""
         return [h["plan"] for h in self.history]
 
-    def reset(self, env: Any) -> None:
+    def reset(self, episode: Any) -> None:
+        """Start an episode (a :class:`tracegen.sim.policy.EpisodeInfo`): IK on the robot alone."""
         from dataclasses import replace
 
-        from tracegen.control.ik import MinkIK
+        from tracegen.robots.ik import MinkIK
 
-        self._env = env
-        self._ik = MinkIK.from_robot(env.model, env.robot_spec, self.config.control.ik)
+        self._fps = float(episode.fps)
+        self._ik = MinkIK.from_robot_model(episode.robot, self.config.control.ik)
         self._calls = {}
         self._done = set()
         self.history = []
         control = self.config.control
-        if env.task.name in self.config.keep_gripper_tasks:
+        if episode.task in self.config.keep_gripper_tasks:
             control = replace(control, gripper=replace(control.gripper, mode="keep"))
         self._control = control
-        self.predictor.reset(env)
+        self.predictor.reset(episode)
 
     def act(self, observation: Any) -> Any:
         from tracegen.control.plan import RobotState, plan_from_trace
 
-        if self._env is None:
+        if self._fps is None:
             raise InputError("TracePolicy.act called before reset")
         k = observation.subtask
         if k in self._done:
@@ -205,13 +212,12 @@ class TracePolicy:
         self._calls[k] = calls + 1
         trace = self.predictor.predict(observation)
         # The robot's own gripper command (not object state): closed below 0.5.
-        state = RobotState(np.asarray(observation.q, float), float(self._env.opening))
+        state = RobotState(np.asarray(observation.q, float), float(observation.opening))
         plan = plan_from_trace(
             trace, observation.T_base_cam, self._ik, state, self._control, sensor_depth=observation.depth
         )
         self.history.append({"observation": observation, "trace": trace, "plan": plan})
-        fps = self._env.config.physics.fps
-        sim_traj = plan.trajectory.to_sim(fps)
+        sim_traj = plan.trajectory.to_sim(self._fps)
         every = self.config.replan_every_frames
         if every > 0 and calls < self.config.max_replans and sim_traj.num_steps > every:
             from tracegen.sim.trajectory import JointTrajectory
@@ -221,26 +227,25 @@ class TracePolicy:
         return sim_traj
 
 
-def ground_truth_policy() -> TracePolicy:
-    """``tracegen sim eval --policy tracegen.control.policy:ground_truth_policy``: expert GT traces."""
+def ground_truth_policy(options: Any = None) -> TracePolicy:
+    """The registered ``ground_truth`` policy (``tracegen sim eval --policy ground_truth``): expert GT
+    traces executed through control."""
     return TracePolicy(ExpertTracePredictor())
 
 
-def tracegen_policy() -> TracePolicy:
-    """``tracegen sim eval --policy tracegen.control.policy:tracegen_policy`` with the checkpoint folder
-    in the environment variable ``TRACEGEN_CHECKPOINT``, or a ``tracegen serve`` URL in
-    ``TRACEGEN_SERVER`` (token in ``TRACEGEN_TOKEN``), and optionally ``TRACEGEN_REPLAN_EVERY``."""
-    import os
-
-    checkpoint = os.environ.get("TRACEGEN_CHECKPOINT", "")
-    server = os.environ.get("TRACEGEN_SERVER", "")
+def tracegen_policy(options: Any) -> TracePolicy:
+    """The registered ``tracegen`` policy from :class:`tracegen.sim.policy.PolicyOptions`: a checkpoint
+    folder (loaded here, once) or a ``tracegen serve`` URL (with its token), and ``replan_every``."""
+    checkpoint = getattr(options, "checkpoint", "")
+    server = getattr(options, "server", "")
     if not checkpoint and not server:
-        raise InputError("tracegen_policy: set TRACEGEN_CHECKPOINT to a checkpoint folder or TRACEGEN_SERVER")
-    every = int(os.environ.get("TRACEGEN_REPLAN_EVERY", "0"))
+        raise InputError("policy tracegen: needs a checkpoint folder (--checkpoint) or a server (--server)")
+    if checkpoint and server:
+        raise InputError("policy tracegen: pass one of a checkpoint and a server, not both")
     if server:
         from tracegen.control.remote import RemotePredictor
 
-        predictor: TracePredictor = RemotePredictor.from_url(server, os.environ.get("TRACEGEN_TOKEN") or None)
+        predictor: TracePredictor = RemotePredictor.from_url(server, options.token or None)
     else:
         predictor = ModelPredictor.from_pretrained(checkpoint)
-    return TracePolicy(predictor, PolicyConfig(replan_every_frames=every))
+    return TracePolicy(predictor, PolicyConfig(replan_every_frames=int(options.replan_every)))

@@ -43,7 +43,7 @@ class RemotePredictor:
 
         return cls(TraceGenClient(url, token), **kwargs)
 
-    def reset(self, env: Any) -> None:
+    def reset(self, episode: Any) -> None:
         self._calls = 0
 
     def predict(self, observation: Any) -> Trace:

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from tracegen.control.config import TimingConfig
-from tracegen.control.rotations import matrix_to_rotvec, rotation_angle, rotvec_to_matrix
 from tracegen.errors import InputError
+from tracegen.geometry import matrix_to_rotvec, rotation_angle, rotvec_to_matrix
 
 
 @dataclass(frozen=True)

@@ -17,15 +17,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from tracegen import geometry
 from tracegen.errors import InputError
+from tracegen.geometry import tcp_down_rotation
+from tracegen.robots import RobotModel, robot_builder, robot_model
+from tracegen.robots.base import RobotBuilder
+from tracegen.robots.ik import EXPERT_IK, MinkIK
 from tracegen.sim.camera import CameraRig, FixedCameraRig
 from tracegen.sim.config import SimConfig
-from tracegen.sim.ik import IKConfig, solve_ik
 from tracegen.sim.render import Frame, SimRenderer
-from tracegen.sim.robots import robot_builder
-from tracegen.sim.robots.base import RobotBuilder
 from tracegen.sim.scene import SceneAppearance, build_scene
-from tracegen.sim.trajectory import JointTrajectory, Waypoint, min_jerk, tcp_down_rotation
+from tracegen.sim.trajectory import JointTrajectory, Waypoint, min_jerk
 
 GRASP_CLOSED_BELOW = 0.5
 GRASP_BOX_HALF = np.array([0.035, 0.05, 0.04])  # TCP frame: pad width (x), opening (y), pad height (z)
@@ -45,6 +47,7 @@ class Observation:
     """What a policy sees: rgb (H, W, 3) uint8, depth (H, W) float32 m, K (3, 3), T_base_cam, T_world_cam.
 
     q: (n_arm,) joint angles; gripper_width (m); subtask: index of the current subtask (sorting has 4).
+    opening: the gripper command in [0, 1] the robot is executing (1 open; its controller knows it).
     """
 
     rgb: np.ndarray
@@ -58,6 +61,7 @@ class Observation:
     gripper_width: float
     frame: int
     subtask: int
+    opening: float = 1.0
 
 
 @dataclass
@@ -106,6 +110,7 @@ class SimEnv:
         self.camera = camera or FixedCameraRig(self.config.camera)
         self.camera.sample(rng)
         builder = robot or robot_builder(self.config.robot, self.config.robot_path)
+        self.robot_builder = builder
         self.spec, self.robot_spec = build_scene(self.config, self.appearance, builder, self.camera)
         self.grasp_groups: list[GraspGroup] = list(task.build(self.spec, self.layout))
         self._add_grasp_equalities()
@@ -113,7 +118,8 @@ class SimEnv:
         self.data = mujoco.MjData(self.model)
         self.robot = self.robot_spec.bind(self.model)
         self._scratch = mujoco.MjData(self.model)
-        self.ik_config = IKConfig()
+        self._robot_alone: RobotModel | None = None
+        self._expert_ik: tuple[MinkIK, np.ndarray] | None = None
         self._eq_ids = self._grasp_equality_ids()
         self.instructions: tuple[str, str, str] = task.instructions(self.layout, rng)
         self.subtask = 0
@@ -324,7 +330,7 @@ class SimEnv:
         q = self.data.ctrl[self.robot.arm_actuators].copy() if q_start is None else np.asarray(q_start, float)
         T0 = self._fk(q)
         pos = T0[:3, 3].copy() if start_pos is None else np.asarray(start_pos, float)
-        yaw = float(np.arctan2(T0[1, 0], T0[0, 0])) if start_yaw is None else float(start_yaw)
+        yaw = geometry.yaw_angle(T0) if start_yaw is None else float(start_yaw)
         rows_q, rows_open, events = [], [], []
         for wp in waypoints:
             steps = max(1, round(wp.duration_s * fps))
@@ -334,15 +340,7 @@ class SimEnv:
             for k in range(1, steps + 1):
                 s = float(min_jerk(np.array(k / steps)))
                 p = pos + s * (target - pos)
-                q, _ = solve_ik(
-                    self.model,
-                    self._scratch,
-                    self.robot,
-                    p,
-                    tcp_down_rotation(yaw + s * dyaw),
-                    q,
-                    self.ik_config,
-                )
+                q, _ = self.solve_tcp(p, tcp_down_rotation(yaw + s * dyaw), q)
                 rows_q.append(q)
                 rows_open.append(wp.opening)
             events.append((wp.label, start, len(rows_q)))
@@ -363,18 +361,28 @@ class SimEnv:
     def ik(self, pos: np.ndarray, yaw: float, q_init: np.ndarray | None = None) -> np.ndarray:
         """Arm angles putting the TCP at ``pos`` pointing down with ``yaw``."""
         q0 = self.robot.home_q if q_init is None else q_init
-        q, err = solve_ik(
-            self.model,
-            self._scratch,
-            self.robot,
-            np.asarray(pos, float),
-            tcp_down_rotation(yaw),
-            q0,
-            self.ik_config,
-        )
+        q, err = self.solve_tcp(np.asarray(pos, float), tcp_down_rotation(yaw), q0)
         if err > 5e-3:
             raise InputError(f"IK: target {np.round(pos, 3).tolist()} is out of reach (error {err:.3f} m)")
         return q
+
+    @property
+    def robot_alone(self) -> RobotModel:
+        """This episode's robot without the scene (its description and model, base at the origin)."""
+        if self._robot_alone is None:
+            self._robot_alone = robot_model(self.robot_builder)
+        return self._robot_alone
+
+    def solve_tcp(self, pos: np.ndarray, R: np.ndarray, q_init: np.ndarray) -> tuple[np.ndarray, float]:
+        """The experts' IK (mink on the robot alone): arm angles putting the TCP at world ``pos`` (3,) m
+        with world rotation ``R`` (3, 3), from ``q_init``, posture towards home. Returns (q, error in m)."""
+        if self._expert_ik is None:
+            T_base_world = geometry.invert_transform(self.robot.base_pose(self.data))
+            self._expert_ik = (MinkIK.from_robot_model(self.robot_alone, EXPERT_IK), T_base_world)
+        ik, T_base_world = self._expert_ik
+        T = T_base_world @ geometry.make_transform(np.asarray(R, float), np.asarray(pos, float))
+        solution = ik.solve(T, q_init, q_posture=self.robot.home_q)
+        return solution.q, solution.position_error_m
 
     def teleport_arm(self, q: np.ndarray, opening: float) -> None:
         """Put the arm at ``q`` (used to start tasks with the object already in hand)."""
@@ -399,8 +407,6 @@ class SimEnv:
         else:
             view = self.renderer.render(self.data, labels=False)
         T_world_cam = self.camera.pose_at(self.frame)
-        from tracegen import geometry
-
         T_base_cam = geometry.invert_transform(self.T_world_base()) @ T_world_cam
         sub_instr = self.task.subtask_instructions(self.layout, self.subtask, self.instructions)
         return Observation(
@@ -415,6 +421,7 @@ class SimEnv:
             gripper_width=self.robot.gripper_width(self.data),
             frame=self.frame,
             subtask=self.subtask,
+            opening=self.opening,
         )
 
     def close(self) -> None:

@@ -7,8 +7,8 @@ truth lives apart under ``sim/`` so a pipeline cannot use it by accident:
   ``body_xquat`` (T, B, 4 wxyz), ``flexvert_xpos`` (T, V, 3), ``opening`` (T,) gripper command,
   ``attached`` (T, A) grasp-assist state, ``depth_delta`` (T, H, W) int32: the rendered depth in
   units of ``sim_depth_unit_m`` (0.1 mm) stored as frame-to-frame differences (``np.cumsum(axis=0)``
-  restores it; :func:`load_sim_depth` does), ``labels`` (T, H, W) int16 segmentation (geom id,
-  ngeom + flex id, -1 background),
+  restores it; :func:`tracegen.sim.state.load_sim_depth` does), ``labels`` (T, H, W) int16
+  segmentation (geom id, ngeom + flex id, -1 background),
   ``T_world_base`` (4, 4), ``robot_q`` (T, n_arm), ``gripper_width`` (T,).
 - ``sim/scene.json``: body / geom / flex names, ``geom_bodyid``, flex topology, robot element names
   (joints, actuators, TCP site), grasp-assist bodies, the task layout and the success details.
@@ -31,11 +31,11 @@ import numpy as np
 
 from tracegen.errors import InputError, TracegenError
 from tracegen.io import atomic_write_text, open_npz, read_json, to_jsonable
+from tracegen.sim.state import SIM_DEPTH_UNIT_M, encode_sim_depth, flex_topology
 
 RGBD_FORMAT = "tracegen.rgbd"
 RGBD_VERSION = 1
 SIM_STATE_VERSION = 1
-SIM_DEPTH_UNIT_M = 1e-4  # ground-truth depth resolution; 16 bits reach 6.55 m (> RenderConfig.zfar_m)
 
 
 def _names(model, kind, count: int) -> list[str]:
@@ -48,8 +48,6 @@ def write_episode(env, out_dir: str | Path, result, extra: dict[str, Any] | None
     """Write ``env``'s recording (render=True) and rollout ``result`` to the folder ``out_dir`` atomically."""
     import cv2
     import mujoco
-
-    from tracegen.sim.ground_truth import flex_topology
 
     rec = env.recording
     if not rec.frames or len(rec.frames) != rec.num_frames:
@@ -157,18 +155,6 @@ def write_episode(env, out_dir: str | Path, result, extra: dict[str, Any] | None
     atomic_write_text(tmp / "meta.json", json.dumps(to_jsonable(meta), indent=1))
     os.replace(tmp, out)
     return out
-
-
-def encode_sim_depth(depth_m: np.ndarray) -> np.ndarray:
-    """(T, H, W) float metres -> int32 frame-to-frame differences of 0.1 mm steps (compresses ~30x)."""
-    steps = np.rint(np.asarray(depth_m, np.float64) / SIM_DEPTH_UNIT_M).astype(np.int32)
-    return np.diff(steps, axis=0, prepend=np.zeros_like(steps[:1]))
-
-
-def load_sim_depth(state) -> np.ndarray:
-    """The (T, H, W) float32 ground-truth depth in metres from an opened ``sim/state.npz``."""
-    unit = float(state["sim_depth_unit_m"])
-    return (np.cumsum(state["depth_delta"], axis=0, dtype=np.int64) * unit).astype(np.float32)
 
 
 @dataclass

@@ -1,4 +1,7 @@
-"""Evaluate a policy over N seeded episodes per task: success rate with a Wilson 95 % interval."""
+"""Evaluate a policy over N seeded episodes per task: success rate with a Wilson 95 % interval.
+
+The policy is built once per run (once per worker process with ``workers`` > 1) and ``reset`` per episode.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +11,7 @@ from dataclasses import dataclass, field
 
 from tracegen.sim.config import SimConfig
 from tracegen.sim.env import SimEnv
-from tracegen.sim.policy import Policy, make_policy, rollout
+from tracegen.sim.policy import Policy, PolicyOptions, make_policy, rollout
 from tracegen.sim.tasks import make_task
 
 
@@ -49,19 +52,30 @@ class TaskEvaluation:
         return [sum(s[k] for s in self.subtask_successes) / n for k in range(len(self.subtask_successes[0]))]
 
 
+def build_policy(policy: str | Callable[[], Policy] | Policy, options: PolicyOptions | None = None) -> Policy:
+    """A policy instance from a registered name (with ``options``), a zero-argument factory or an instance."""
+    if isinstance(policy, str):
+        return make_policy(policy, options)
+    if isinstance(policy, Policy) and not isinstance(policy, type):
+        return policy
+    return policy()
+
+
 def evaluate_episode(
     task_name: str,
-    policy: str | Callable[[], Policy],
+    policy: str | Callable[[], Policy] | Policy,
     seed: int,
     config: SimConfig | None,
     render: bool,
     save_dir: str = "",
+    options: PolicyOptions | None = None,
 ) -> tuple[str, bool, tuple[bool, ...], int]:
     """One seeded episode: (policy name, success, per-subtask success, frames).
 
+    ``policy``: an instance (reused: ``reset`` per episode), or a name / factory built for this episode.
     ``save_dir``: also record the rollout and write it as an episode folder ``<task>_<policy>_<seed>``.
     """
-    pol = make_policy(policy) if isinstance(policy, str) else policy()
+    pol = build_policy(policy, options)
     save = bool(save_dir)
     with SimEnv(make_task(task_name), seed, config, render=render or save, record=save) as env:
         r = rollout(env, pol)
@@ -75,13 +89,23 @@ def evaluate_episode(
     return pol.name, r.success, r.subtasks, env.frame + 1
 
 
+_WORKER_POLICY: Policy | None = None
+"""The policy of an evaluation worker process, built once by :func:`_init_worker`."""
+
+
+def _init_worker(name: str, options: PolicyOptions | None) -> None:
+    global _WORKER_POLICY
+    _WORKER_POLICY = make_policy(name, options)
+
+
 def _evaluate_job(args: tuple) -> tuple[str, bool, tuple[bool, ...], int]:
-    return evaluate_episode(*args)
+    task_name, _, seed, config, render, save_dir = args
+    return evaluate_episode(task_name, _WORKER_POLICY, seed, config, render, save_dir)
 
 
 def evaluate(
     task_name: str,
-    policy: str | Callable[[], Policy],
+    policy: str | Callable[[], Policy] | Policy,
     episodes: int,
     seed: int = 0,
     config: SimConfig | None = None,
@@ -89,12 +113,14 @@ def evaluate(
     progress: bool = True,
     workers: int = 1,
     save_dir: str = "",
+    options: PolicyOptions | None = None,
 ) -> TaskEvaluation:
     """Run ``episodes`` seeded episodes (seeds seed, seed+1, ...) of a task with a policy.
 
-    ``policy`` is a name for :func:`make_policy` or a zero-argument factory; ``workers`` > 1 runs
-    episodes in spawned processes (names only, since factories may not pickle); ``save_dir`` writes every
-    rollout as an episode folder (with ground truth) for inspection.
+    ``policy`` is a registered name for :func:`make_policy` (built with ``options``), a zero-argument
+    factory or a policy instance; it is built once for the run and ``reset`` per episode. ``workers`` > 1
+    runs episodes in spawned processes that each build the policy once (names only, since factories may
+    not pickle); ``save_dir`` writes every rollout as an episode folder (with ground truth).
     """
     import multiprocessing as mp
 
@@ -110,13 +136,15 @@ def evaluate(
     bar = tqdm(total=len(seeds), desc=f"eval {task_name}", disable=not progress, leave=False)
     outcomes = []
     if workers > 1 and len(jobs) > 1:
-        with mp.get_context("spawn").Pool(workers) as pool:
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(workers, initializer=_init_worker, initargs=(policy, options)) as pool:
             for out in pool.imap(_evaluate_job, jobs):
                 outcomes.append(out)
                 bar.update()
     else:
-        for job in jobs:
-            outcomes.append(_evaluate_job(job))
+        built = build_policy(policy, options)
+        for task, _, s, cfg, rend, save in jobs:
+            outcomes.append(evaluate_episode(task, built, s, cfg, rend, save))
             bar.update()
     bar.close()
     result = TaskEvaluation(task_name, outcomes[0][0] if outcomes else str(policy), seeds)

@@ -19,6 +19,7 @@ import numpy as np
 from tracegen import geometry
 from tracegen.errors import InputError
 from tracegen.io import open_npz, read_json
+from tracegen.sim.state import flex_topology, load_sim_depth
 from tracegen.trace import Trace, TraceMeta, TraceSpec, query_grid, sample_depth_at
 
 VISIBILITY_TOL_M = 0.012
@@ -97,8 +98,6 @@ class SimGroundTruth:
                 raise InputError(f"{root}: not a simulated episode (missing {path.relative_to(root)})")
         scene = read_json(scene_path, "scene")
         meta = read_json(root / "meta.json", "episode metadata")
-        from tracegen.sim.episode import load_sim_depth
-
         with open_npz(cams, "cameras") as c:
             K, T_world_cam = np.asarray(c["K"]), np.asarray(c["T_world_cam"])
         with open_npz(state_path, "simulator state") as s:
@@ -151,9 +150,9 @@ class SimGroundTruth:
         bodies[is_geom] = self.geom_bodyid[labels[is_geom]]
         for b in np.unique(bodies[bodies > 0]):
             idx = np.nonzero(bodies == b)[0]
-            R_q = _quat_to_mat(self.body_xquat[q, b])
+            R_q = geometry.quat_to_matrix(self.body_xquat[q, b])
             local = (p_world[idx] - self.body_xpos[q, b]) @ R_q  # R_q^T (p - x)
-            R_t = _quat_to_mat(self.body_xquat[q:end, b])  # (T', 3, 3)
+            R_t = geometry.quat_to_matrix(self.body_xquat[q:end, b])  # (T', 3, 3)
             out[idx] = np.einsum("tij,nj->nti", R_t, local) + self.body_xpos[q:end, b][None]
         is_flex = has_surface & (labels >= self.ngeom)
         for f in np.unique(labels[is_flex]) - self.ngeom:
@@ -199,8 +198,8 @@ class SimGroundTruth:
     def trace(
         self,
         query_frame: int,
-        grid_size: int = 20,
-        horizon: int = 32,
+        grid_size: int = TraceSpec.grid_size,
+        horizon: int = TraceSpec.horizon,
         retarget: bool = True,
         end_frame: int | None = None,
         uv_pixels: np.ndarray | None = None,
@@ -261,8 +260,8 @@ class TrackedPoints:
 def episode_ground_truth(
     episode_dir: str | Path,
     query_frame: int,
-    grid_size: int = 20,
-    horizon: int = 32,
+    grid_size: int = TraceSpec.grid_size,
+    horizon: int = TraceSpec.horizon,
     retarget: bool = True,
     end_frame: int | None = None,
     uv_pixels: np.ndarray | None = None,
@@ -274,33 +273,6 @@ def episode_ground_truth(
     """
     gt = SimGroundTruth.load(episode_dir)
     return gt.trace(query_frame, grid_size, horizon, retarget, end_frame, uv_pixels)
-
-
-def flex_topology(model) -> dict[str, list]:
-    """Per flex: first vertex index and triangles (E, 3) of flex-local vertex ids (2D flexes)."""
-    vertadr, elems = [], []
-    for f in range(model.nflex):
-        dim = int(model.flex_dim[f])
-        adr, num = int(model.flex_elemdataadr[f]), int(model.flex_elemnum[f])
-        data = model.flex_elem[adr : adr + num * (dim + 1)].reshape(num, dim + 1)
-        vertadr.append(int(model.flex_vertadr[f]))
-        elems.append(data[:, :3] if dim >= 2 else np.zeros((0, 3), int))
-    return {"flex_vertadr": vertadr, "flex_elem": elems}
-
-
-def _quat_to_mat(quat: np.ndarray) -> np.ndarray:
-    """wxyz quaternions (..., 4) -> rotation matrices (..., 3, 3)."""
-    q = np.asarray(quat, float)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        -2,
-    )
 
 
 def _closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray):

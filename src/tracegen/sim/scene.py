@@ -9,9 +9,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tracegen.robots.base import RobotBuilder, RobotSpec
 from tracegen.sim.camera import CameraRig
 from tracegen.sim.config import SimConfig
-from tracegen.sim.robots.base import RobotBuilder, RobotSpec
 
 TABLE_X = (-0.3, 1.05)
 TABLE_Y = (-0.65, 0.65)

@@ -79,13 +79,6 @@ class Waypoint:
             raise InputError(f"Waypoint {self.label!r}: duration_s must be > 0, got {self.duration_s}")
 
 
-def tcp_down_rotation(yaw: float) -> np.ndarray:
-    """(3, 3) TCP orientation pointing straight down (z = -world z), rotated by ``yaw`` about world z."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return Rz @ np.diag([1.0, -1.0, -1.0])
-
-
 def min_jerk(t: np.ndarray) -> np.ndarray:
     """Minimum-jerk blend s(t) = 10t³ - 15t⁴ + 6t⁵ for t in [0, 1]."""
     t = np.clip(t, 0.0, 1.0)

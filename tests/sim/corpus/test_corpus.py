@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from tracegen.errors import ConfigError, InputError
+from tracegen.sim.colors import COLORS
 from tracegen.sim.corpus.checks import check_corpus
 from tracegen.sim.corpus.config import SplitConfig, corpus_config, parse_weights
 from tracegen.sim.corpus.embodiments import EMBODIMENTS, embodiment
@@ -22,7 +23,7 @@ from tracegen.sim.corpus.split import (
     warmup_seeds,
 )
 from tracegen.sim.families import FAMILIES, make_family
-from tracegen.sim.families.base import FAMILY_COLORS, TARGET_COLORS
+from tracegen.sim.families.base import TARGET_COLORS
 from tracegen.sim.families.held_out import rgb_too_close, violations
 
 
@@ -101,9 +102,7 @@ def test_family_layouts_never_break_the_hold_out_rules():
 
 
 def test_hold_out_rules_catch_evaluation_layouts():
-    assert all(not rgb_too_close(FAMILY_COLORS[c]) for c in TARGET_COLORS), (
-        "palette stays clear of held-out colours"
-    )
+    assert all(not rgb_too_close(COLORS[c]) for c in TARGET_COLORS), "palette stays clear of held-out colours"
     assert violations(
         "place_region",
         {"objects": [{"role": "target", "type": "region", "color": "lilac", "rgb": [0.52, 0.22, 0.68]}]},

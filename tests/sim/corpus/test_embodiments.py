@@ -7,17 +7,17 @@ import mujoco
 import numpy as np
 import pytest
 
+from tracegen.robots.chain import dh_chain_pose
 from tracegen.sim.corpus.embodiments import EMBODIMENTS, embodiment
 from tracegen.sim.families import make_family
-from tracegen.sim.robots.chain import dh_chain_pose
 from tracegen.sim.trajectory import Waypoint
 
 
 @pytest.mark.parametrize(
     "module, rows_name, gripper_name",
     [
-        ("tracegen.sim.robots.ur5e", "UR5E_DH", "UR5E_GRIPPER"),
-        ("tracegen.sim.robots.small_arm", "SMALL_ARM_DH", "SMALL_ARM_GRIPPER"),
+        ("tracegen.robots.ur5e", "UR5E_DH", "UR5E_GRIPPER"),
+        ("tracegen.robots.small_arm", "SMALL_ARM_DH", "SMALL_ARM_GRIPPER"),
     ],
 )
 def test_built_arm_matches_its_dh_table(module, rows_name, gripper_name, tiny_config):
@@ -64,7 +64,7 @@ def test_each_embodiment_reaches_scripted_targets(name, tiny_config):
 
 
 def test_hand_motion_is_irregular_but_ends_on_target(tiny_config):
-    from tracegen.sim.robots.hand import HandEnv
+    from tracegen.sim.hand_env import HandEnv
 
     wps = [Waypoint((0.5, 0.1, 0.1), 0.2, 1.0, 1.2, "a"), Waypoint((0.4, -0.1, 0.05), 0.0, 0.0, 1.2, "b")]
     plans = []
@@ -88,8 +88,8 @@ def test_hand_motion_is_irregular_but_ends_on_target(tiny_config):
 
 
 def test_hand_runs_an_evaluation_task_expert(tiny_config):
+    from tracegen.sim.hand_env import HandEnv
     from tracegen.sim.policy import ExpertPolicy, NoMotionPolicy, rollout
-    from tracegen.sim.robots.hand import HandEnv
     from tracegen.sim.tasks import make_task
 
     env = HandEnv(make_task("block"), 0, tiny_config, render=False)

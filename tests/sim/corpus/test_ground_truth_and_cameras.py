@@ -6,10 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tracegen.geometry import quat_to_matrix
 from tracegen.sim.corpus.embodiments import EMBODIMENTS, embodiment
 from tracegen.sim.corpus.generate import make_camera
 from tracegen.sim.families import make_family
-from tracegen.sim.ground_truth import SimGroundTruth, _quat_to_mat
+from tracegen.sim.ground_truth import SimGroundTruth
 from tracegen.sim.policy import ExpertPolicy, rollout
 from tracegen.trace import query_grid
 
@@ -47,9 +48,9 @@ def test_expert_succeeds_and_object_points_follow_the_object(episode):
     assert len(idx) >= 1, f"{name}: the object must be under some grid pixels"
     xpos, xquat = gt.body_xpos[:, obj], gt.body_xquat[:, obj]
     assert np.linalg.norm(xpos[-1] - xpos[0]) > 0.05, "the object must move"
-    local0 = (tracked.points_world[idx, 0] - xpos[0]) @ _quat_to_mat(xquat[0])
+    local0 = (tracked.points_world[idx, 0] - xpos[0]) @ quat_to_matrix(xquat[0])
     for t in range(0, gt.num_frames, 7):
-        local = (tracked.points_world[idx, t] - xpos[t]) @ _quat_to_mat(xquat[t])
+        local = (tracked.points_world[idx, t] - xpos[t]) @ quat_to_matrix(xquat[t])
         np.testing.assert_allclose(local, local0, atol=1e-9)
     half = np.asarray(env.layout["object"]["half"])
     assert (np.abs(local0) <= half.max() + 2e-3).all(), "tracked points lie on the object"

@@ -21,24 +21,6 @@ from tracegen.trace import sample_depth_at
 MIN_POINTS_FOR_FIT = 3
 
 
-def kabsch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares rigid (R, t) with dst ≈ R src + t; batched (..., M, 3) -> (..., 3, 3), (..., 3)."""
-    cs = src.mean(axis=-2, keepdims=True)
-    cd = dst.mean(axis=-2, keepdims=True)
-    H = np.swapaxes(src - cs, -1, -2) @ (dst - cd)
-    U, _, Vt = np.linalg.svd(H)
-    V = np.swapaxes(Vt, -1, -2)
-    d = np.sign(np.linalg.det(V @ np.swapaxes(U, -1, -2)))
-    d = np.where(d == 0, 1.0, d)
-    D = np.zeros(H.shape)
-    D[..., 0, 0] = 1.0
-    D[..., 1, 1] = 1.0
-    D[..., 2, 2] = d
-    R = V @ D @ np.swapaxes(U, -1, -2)
-    t = cd[..., 0, :] - (R @ cs[..., 0, :, None])[..., 0]
-    return R, t
-
-
 def ransac_kabsch(
     src: np.ndarray, dst: np.ndarray, config: OdometryConfig, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -50,19 +32,19 @@ def ransac_kabsch(
     samples = rng.integers(0, m, (config.ransac_iterations, MIN_POINTS_FOR_FIT))
     a, b, c = samples.T
     samples = samples[(a != b) & (a != c) & (b != c)]  # 3 distinct points per hypothesis
-    R, t = kabsch(src[samples], dst[samples])
+    R, t = geometry.kabsch(src[samples], dst[samples])
     pred = np.einsum("kij,mj->kmi", R, src) + t[:, None, :]
     inliers = np.linalg.norm(pred - dst[None], axis=-1) < thr[None]
     best = inliers[np.argmax(inliers.sum(axis=1))]
     if best.sum() < MIN_POINTS_FOR_FIT:
         return np.eye(3), np.zeros(3), np.zeros(m, bool)
     for _ in range(2):  # refit on inliers, then re-select
-        R1, t1 = kabsch(src[best], dst[best])
+        R1, t1 = geometry.kabsch(src[best], dst[best])
         best_new = np.linalg.norm(src @ R1.T + t1 - dst, axis=-1) < thr
         if best_new.sum() < MIN_POINTS_FOR_FIT:
             break
         best = best_new
-    R1, t1 = kabsch(src[best], dst[best])
+    R1, t1 = geometry.kabsch(src[best], dst[best])
     return R1, t1, best
 
 

@@ -1,6 +1,6 @@
 """The corpus's embodiments: how to build each one, which env drives it, and where it can work.
 
-An :class:`Embodiment` draws a per-episode :class:`~tracegen.sim.robots.base.RobotBuilder` (skin tone
+An :class:`Embodiment` draws a per-episode :class:`~tracegen.robots.base.RobotBuilder` (skin tone
 of the hand, active arm of the pair), the matching :class:`~tracegen.sim.families.base.Reach`, the
 env class (:class:`~tracegen.sim.env.SimEnv` or the hand's mocap :class:`HandEnv`) and the body an
 egocentric camera's gaze follows. The scene always names the robot's elements with the prefix ``fr3/``
@@ -42,15 +42,15 @@ class Embodiment:
 
 
 def _fr3(rng: np.random.Generator) -> EmbodimentDraw:
+    from tracegen.robots.fr3 import FR3Builder
     from tracegen.sim.env import SimEnv
-    from tracegen.sim.robots.fr3 import FR3Builder
 
     return EmbodimentDraw("fr3", FR3Builder(), SimEnv, Reach(pour_toward_base=False), f"{PREFIX}hand")
 
 
 def _ur5e(rng: np.random.Generator) -> EmbodimentDraw:
+    from tracegen.robots.ur5e import UR5eBuilder
     from tracegen.sim.env import SimEnv
-    from tracegen.sim.robots.ur5e import UR5eBuilder
 
     return EmbodimentDraw(
         "ur5e", UR5eBuilder(), SimEnv, Reach(x=(0.38, 0.62), y=(-0.25, 0.25)), f"{PREFIX}hand"
@@ -58,8 +58,8 @@ def _ur5e(rng: np.random.Generator) -> EmbodimentDraw:
 
 
 def _small_arm(rng: np.random.Generator) -> EmbodimentDraw:
+    from tracegen.robots.small_arm import SMALL_ARM_MOUNT_X, SMALL_ARM_WORKSPACE, SmallArmBuilder
     from tracegen.sim.env import SimEnv
-    from tracegen.sim.robots.small_arm import SMALL_ARM_MOUNT_X, SMALL_ARM_WORKSPACE, SmallArmBuilder
 
     x, y = SMALL_ARM_WORKSPACE
     reach = Reach(x=x, y=y, max_z=0.22, pusher_half=0.01, base_xy=(SMALL_ARM_MOUNT_X, 0.0))
@@ -67,8 +67,8 @@ def _small_arm(rng: np.random.Generator) -> EmbodimentDraw:
 
 
 def _bimanual(rng: np.random.Generator) -> EmbodimentDraw:
+    from tracegen.robots.bimanual import PAIR_HALF_SPACING, SIDES, BimanualBuilder, pair_workspace
     from tracegen.sim.env import SimEnv
-    from tracegen.sim.robots.bimanual import PAIR_HALF_SPACING, SIDES, BimanualBuilder, pair_workspace
 
     side = SIDES[int(rng.integers(2))]
     x, y = pair_workspace(side)
@@ -78,7 +78,8 @@ def _bimanual(rng: np.random.Generator) -> EmbodimentDraw:
 
 
 def _hand(rng: np.random.Generator) -> EmbodimentDraw:
-    from tracegen.sim.robots.hand import HandBuilder, HandEnv, HandLook
+    from tracegen.robots.hand import HandBuilder, HandLook
+    from tracegen.sim.hand_env import HandEnv
 
     builder = HandBuilder.sample(rng)
     look: HandLook = builder.look

@@ -183,10 +183,11 @@ def _sim(config: SplitConfig):
 
 def human_episode(task_name: str, seed: int, out: Path, config: SplitConfig) -> dict[str, Any]:
     """One hand-stand-in video of an evaluation task (hand-held camera, restyled scene)."""
+    from tracegen.robots.hand import HandBuilder
     from tracegen.sim.cameras_extra import HandheldCameraRig
     from tracegen.sim.episode import episode_done, write_episode
+    from tracegen.sim.hand_env import HandEnv
     from tracegen.sim.policy import ExpertPolicy, rollout
-    from tracegen.sim.robots.hand import HandBuilder, HandEnv
     from tracegen.sim.tasks import make_task
 
     folder = out / f"{task_name}_{seed:08d}"

@@ -13,28 +13,31 @@ from typing import Any
 import numpy as np
 
 from tracegen.errors import InputError
+from tracegen.geometry import yaw_quat
+from tracegen.sim.colors import COLORS, rgba
 from tracegen.sim.families.held_out import violations
 from tracegen.sim.tasks.base import Task
 from tracegen.sim.trajectory import JointTrajectory
 
-# Colours of the families (none is a held-out target colour nor near one; a test checks it).
-FAMILY_COLORS: dict[str, tuple[float, float, float]] = {
-    "teal": (0.1, 0.55, 0.55),
-    "yellow": (0.95, 0.85, 0.15),
-    "orange": (0.95, 0.5, 0.1),
-    "white": (0.95, 0.95, 0.95),
-    "black": (0.08, 0.08, 0.08),
-    "grey": (0.55, 0.55, 0.57),
-    "cyan": (0.2, 0.8, 0.85),
-    "magenta": (0.85, 0.2, 0.6),
-    "gold": (0.85, 0.68, 0.2),
-    "brown": (0.4, 0.25, 0.12),
-    "lime": (0.65, 0.95, 0.3),
-    "sky": (0.55, 0.75, 0.95),
-    "beige": (0.9, 0.83, 0.68),
-    "olive": (0.5, 0.5, 0.15),
-    "maroon": (0.45, 0.08, 0.2),
-}
+# The families' palette (names in tracegen.sim.colors.COLORS; none is a held-out target colour nor near
+# one; a test checks it). The order matters: layouts draw colours by index.
+FAMILY_COLOR_NAMES = (
+    "teal",
+    "yellow",
+    "orange",
+    "white",
+    "black",
+    "grey",
+    "cyan",
+    "magenta",
+    "gold",
+    "brown",
+    "lime",
+    "sky",
+    "beige",
+    "olive",
+    "maroon",
+)
 TARGET_COLORS = (
     "teal",
     "yellow",
@@ -48,7 +51,7 @@ TARGET_COLORS = (
     "sky",
     "beige",
 )
-OBJECT_COLORS = tuple(FAMILY_COLORS)
+OBJECT_COLORS = FAMILY_COLOR_NAMES
 OBJECT_TYPES = ("cube", "cuboid", "cylinder")
 IK_SUBSTEPS = 4  # IK solves per frame when planning full-pose (tilting) motions
 OBJECT_NOUNS = {"cube": ("cube", "block"), "cuboid": ("brick", "box"), "cylinder": ("can", "cylinder")}
@@ -90,13 +93,9 @@ class Reach:
         return float(min(wanted, self.max_z))
 
 
-def rgba(name: str, alpha: float = 1.0) -> list[float]:
-    return [*FAMILY_COLORS[name], alpha]
-
-
 def item(role: str, kind: str, color: str) -> dict[str, Any]:
     """One entry of ``layout["objects"]``."""
-    return {"role": role, "type": kind, "color": color, "rgb": list(FAMILY_COLORS[color])}
+    return {"role": role, "type": kind, "color": color, "rgb": list(COLORS[color])}
 
 
 def choose(rng: np.random.Generator, options, exclude=()) -> str:
@@ -181,10 +180,6 @@ def add_box_geom(body, name: str, pos, half, color: str, collide: bool = True) -
     )
 
 
-def yaw_quat(yaw: float) -> list[float]:
-    return [float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))]
-
-
 def grasp_yaw(obj_yaw: float, kind: str) -> float:
     """Hand yaw that closes the fingers across the object's short side (fingers slide along TCP y)."""
     return float(obj_yaw + (np.pi / 2 if kind == "cuboid" else 0.0))
@@ -192,10 +187,6 @@ def grasp_yaw(obj_yaw: float, kind: str) -> float:
 
 def object_phrase(obj: dict[str, Any], rng: np.random.Generator) -> str:
     return f"{obj['color']} {choose(rng, OBJECT_NOUNS[obj['kind']])}"
-
-
-def yaw_of(T: np.ndarray) -> float:
-    return float(np.arctan2(T[1, 0], T[0, 0]))
 
 
 class FamilyTask(Task):
@@ -238,13 +229,13 @@ class PoseTarget:
 def plan_poses(env, targets: list[PoseTarget]) -> JointTrajectory:
     """Joint (or hand mocap) trajectory through full TCP poses: min-jerk position, geodesic rotation.
 
-    Robots: damped least-squares IK per frame (the suite's solver). The hand stand-in plans its own
-    human-like path (:meth:`tracegen.sim.robots.hand.HandEnv.plan_poses`).
+    Robots: mink IK per frame (:meth:`tracegen.sim.env.SimEnv.solve_tcp`). The hand stand-in plans its
+    own human-like path (:meth:`tracegen.sim.hand_env.HandEnv.plan_poses`).
     """
     import mujoco
 
-    from tracegen.sim.ik import solve_ik
-    from tracegen.sim.robots.hand import HandEnv, PoseWaypoint, mat_to_rotvec, rotvec_to_mat
+    from tracegen.geometry import matrix_to_rotvec, rotvec_to_matrix
+    from tracegen.sim.hand_env import HandEnv, PoseWaypoint
     from tracegen.sim.trajectory import min_jerk
 
     if isinstance(env, HandEnv):
@@ -261,31 +252,15 @@ def plan_poses(env, targets: list[PoseTarget]) -> JointTrajectory:
     for t in targets:
         steps = max(1, round(t.duration_s * fps))
         target, R_t = np.asarray(t.pos, float), np.asarray(t.R, float)
-        rv = mat_to_rotvec(R_t @ R.T)
+        rv = matrix_to_rotvec(R_t @ R.T)
         start = len(rows_q)
         for k in range(1, steps + 1):
             # Track the pose through IK sub-steps so large rotations stay on one IK branch (no flips).
             for sub in range(1, IK_SUBSTEPS):
                 s = float(min_jerk(np.array((k - 1 + sub / IK_SUBSTEPS) / steps)))
-                q, _ = solve_ik(
-                    env.model,
-                    scratch,
-                    env.robot,
-                    pos + s * (target - pos),
-                    rotvec_to_mat(s * rv) @ R,
-                    q,
-                    env.ik_config,
-                )
+                q, _ = env.solve_tcp(pos + s * (target - pos), rotvec_to_matrix(s * rv) @ R, q)
             s = float(min_jerk(np.array(k / steps)))
-            q, _ = solve_ik(
-                env.model,
-                scratch,
-                env.robot,
-                pos + s * (target - pos),
-                rotvec_to_mat(s * rv) @ R,
-                q,
-                env.ik_config,
-            )
+            q, _ = env.solve_tcp(pos + s * (target - pos), rotvec_to_matrix(s * rv) @ R, q)
             rows_q.append(q)
             rows_open.append(t.opening)
         events.append((t.label, start, len(rows_q)))

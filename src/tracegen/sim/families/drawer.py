@@ -12,8 +12,9 @@ from typing import Any
 
 import numpy as np
 
+from tracegen.sim.colors import rgba
 from tracegen.sim.env import GraspGroup
-from tracegen.sim.families.base import TARGET_COLORS, FamilyTask, choose, item, rgba
+from tracegen.sim.families.base import TARGET_COLORS, FamilyTask, choose, item
 from tracegen.sim.tasks.base import SuccessResult
 from tracegen.sim.trajectory import JointTrajectory, Waypoint
 

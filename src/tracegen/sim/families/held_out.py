@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from tracegen.sim.tasks.common import COLORS
+from tracegen.sim.colors import COLORS
 
 EVALUATION_TASKS = ("block", "ball", "brush", "clothes", "sorting")
 HELD_OUT_TARGET_COLORS = ("purple", "cardboard", "navy", "red", "green")

@@ -13,6 +13,8 @@ from typing import Any
 
 import numpy as np
 
+from tracegen.geometry import rotvec_to_matrix, tcp_down_rotation
+from tracegen.sim.colors import rgba
 from tracegen.sim.env import GraspGroup
 from tracegen.sim.families.base import (
     OBJECT_COLORS,
@@ -22,10 +24,9 @@ from tracegen.sim.families.base import (
     choose,
     item,
     plan_poses,
-    rgba,
 )
 from tracegen.sim.tasks.base import SuccessResult
-from tracegen.sim.trajectory import JointTrajectory, tcp_down_rotation
+from tracegen.sim.trajectory import JointTrajectory
 
 CUP, BOWL = "cup", "bowl"
 WALLS = 10
@@ -37,9 +38,7 @@ HIDDEN_GROUP = 3
 
 
 def _axis_rotation(axis: np.ndarray, angle: float) -> np.ndarray:
-    from tracegen.sim.robots.hand import rotvec_to_mat
-
-    return rotvec_to_mat(np.asarray(axis, float) / np.linalg.norm(axis) * angle)
+    return rotvec_to_matrix(np.asarray(axis, float) / np.linalg.norm(axis) * angle)
 
 
 class PourTask(FamilyTask):

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from tracegen.geometry import yaw_quat
 from tracegen.sim.env import GraspGroup
 from tracegen.sim.families.base import (
     TARGET_COLORS,
@@ -21,7 +22,6 @@ from tracegen.sim.families.base import (
     item,
     object_phrase,
     sample_object,
-    yaw_quat,
 )
 from tracegen.sim.tasks.base import SuccessResult
 from tracegen.sim.trajectory import JointTrajectory, Waypoint

@@ -11,8 +11,9 @@ from typing import Any
 
 import numpy as np
 
+from tracegen.sim.colors import rgba
 from tracegen.sim.env import GraspGroup
-from tracegen.sim.families.base import FamilyTask, add_flat, choose, item, rgba
+from tracegen.sim.families.base import FamilyTask, add_flat, choose, item
 from tracegen.sim.tasks.base import SuccessResult
 from tracegen.sim.trajectory import JointTrajectory, Waypoint
 

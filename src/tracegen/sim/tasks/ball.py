@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from tracegen.geometry import yaw_quat
 from tracegen.sim.env import GraspGroup
 from tracegen.sim.tasks.base import SuccessResult, Task
 from tracegen.sim.tasks.common import (
@@ -18,7 +19,6 @@ from tracegen.sim.tasks.common import (
     in_region,
     pick,
     sample_separated,
-    yaw_quat,
 )
 from tracegen.sim.trajectory import JointTrajectory, Waypoint
 

@@ -11,9 +11,11 @@ from typing import Any
 
 import numpy as np
 
+from tracegen.geometry import yaw_quat
+from tracegen.sim.colors import rgba
 from tracegen.sim.env import GraspGroup
 from tracegen.sim.tasks.base import SuccessResult, Task
-from tracegen.sim.tasks.common import add_free_body, add_static_box, in_region, pick, rgba, yaw_quat
+from tracegen.sim.tasks.common import add_free_body, add_static_box, in_region, pick
 from tracegen.sim.trajectory import JointTrajectory, Waypoint
 
 BRUSH = "brush"

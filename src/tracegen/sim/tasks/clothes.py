@@ -14,9 +14,11 @@ from typing import Any
 import numpy as np
 
 from tracegen.errors import InputError
+from tracegen.geometry import yaw_quat
+from tracegen.sim.colors import COLORS
 from tracegen.sim.env import GraspGroup
 from tracegen.sim.tasks.base import SuccessResult, Task
-from tracegen.sim.tasks.common import COLORS, pick, yaw_quat
+from tracegen.sim.tasks.common import pick
 from tracegen.sim.trajectory import JointTrajectory, Waypoint
 
 CLOTH = "cloth"

@@ -5,30 +5,12 @@ from __future__ import annotations
 import numpy as np
 
 from tracegen.errors import InputError
-from tracegen.sim.robots.base import OBJECT_CONAFFINITY, WORLD_COLLISION_BIT
+from tracegen.robots.base import OBJECT_CONAFFINITY, WORLD_COLLISION_BIT
+from tracegen.sim.colors import rgba
 
-COLORS: dict[str, tuple[float, float, float]] = {
-    "purple": (0.5, 0.2, 0.7),
-    "red": (0.85, 0.15, 0.15),
-    "green": (0.2, 0.7, 0.25),
-    "blue": (0.15, 0.35, 0.9),
-    "yellow": (0.95, 0.85, 0.15),
-    "orange": (0.95, 0.5, 0.1),
-    "pink": (0.95, 0.45, 0.7),
-    "white": (0.95, 0.95, 0.95),
-    "cyan": (0.2, 0.8, 0.85),
-    "tennis": (0.8, 0.95, 0.2),
-    "cardboard": (0.62, 0.45, 0.28),
-    "charcoal": (0.2, 0.22, 0.26),
-    "navy": (0.12, 0.16, 0.35),
-}
 REGION_THICKNESS = 0.001
 WORKSPACE_X = (0.36, 0.64)
 WORKSPACE_Y = (-0.28, 0.28)
-
-
-def rgba(color: str, alpha: float = 1.0) -> list[float]:
-    return [*COLORS[color], alpha]
 
 
 def add_region(spec, name: str, center_xy, half_xy, color: str) -> None:
@@ -59,11 +41,6 @@ def add_static_box(body, name: str, pos, half, color: str, collide: bool = True)
         contype=WORLD_COLLISION_BIT if collide else 0,
         conaffinity=OBJECT_CONAFFINITY if collide else 0,
     )
-
-
-def yaw_quat(yaw: float) -> list[float]:
-    """wxyz quaternion of a rotation by ``yaw`` about world z."""
-    return [float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))]
 
 
 def add_free_body(

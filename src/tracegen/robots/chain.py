@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tracegen.geometry import matrix_to_quat, yaw_quat
+
 
 @dataclass(frozen=True)
 class DHRow:
@@ -76,19 +78,6 @@ def dh_chain_pose(rows: tuple[DHRow, ...], q: np.ndarray, tcp_offset: float = 0.
     return T @ dh_standard(0.0, tcp_offset, 0.0, 0.0)
 
 
-def mat_to_quat(R: np.ndarray) -> list[float]:
-    """wxyz quaternion of a rotation matrix."""
-    import mujoco
-
-    quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, np.asarray(R, float).ravel())
-    return quat.tolist()
-
-
-def yaw_quat(yaw: float) -> list[float]:
-    return [float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2))]
-
-
 def add_dh_arm(
     spec, parent, prefix: str, rows: tuple[DHRow, ...], look: ArmLook
 ) -> tuple[object, list, list]:
@@ -104,7 +93,7 @@ def add_dh_arm(
     joints, actuators = [], []
     for i, row in enumerate(rows):
         body = body_parent.add_body(
-            name=f"{prefix}link{i + 1}", pos=pose[:3, 3].tolist(), quat=mat_to_quat(pose[:3, :3])
+            name=f"{prefix}link{i + 1}", pos=pose[:3, 3].tolist(), quat=matrix_to_quat(pose[:3, :3]).tolist()
         )
         body.gravcomp = 1.0
         jname = f"{prefix}joint{i + 1}"
@@ -153,7 +142,7 @@ def add_dh_arm(
         body_parent = body
         pose = dh_standard(row.a, row.d, row.alpha, row.offset)
     flange = body_parent.add_body(
-        name=f"{prefix}flange_body", pos=pose[:3, 3].tolist(), quat=mat_to_quat(pose[:3, :3])
+        name=f"{prefix}flange_body", pos=pose[:3, 3].tolist(), quat=matrix_to_quat(pose[:3, :3]).tolist()
     )
     flange.gravcomp = 1.0
     flange.add_site(name=f"{prefix}flange", size=[0.005, 0, 0], group=4)
@@ -260,7 +249,7 @@ def build_single_arm(
 
     ``spec_fields`` are extra ``RobotSpec`` fields (e.g. ``finger_pad_half_extent``).
     """
-    from tracegen.sim.robots.base import RobotSpec
+    from tracegen.robots.base import RobotSpec
 
     flange, joints, acts = add_dh_arm(spec, base, prefix, dh, look)
     hand, tcp, fingers, finger_acts = add_parallel_gripper(spec, flange, prefix, gripper)

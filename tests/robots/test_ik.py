@@ -1,13 +1,13 @@
-"""mink IK on the sim FR3: reachable targets within tolerance, unreachable ones flagged, limits held."""
+"""mink IK on the FR3 alone: reachable targets within tolerance, unreachable ones flagged, limits held."""
 
 import numpy as np
 import pytest
 
-from tracegen.control.rotations import rotation_angle
+from tracegen.geometry import rotation_angle
 
 
 def test_fk_matches_the_published_dh_kinematics(fr3_ik):
-    from tracegen.sim.robots.fr3 import fr3_tcp_pose
+    from tracegen.robots.fr3 import fr3_tcp_pose
 
     q = np.array([0.3, -0.4, 0.2, -2.0, 0.1, 1.8, 0.5])
     np.testing.assert_allclose(fr3_ik.fk(q), fr3_tcp_pose(q), atol=1e-12)

@@ -13,8 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from tracegen.errors import InputError
-from tracegen.sim.robots.base import RobotBuilder, RobotSpec
-from tracegen.sim.robots.chain import ArmLook, DHRow, GripperLook, add_base, add_dh_arm, add_parallel_gripper
+from tracegen.robots.base import RobotBuilder, RobotSpec
+from tracegen.robots.chain import ArmLook, DHRow, GripperLook, add_base, add_dh_arm, add_parallel_gripper
 
 PAIR_ARM_DH: tuple[DHRow, ...] = (
     DHRow(0.0, 0.13, np.pi / 2, q_min=-np.pi, q_max=np.pi),

@@ -1,4 +1,4 @@
-"""Inverse kinematics with mink on the simulator's own FR3 ``MjModel``.
+"""The one inverse-kinematics solver: mink, for trace execution and for the simulator's scripted experts.
 
 :class:`MinkIK` solves, waypoint after waypoint, a QP over joint velocities (mink's differential IK):
 a frame task on the TCP site (position + optionally orientation), a posture task towards the previous
@@ -7,21 +7,21 @@ hard inequality constraints, and every degree of freedom that is not an arm join
 free joints) frozen by equality constraints. A waypoint whose final error exceeds the tolerance is
 **reported** (``IKPath.reachable``), never silently clipped.
 
-Targets are ``T_base_tcp`` (robot base frame); the base's world pose is read from the model.
+Targets are ``T_base_tcp`` (robot base frame); the base's world pose is read from the model. The model
+is usually the robot alone (:func:`tracegen.robots.robot_model`); any compiled model that contains the
+robot works too (the extra degrees of freedom are frozen).
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
 from tracegen import geometry
-from tracegen.control.config import IKConfig
-from tracegen.control.rotations import rotation_angle
-from tracegen.errors import BackendUnavailableError, InputError
+from tracegen.errors import BackendUnavailableError, ConfigError, InputError
 
 
 def _mink():
@@ -32,6 +32,52 @@ def _mink():
             "inverse kinematics needs mink and mujoco: pip install 'tracegen[sim]'"
         ) from None
     return mink
+
+
+@dataclass(frozen=True)
+class IKConfig:
+    """Differential IK with mink (QP over joint velocities, joint limits as constraints).
+
+    solver: qpsolvers backend.  step_dt_s: mink integration step per iteration.
+    position_cost / orientation_cost: frame-task weights (orientation_cost 0 = free orientation).
+    posture_cost: pull towards the posture target (execution: the previous waypoint's solution, for
+        smoothness across waypoints; the scripted experts: the robot's home pose).
+    lm_damping: Levenberg-Marquardt damping of the frame task (keeps singular poses stable).
+    max_iters / converge_m / converge_rad: iterations per waypoint and the early-stop tolerance.
+    reach_tolerance_m / reach_tolerance_rad: a waypoint whose final error exceeds these is reported
+        unreachable (never silently clipped).
+    on_unreachable: what the trajectory does at unreachable samples: ``hold`` the last reachable joint
+        angles, or ``best-effort`` (the closest the solver got, within joint limits). Both are reported.
+    """
+
+    solver: str = "daqp"
+    step_dt_s: float = 0.05
+    position_cost: float = 1.0
+    orientation_cost: float = 0.3
+    posture_cost: float = 1e-3
+    lm_damping: float = 1e-4
+    max_iters: int = 60
+    converge_m: float = 2e-4
+    converge_rad: float = 2e-3
+    reach_tolerance_m: float = 0.005
+    reach_tolerance_rad: float = 0.05
+    on_unreachable: Literal["hold", "best-effort"] = "hold"
+
+    def __post_init__(self) -> None:
+        if self.max_iters < 1 or self.step_dt_s <= 0:
+            raise ConfigError("ik: max_iters must be >= 1 and step_dt_s > 0")
+        if self.reach_tolerance_m <= 0 or self.reach_tolerance_rad <= 0:
+            raise ConfigError("ik: reach tolerances must be > 0")
+
+
+EXPERT_IK = IKConfig(
+    orientation_cost=0.5,
+    max_iters=200,
+    converge_m=1e-4,
+    converge_rad=1e-3,
+)
+"""The scripted experts' settings: tighter convergence than execution, more iterations (their targets
+are reachable by construction; :meth:`MinkIK.solve` is called with the robot's home pose as posture)."""
 
 
 @dataclass(frozen=True)
@@ -69,9 +115,9 @@ class IKPath:
 class MinkIK:
     """Differential IK of one arm inside any compiled ``MjModel`` (see the module docstring).
 
-    model: the compiled model (the simulator's, or :meth:`fr3`'s robot-only model).
+    model: the compiled model (usually the robot alone, :meth:`from_robot_model`).
     arm_joints: hinge joint names, base to tip.  tcp_site: the tool-centre-point site.
-    base_body: the body whose frame is the robot base.
+    base_body: the body whose frame is the robot base.  description: the robot's ``RobotSpec`` if known.
     """
 
     def __init__(
@@ -81,6 +127,7 @@ class MinkIK:
         tcp_site: str,
         base_body: str,
         config: IKConfig | None = None,
+        description: Any = None,
     ) -> None:
         import mujoco
 
@@ -89,6 +136,7 @@ class MinkIK:
         self.model = model
         self.arm_joints = tuple(arm_joints)
         self.tcp_site = tcp_site
+        self.description = description
         ids = []
         for name in self.arm_joints:
             j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
@@ -125,19 +173,22 @@ class MinkIK:
 
     @classmethod
     def from_robot(cls, model: Any, robot_spec: Any, config: IKConfig | None = None) -> MinkIK:
-        """IK for a ``tracegen.sim.robots.RobotSpec`` (names of joints, TCP site, base) inside ``model``."""
-        return cls(model, tuple(robot_spec.arm_joints), robot_spec.tcp_site, robot_spec.base_body, config)
+        """IK for a ``tracegen.robots.RobotSpec`` (names of joints, TCP site, base) inside ``model``."""
+        return cls(
+            model, tuple(robot_spec.arm_joints), robot_spec.tcp_site, robot_spec.base_body, config, robot_spec
+        )
+
+    @classmethod
+    def from_robot_model(cls, robot: Any, config: IKConfig | None = None) -> MinkIK:
+        """IK on a :class:`tracegen.robots.RobotModel` (a robot alone, base at the origin)."""
+        return cls.from_robot(robot.model, robot.spec, config)
 
     @classmethod
     def fr3(cls, config: IKConfig | None = None) -> MinkIK:
-        """IK on a robot-only model built by the simulator's own FR3 builder (base at the origin)."""
-        from tracegen.sim.config import SimConfig
-        from tracegen.sim.robots.fr3 import FR3Builder
-        from tracegen.sim.scene import ROBOT_PREFIX, new_spec
+        """IK on the built-in FR3 alone (base at the origin)."""
+        from tracegen.robots.model import robot_model
 
-        spec = new_spec(SimConfig())
-        robot = FR3Builder().build(spec, ROBOT_PREFIX, (0.0, 0.0, 0.0), 0.0)
-        return cls.from_robot(spec.compile(), robot, config)
+        return cls.from_robot_model(robot_model("fr3"), config)
 
     @property
     def num_joints(self) -> int:
@@ -200,7 +251,7 @@ class MinkIK:
         T_world_tcp = self.configuration.get_transform_frame_to_world(self.tcp_site, "site").as_matrix()
         T = geometry.invert_transform(self.T_world_base) @ T_world_tcp
         pos = float(np.linalg.norm(T[:3, 3] - T_base_target[:3, 3]))
-        rot = float(rotation_angle(T[:3, :3].T @ T_base_target[:3, :3]))
+        rot = float(geometry.rotation_angle(T[:3, :3].T @ T_base_target[:3, :3]))
         return pos, rot
 
     def solve_path(self, targets: np.ndarray, q_init: np.ndarray) -> IKPath:

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from tracegen.sim.robots.base import RobotBuilder, RobotSpec
-from tracegen.sim.robots.chain import ArmLook, DHRow, GripperLook, add_base, build_single_arm
+from tracegen.robots.base import RobotBuilder, RobotSpec
+from tracegen.robots.chain import ArmLook, DHRow, GripperLook, add_base, build_single_arm
 
 SMALL_ARM_DH: tuple[DHRow, ...] = (
     DHRow(0.0, 0.1, np.pi / 2, q_min=-2.2, q_max=2.2),

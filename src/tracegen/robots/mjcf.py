@@ -15,8 +15,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from tracegen.errors import InputError
-from tracegen.sim.robots.base import RobotBuilder, RobotSpec
-from tracegen.sim.robots.fr3 import FR3_HOME_Q, FR3_Q_MAX, FR3_Q_MIN
+from tracegen.geometry import yaw_quat
+from tracegen.robots.base import RobotBuilder, RobotSpec
+from tracegen.robots.fr3 import FR3_HOME_Q, FR3_Q_MAX, FR3_Q_MIN
 
 
 @dataclass(frozen=True)
@@ -58,15 +59,12 @@ class MjcfRobotBuilder(RobotBuilder):
 
     def build(self, spec, prefix: str = "fr3/", base_pos=(0.0, 0.0, 0.0), base_yaw: float = 0.0) -> RobotSpec:
         import mujoco
-        import numpy as np
 
         try:
             child = mujoco.MjSpec.from_file(str(self.path))
         except ValueError as err:
             raise InputError(f"{self.path}: MuJoCo cannot load this model ({err})") from None
-        frame = spec.worldbody.add_frame(
-            pos=list(base_pos), quat=[np.cos(base_yaw / 2), 0, 0, np.sin(base_yaw / 2)]
-        )
+        frame = spec.worldbody.add_frame(pos=list(base_pos), quat=yaw_quat(base_yaw))
         n = self.names
         self._complete(child)
         tcp_body = n.hand_body or child.site(n.tcp_site).parent.name
