@@ -43,6 +43,8 @@ class IKConfig:
     posture_cost: pull towards the posture target (execution: the previous waypoint's solution, for
         smoothness across waypoints; the scripted experts: the robot's home pose).
     lm_damping: Levenberg-Marquardt damping of the frame task (keeps singular poses stable).
+    damping: Tikhonov damping of every joint step in the QP (damped least squares; larger values keep
+        the arm still near singular or unreachable targets).
     max_iters / converge_m / converge_rad: iterations per waypoint and the early-stop tolerance.
     reach_tolerance_m / reach_tolerance_rad: a waypoint whose final error exceeds these is reported
         unreachable (never silently clipped).
@@ -56,6 +58,7 @@ class IKConfig:
     orientation_cost: float = 0.3
     posture_cost: float = 1e-3
     lm_damping: float = 1e-4
+    damping: float = 1e-12
     max_iters: int = 60
     converge_m: float = 2e-4
     converge_rad: float = 2e-3
@@ -68,16 +71,21 @@ class IKConfig:
             raise ConfigError("ik: max_iters must be >= 1 and step_dt_s > 0")
         if self.reach_tolerance_m <= 0 or self.reach_tolerance_rad <= 0:
             raise ConfigError("ik: reach tolerances must be > 0")
+        if self.damping < 0:
+            raise ConfigError(f"ik.damping: expected >= 0, got {self.damping}")
 
 
 EXPERT_IK = IKConfig(
     orientation_cost=0.5,
+    damping=1e-3,
     max_iters=200,
     converge_m=1e-4,
     converge_rad=1e-3,
 )
-"""The scripted experts' settings: tighter convergence than execution, more iterations (their targets
-are reachable by construction; :meth:`MinkIK.solve` is called with the robot's home pose as posture)."""
+"""The scripted experts' settings (:meth:`MinkIK.solve` with the robot's home pose as posture): rotation
+weight 0.5 and step damping 1e-3 (as the damped least squares they replaced), 200 iterations to 0.1 mm /
+1 mrad. Without the damping the FR3 swings to another branch on the pour family's partly unreachable
+tilts (0/10 expert successes over seeds 0-9; 7/10 with it; the old solver had 9/10)."""
 
 
 @dataclass(frozen=True)
@@ -220,8 +228,7 @@ class MinkIK:
         T = np.asarray(T_base_tcp, dtype=np.float64)
         geometry.check_transform(T, name="IK target T_base_tcp")
         q0 = self._check_q(q_init)
-        target = mink.SE3.from_matrix(self.T_world_base @ T)
-        self.frame_task.set_target(target)
+        self.frame_task.set_target(mink.SE3.from_matrix(self.T_world_base @ T))
         self.posture_task.set_target(self._full(q0 if q_posture is None else self._check_q(q_posture)))
         self.configuration.update(self._full(q0))
         tasks = [self.frame_task, self.posture_task]
@@ -232,7 +239,7 @@ class MinkIK:
                 tasks,
                 cfg.step_dt_s,
                 cfg.solver,
-                damping=1e-12,
+                damping=cfg.damping,
                 limits=self.limits,
                 constraints=self.constraints,
             )
