@@ -452,7 +452,7 @@ CASES = [
     Case("sim-eval-replan-negative", EVAL + " --replan-every=-5", "--replan-every"),
     Case("sim-eval-no-render-checkpoint", EVAL + " --no-render --checkpoint {ckpt}", "--no-render"),
     Case(
-        "sim-eval-json-folder", EVAL + " --json {existing}/", "a folder", absent=(), unchanged=("{existing}",)
+        "sim-eval-json-folder", EVAL + " --out {existing}/", "a folder", absent=(), unchanged=("{existing}",)
     ),
     Case("sim-eval-policy-not-factory", EVAL + " --policy os:sep --episodes 1 --no-render", "not a factory"),
     Case(

@@ -5,19 +5,14 @@ from __future__ import annotations
 import argparse
 import os
 
+from tracegen.commands.common import add_config, add_out, add_set
+
 TASKS = ("block", "ball", "brush", "clothes", "sorting")
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", default="default", help="sim preset (tiny, default, paper) or a YAML file")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="config override, e.g. render.width=128 (repeatable)",
-    )
+    add_config(p, "default", "sim preset (tiny, default, paper) or a YAML file")
+    add_set(p, "render.width=128")
     p.add_argument("--seed", type=int, default=0, help="first episode seed (episode i uses seed + i)")
 
 
@@ -27,7 +22,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     g = sub.add_parser("generate", help="write expert demonstration episodes (RGB-D folders + ground truth)")
     g.add_argument("--task", required=True, choices=TASKS)
     g.add_argument("--episodes", type=int, default=10)
-    g.add_argument("--out", required=True, help="output folder (episodes land in OUT/<task>_<seed>)")
+    add_out(g, "output folder (episodes land in OUT/<task>_<seed>)", metavar="DIR")
     g.add_argument("--workers", type=int, default=1, help="parallel worker processes")
     g.add_argument("--camera", default="fixed", choices=("fixed", "handheld"))
     _common(g)
@@ -56,7 +51,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="skip image observations (only for state-based policies such as expert / no_motion)",
     )
-    e.add_argument("--json", default="", help="also write the results to this JSON file")
+    add_out(
+        e,
+        "also write the results to this JSON file",
+        required=False,
+        default="",
+        metavar="FILE.json",
+        aliases=("--json",),
+    )
     e.add_argument("--workers", type=int, default=1, help="parallel worker processes")
     e.add_argument("--save", default="", metavar="DIR", help="also write every rollout as an episode folder")
     _common(e)
@@ -64,7 +66,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     s = sub.add_parser("show", help="frames of an episode and a ground-truth trace overlay, as one PNG sheet")
     s.add_argument("--task", choices=TASKS, help="simulate a fresh expert episode of this task")
     s.add_argument("--episode", default="", help="or show a saved episode folder (from sim generate)")
-    s.add_argument("--out", required=True, help="PNG file to write")
+    add_out(s, "PNG file to write", metavar="FILE.png")
     s.add_argument("--frames", type=int, default=6, help="frames in the sheet")
     s.add_argument("--query-frame", type=int, default=0, help="frame whose ground-truth trace is drawn")
     s.add_argument("--grid-size", type=int, default=12, help="query grid of the drawn trace")
@@ -72,7 +74,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
     sub.add_parser("tasks", help="list the tasks with an example instruction set")
 
-    from tracegen.sim.corpus import cli as corpus_cli  # light: imports nothing heavy at module level
+    from tracegen.commands import corpus as corpus_cli  # light: imports nothing heavy at module level
 
     corpus_cli.configure(sub.add_parser("corpus", help=corpus_cli.HELP, description=corpus_cli.HELP))
 
@@ -84,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
     if args.sim_command == "tasks":
         return _tasks()
     if args.sim_command == "corpus":
-        from tracegen.sim.corpus import cli as corpus_cli
+        from tracegen.commands import corpus as corpus_cli
 
         return corpus_cli.run(args)
     from tracegen.errors import InputError
@@ -146,8 +148,8 @@ def _eval(args, config) -> int:
     from tracegen.sim.policy import PolicyOptions, policy_factory
 
     policy_factory(args.policy)  # a bad policy name fails before any episode runs
-    if args.json and (os.path.isdir(args.json) or args.json.endswith(os.sep)):
-        raise InputError(f"--json {args.json}: a folder; give a file name, e.g. results.json")
+    if args.out and (os.path.isdir(args.out) or args.out.endswith(os.sep)):
+        raise InputError(f"-o/--out {args.out}: a folder; give a file name, e.g. results.json")
     if args.checkpoint and args.server:
         raise InputError("--checkpoint/--server: pass one (a local checkpoint or a server)")
     if (args.checkpoint or args.server or args.replan_every) and args.policy != "tracegen":
@@ -177,7 +179,7 @@ def _eval(args, config) -> int:
         for n in names
     ]
     print(format_table(results))
-    if args.json:
+    if args.out:
         from tracegen.io import atomic_write_text
 
         data = [
@@ -192,7 +194,7 @@ def _eval(args, config) -> int:
             }
             for r in results
         ]
-        atomic_write_text(args.json, json.dumps(data, indent=1))
+        atomic_write_text(args.out, json.dumps(data, indent=1))
     return 0
 
 
