@@ -1,7 +1,7 @@
 """Geometry, once: OpenCV pinhole projection, intrinsics scaling, rigid transforms named by their frames,
 and rotations (rotation vector <-> matrix, wxyz quaternions, yaw helpers, Kabsch rigid fits).
 
-Conventions (DESIGN.md §3): OpenCV cameras (x right, y down, z forward); pixel
+Conventions (docs/design.md §2): OpenCV cameras (x right, y down, z forward); pixel
 (u, v) = (fx X/Z + cx, fy Y/Z + cy); lengths in metres. A transform ``T_a_b`` is a (4, 4) matrix
 that maps coordinates in frame ``b`` to frame ``a`` (``p_a = T_a_b @ p_b``).
 

@@ -1,4 +1,4 @@
-"""The one data type everything shares: a screen-aligned 3D trace (DESIGN.md §2).
+"""The one data type everything shares: a screen-aligned 3D trace (docs/design.md §1).
 
 A :class:`Trace` holds a G x G grid of query points (N = G², row-major: v outer, u inner) tracked
 for L future steps, as ``uvz`` of shape (N, L+1, 3): u/W and v/H (image fractions, not clipped) and
@@ -214,7 +214,7 @@ def speed_retarget(
     visible: np.ndarray | None = None,
     use_depth: bool = True,
 ) -> RetargetResult:
-    """Speed retargeting (paper §3.4, DESIGN.md §2): resample all N tracks synchronously by robust arc length.
+    """Speed retargeting (paper §3.4; docs/design.md §1): resample all N tracks synchronously by arc length.
 
     uvz: (N, T, 3) source traces in (u/W, v/H, z) of the query camera, T >= 1 time steps.
     num_steps: S, output slots (L + 1); the number of valid steps is

@@ -1,4 +1,4 @@
-"""Named units of stored depth. Conversions happen once, at the reader (DESIGN.md §3)."""
+"""Named units of stored depth. Conversions happen once, at the reader (docs/design.md §2)."""
 
 from __future__ import annotations
 

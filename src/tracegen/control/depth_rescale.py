@@ -5,7 +5,7 @@ different sensor, or depth quantised by preprocessing). The paper computes a **p
 ``sensor / reference`` over all pixels, smooths it with a Gaussian blur and multiplies the trace's z by
 it; NovaFlow uses one global **median** ratio instead. Both are here (``DepthRescaleConfig.method``).
 
-Differences from the authors' script (official-code.md §7): holes are handled by *normalised*
+Differences from the authors' released script: holes are handled by *normalised*
 convolution (blur of ratio x mask divided by blur of mask) instead of a 15x15 mean fill, the blur
 width scales with the image, units are metres on both sides (their script divides only one side by
 1000), and it works for any image size and batch.

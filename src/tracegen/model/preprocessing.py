@@ -55,7 +55,7 @@ def sample_grid_depth(depth: torch.Tensor, grid_size: int) -> torch.Tensor:
 def grid_fractions(
     height: int, width: int, grid_size: int, device: torch.device | None = None
 ) -> torch.Tensor:
-    """The query grid as image fractions (u/W, v/H), (G², 2), row-major (v outer) as in DESIGN.md §2."""
+    """The query grid as image fractions (u/W, v/H), (G², 2), row-major (v outer), docs/design.md §1."""
     u = torch.linspace(0.0, width - 1.0, grid_size, device=device, dtype=torch.float64) / width
     v = torch.linspace(0.0, height - 1.0, grid_size, device=device, dtype=torch.float64) / height
     vv, uu = torch.meshgrid(v, u, indexing="ij")
