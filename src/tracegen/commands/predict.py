@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from tracegen.commands.common import add_out
+
 SAMPLER_NAMES = ("euler", "heun", "midpoint", "dpm2m", "ab2")
 """The names of ``tracegen.model.samplers.SAMPLERS`` (kept here so that ``--help`` needs no torch)."""
 
@@ -25,7 +27,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--guidance", type=float, help="classifier-free guidance scale (1 = off)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--device", default="cpu", help="torch device to predict on (cpu, cuda, cuda:1, ...)")
-    parser.add_argument("--out", required=True, help="output folder")
+    add_out(parser, "output folder", metavar="DIR")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing, non-empty --out")
 
 
