@@ -37,6 +37,27 @@ from tracegen.errors import ConfigError, InputError
 from tracegen.io import atomic_write_text
 
 REFERENCE_POLICIES = ("expert", "gt_trace", "no_motion", "mean_trace", "nearest")
+DEMO_RENDER = ("render.width=128", "render.height=128")
+"""Sim overrides of the demo's data: 128 px renders (``tracegen bench`` uses the same data path)."""
+DEMO_FORGE = (
+    "sampling.max_side=128",
+    "chunking.use_events=false",
+    "chunking.by_motion=false",
+    "tracking.max_queries_per_chunk=1",
+)
+"""TraceForge overrides of the demo's data: 128 px, one query (the first frame) per window."""
+SMOKE_MODEL = (
+    "rgb_primary.image_size=32",
+    "rgb_primary.conv_channels=[8,16,32]",
+    "depth.image_size=32",
+    "depth.conv_channels=[8,16,16]",
+    "fusion.width=64",
+    "decoder.num_layers=1",
+    "decoder.num_heads=2",
+    "decoder.head_dim=64",
+    "decoder.time_embed_dim=64",
+)
+"""Model overrides of the smoke preset: ``tiny``'s architecture, shrunk to run in seconds."""
 
 
 @dataclass(frozen=True)
@@ -60,14 +81,9 @@ class DemoConfig:
     train_seed: int = 0
     eval_seed: int = 100_000
     sim: str = "default"
-    sim_overrides: tuple[str, ...] = ("render.width=128", "render.height=128")
+    sim_overrides: tuple[str, ...] = DEMO_RENDER
     forge: str = "default"
-    forge_overrides: tuple[str, ...] = (
-        "sampling.max_side=128",
-        "chunking.use_events=false",
-        "chunking.by_motion=false",
-        "tracking.max_queries_per_chunk=1",
-    )
+    forge_overrides: tuple[str, ...] = DEMO_FORGE
     train_steps: int = 600
     batch_size: int = 8
     train_overrides: tuple[str, ...] = ("save_every=100000",)
@@ -113,17 +129,7 @@ def _smoke() -> DemoConfig:
         train_overrides=("val.max_batches=1", "save_every=100000", "progress=false"),
         val_episodes=1,
         val_every=0,
-        model_overrides=(
-            "rgb_primary.image_size=32",
-            "rgb_primary.conv_channels=[8,16,32]",
-            "depth.image_size=32",
-            "depth.conv_channels=[8,16,16]",
-            "fusion.width=64",
-            "decoder.num_layers=1",
-            "decoder.num_heads=2",
-            "decoder.head_dim=64",
-            "decoder.time_embed_dim=64",
-        ),
+        model_overrides=SMOKE_MODEL,
         samples=2,
         steps=2,
         sampler="euler",

@@ -16,6 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from tracegen.config import resolve
+from tracegen.demo import DEMO_FORGE, DEMO_RENDER, SMOKE_MODEL
 from tracegen.errors import ConfigError
 
 EXPERIMENTS = ("warmup", "human", "ablation", "sorting", "forge", "speed")
@@ -23,26 +24,6 @@ EVAL_TASKS = ("block", "ball", "brush", "clothes")
 REFERENCES = ("expert", "gt_trace", "no_motion")
 PRETRAIN_SOURCES = ("none", "hand", "robots", "full")
 INITS = ("pretrained", "scratch")
-# the demo's 128-px data path (sim render size and TraceForge settings of the model's training data)
-RENDER_128 = ("render.width=128", "render.height=128")
-FORGE_FIRST_FRAME = (
-    "sampling.max_side=128",
-    "chunking.use_events=false",
-    "chunking.by_motion=false",
-    "tracking.max_queries_per_chunk=1",
-)
-# the demo's smoke-size model (``tracegen.demo`` preset ``smoke``): tiny's architecture, shrunk
-SMOKE_MODEL = (
-    "rgb_primary.image_size=32",
-    "rgb_primary.conv_channels=[8,16,32]",
-    "depth.image_size=32",
-    "depth.conv_channels=[8,16,16]",
-    "fusion.width=64",
-    "decoder.num_layers=1",
-    "decoder.num_heads=2",
-    "decoder.head_dim=64",
-    "decoder.time_embed_dim=64",
-)
 
 
 @dataclass(frozen=True)
@@ -71,8 +52,8 @@ class BenchConfig:
     corpus_episodes: int = 200
     corpus_preset: str = "default"
     corpus_overrides: tuple[str, ...] = ()
-    sim_overrides: tuple[str, ...] = RENDER_128
-    forge_overrides: tuple[str, ...] = FORGE_FIRST_FRAME
+    sim_overrides: tuple[str, ...] = DEMO_RENDER
+    forge_overrides: tuple[str, ...] = DEMO_FORGE
     pretrain_steps: int = 400
     warmup_steps: int = 100
     batch_size: int = 8
