@@ -28,7 +28,9 @@ supervised to where the *lead* ends / starts: the moving points travelling at le
 the end-effector and what it holds), ``deep`` (four-layer dilated pixel nets for keypoints and end points),
 ``endlead`` (the end-point head trained on the lead and the static points only), ``nokeypos`` (the head's cell
 keys without the cell's position code: appearance only), ``follow`` (``lead`` + the
-end-point head scoring "moves with the lead": query point + keypoint 0 - 1).
+end-point head scoring "moves with the lead": query point + keypoint 0 - 1), ``goal`` (the goal net,
+``model/goal.py``: a strided, dilated convolutional net with two heatmaps of where the lead ends and starts,
+trained alone on them; the offsets from each query point to both join the local condition, detached).
 
     .venv/bin/python benchmarks/learning_ablation.py --train DATA/train --heldout DATA/heldout \
         --steps 1500 --variants paper,full,full-norm,full-local,full-tokens,full-disp,full-weight
@@ -101,6 +103,7 @@ EXTRA = {
     "deep": ("fusion.keypoint_layers=4",),
     "endlead": ("fusion.endpoint_target=lead",),
     "nokeypos": ("fusion.endpoint_key_position=false",),
+    "goal": ("fusion.goal=true",),
     "follow": (
         "fusion.keypoints=2",
         "fusion.keypoint_source=pixels",

@@ -157,3 +157,30 @@ def test_evaluate_heldout_measures_supervised_keypoints_in_px_on_samples_that_mo
     assert out["goal_keypoint_px"] == pytest.approx(25.6, rel=1e-5)  # 0.1 of 256 px
     assert out["start_keypoint_px"] == pytest.approx(0.0, abs=1e-6)
     assert "goal_keypoint_px" not in evaluate_heldout(_Copycat(base), train, base, batch_size=4)["tracegen"]
+
+
+class _GoalLocator(_Copycat):
+    """A copycat with a goal net whose start place is 0.05 image heights below the lead's start."""
+
+    goal_net = object()
+
+    def keypoint_places(self, batch, target=None):
+        assert target == "lead"
+        b = batch["uvz"].shape[0]
+        return torch.tensor([[0.3, 0.4], [0.6, 0.6]]).expand(b, -1, -1), torch.ones(b, dtype=torch.bool)
+
+    def locate(self, batch):
+        from tracegen.model.goal import Places
+        from tracegen.model.tracegen import Located
+
+        places, _ = self.keypoint_places(batch, "lead")
+        return Located(None, None, Places(places + torch.tensor([[0.0, 0.0], [0.0, 0.05]]), None))
+
+
+def test_evaluate_heldout_measures_the_goal_nets_places_in_px():
+    train = _heldout_items(4)
+    base = TrainingSetBaselines.fit(train)
+    out = evaluate_heldout(_GoalLocator(base), train, base, batch_size=4)["tracegen"]
+    assert out["goal_px"] == pytest.approx(0.0, abs=1e-6)
+    assert out["goal_start_px"] == pytest.approx(12.8, rel=1e-5)  # 0.05 of 256 px
+    assert "goal_px" not in evaluate_heldout(_Copycat(base), train, base, batch_size=4)["tracegen"]

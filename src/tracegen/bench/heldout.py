@@ -10,7 +10,9 @@ model and each baseline of :mod:`tracegen.bench.baselines`, the metrics of
 - ``goal_keypoint_px`` / ``start_keypoint_px`` (models with supervised keypoints): the mean 2D distance
   (px at 256) of keypoints 0 and 1 from where the moving points end and start;
 - ``endpoint_px_moving`` (models with an end-point head): the mean 2D distance (px at 256) of each moving
-  point's expected end from where its trace ends.
+  point's expected end from where its trace ends;
+- ``goal_px`` / ``goal_start_px`` (models with a goal net): the mean 2D distance (px at 256) of its two
+  places from where the lead ends and starts.
 """
 
 from __future__ import annotations
@@ -87,6 +89,8 @@ def evaluate_heldout(
     kp_sum, kp_n = torch.zeros(2, dtype=torch.float64), 0
     has_ends = getattr(model, "endpoint_head", None) is not None
     end_sum, end_n = 0.0, 0
+    has_goal = getattr(model, "goal_net", None) is not None
+    goal_sum, goal_n = torch.zeros(2, dtype=torch.float64), 0
     was_training = model.training
     model.eval()
     try:
@@ -97,7 +101,12 @@ def evaluate_heldout(
             batch = collate([dataset[i] for i in range(start, min(start + batch_size, len(dataset)))])
             pred = model.sample(batch, num_samples=num_samples, steps=steps, solver=solver, seed=seed + index)
             _update(accs["tracegen"], pred, batch)
-            located = model.locate(batch) if (supervised or has_ends) else None
+            located = model.locate(batch) if (supervised or has_ends or has_goal) else None
+            if has_goal:
+                places, has = model.keypoint_places(batch, "lead")
+                dist = torch.linalg.vector_norm(located.places.positions - places, dim=-1)[has] * REFERENCE_PX
+                goal_sum += dist.sum(0).double().cpu()
+                goal_n += int(has.sum())
             if has_ends:
                 ends, moving = model.trace_ends(batch)
                 dist = torch.linalg.vector_norm(located.endpoints.positions - ends, dim=-1)[moving]
@@ -133,6 +142,9 @@ def evaluate_heldout(
     if kp_n:
         out["tracegen"]["goal_keypoint_px"] = float(kp_sum[0]) / kp_n
         out["tracegen"]["start_keypoint_px"] = float(kp_sum[1]) / kp_n
+    if goal_n:
+        out["tracegen"]["goal_px"] = float(goal_sum[0]) / goal_n
+        out["tracegen"]["goal_start_px"] = float(goal_sum[1]) / goal_n
     return out
 
 

@@ -147,6 +147,18 @@ class FusionConfig:
     endpoint_follow: the end-point head also scores each cell by its distance from "where the point ends
         if it moves with the lead" (query point + keypoint 0 - keypoint 1), with a learned per-point
         strength, as it does for "stays where it is" (needs supervised keypoints).
+    goal: a :class:`tracegen.model.goal.GoalNet`: two heatmaps over ``keypoint_grid`` x ``keypoint_grid``
+        cells of where the lead (the moving points that travel at least ``lead_fraction`` of the
+        farthest's distance) ends and starts, from the RGB-D pixels and the
+        instruction; the offsets (du, dv, dz) from each query point to both places join its local
+        condition, detached (needs ``decoder.local_condition_dim`` > 0).
+    goal_channels: width of the goal net's convolutions.
+    goal_supervision: weight of its heatmap loss (``keypoint_sigma`` cells); the net learns from it alone.
+    goal_teacher: in training, the decoder reads the places the training trace itself gives (plus
+        Gaussian noise of ``goal_noise`` image fractions a side) instead of the net's: early in training
+        the net's places are noise, and a decoder that learns to ignore them never reads them later
+        (measured: with the net's places it ignored them, a swap between samples changed nothing).
+    goal_noise: that noise's standard deviation (image fractions; 0.03 = 7.7 px at 256).
     """
 
     width: int = 256
@@ -167,6 +179,11 @@ class FusionConfig:
     endpoint_target: Literal["all", "lead"] = "all"
     endpoint_follow: bool = False
     endpoint_key_position: bool = True
+    goal: bool = False
+    goal_channels: int = 48
+    goal_supervision: float = 1.0
+    goal_teacher: bool = True
+    goal_noise: float = 0.03
 
     def __post_init__(self) -> None:
         if self.width < 1 or self.keypoints < 0 or self.keypoint_frequencies < 0:
@@ -187,6 +204,10 @@ class FusionConfig:
             raise ConfigError("fusion.keypoint_layers: must be >= 2")
         if self.endpoint_follow and not (self.endpoints and self.keypoint_supervision > 0):
             raise ConfigError("fusion.endpoint_follow: needs endpoints and keypoint_supervision > 0")
+        if self.goal_channels < 1 or self.goal_supervision <= 0:
+            raise ConfigError("fusion: goal_channels must be >= 1 and goal_supervision > 0")
+        if self.goal_noise < 0:
+            raise ConfigError("fusion.goal_noise: must be >= 0")
 
 
 @dataclass(frozen=True)
@@ -352,6 +373,8 @@ class TraceGenConfig:
             raise ConfigError("fusion.keypoints needs decoder.local_condition_dim > 0 (the offsets go there)")
         if self.fusion.endpoints and not self.decoder.local_condition_dim:
             raise ConfigError("fusion.endpoints needs decoder.local_condition_dim > 0 (the end goes there)")
+        if self.fusion.goal and not self.decoder.local_condition_dim:
+            raise ConfigError("fusion.goal needs decoder.local_condition_dim > 0 (the offsets go there)")
 
     @property
     def num_trace_tokens(self) -> int:

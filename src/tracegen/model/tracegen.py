@@ -26,6 +26,7 @@ from tracegen.model.config import TraceGenConfig
 from tracegen.model.decoder import TraceDecoder, pack, unpack
 from tracegen.model.encoders import ImageEncoder, TextEncoder, count_parameters, token_grid
 from tracegen.model.endpoints import ENDPOINT_CHANNELS, EndpointHead, Endpoints
+from tracegen.model.goal import GOAL_PLACES, GoalNet, Places
 from tracegen.model.fusion import PrismaticFusion
 from tracegen.model.keypoints import (
     KEYPOINT_OFFSET_CHANNELS,
@@ -45,6 +46,7 @@ class Located(NamedTuple):
 
     keypoints: Keypoints | None
     endpoints: Endpoints | None
+    places: Places | None = None
 
 
 CONFIG_NAME = "config.json"
@@ -140,10 +142,12 @@ class TraceGen(nn.Module):
                 follow=fc.endpoint_follow,
                 key_position=fc.endpoint_key_position,
             )
+        self.goal_net = GoalNet(fc.keypoint_grid, fc.goal_channels, self.text.dim) if fc.goal else None
         self.local_proj: nn.Module | None = None
         if local_dim:
             local_in = visual_width + LOCAL_PIXEL_CHANNELS + KEYPOINT_OFFSET_CHANNELS * num_keypoints
             local_in += ENDPOINT_CHANNELS * int(fc.endpoints)
+            local_in += KEYPOINT_OFFSET_CHANNELS * GOAL_PLACES * int(fc.goal)
             self.local_proj = nn.Sequential(
                 nn.Linear(local_in, width), nn.GELU(), nn.Linear(width, local_dim)
             )
@@ -194,6 +198,14 @@ class TraceGen(nn.Module):
             nets = [self.keypoints] + ([self.keypoint_net] if self.keypoint_net is not None else [])
             counts = [count_parameters(m) for m in nets]
             parts["keypoints"] = (sum(c[0] for c in counts), sum(c[1] for c in counts))
+        for label, modules in (
+            ("end points", [self.endpoint_net, self.endpoint_head]),
+            ("goal", [self.goal_net]),
+            ("local condition", [self.local_proj]),
+        ):
+            counts = [count_parameters(m) for m in modules if m is not None]
+            if counts:
+                parts[label] = (sum(c[0] for c in counts), sum(c[1] for c in counts))
         extra = self.null_condition.numel() + (
             self.depth_mask_token.numel() if self.depth_mask_token is not None else 0
         )
@@ -257,9 +269,13 @@ class TraceGen(nn.Module):
         return cond, mask, local
 
     def _conditions(
-        self, batch: Mapping[str, Any], frozen: Mapping[str, torch.Tensor] | None = None
+        self,
+        batch: Mapping[str, Any],
+        frozen: Mapping[str, torch.Tensor] | None = None,
+        generator: torch.Generator | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, Located]:
-        """:meth:`conditions` plus what the model located (keypoints, end points)."""
+        """:meth:`conditions` plus what the model located (keypoints, end points, places); ``generator``
+        draws the training noise of ``fusion.goal_teacher``."""
         b = check_observation(batch)
         has_depth = batch["has_depth"].to(self.device)
         visual = []
@@ -296,16 +312,34 @@ class TraceGen(nn.Module):
                 positions, kp_tokens, kp_logits = self.keypoints(source)
                 keypoints = Keypoints(positions.float(), kp_logits.float())
                 cond = torch.cat([cond[:, :n_image], kp_tokens.to(cond.dtype), cond[:, n_image:]], dim=1)
-            local, endpoints = None, None
+            local, endpoints, places = None, None, None
             if self.local_proj is not None:
                 valid = mask.float()[..., None]
                 instruction = (text_tokens.float() * valid).sum(1) / valid.sum(1).clamp_min(1.0)
+                read = None
+                if self.goal_net is not None:
+                    places = self.goal_net(self._rgbd_pixels(batch), instruction)
+                    read = self._places_read(batch, places, generator)
                 local, endpoints = self._local_condition(
-                    batch, visual, None if keypoints is None else keypoints.positions, instruction
+                    batch, visual, None if keypoints is None else keypoints.positions, instruction, read
                 )
         full_mask = torch.cat([mask.new_ones(b, self.num_visual_tokens), mask], dim=1)
-        located = Located(keypoints, endpoints)
+        located = Located(keypoints, endpoints, places)
         return cond.float(), full_mask, None if local is None else local.float(), located
+
+    def _places_read(
+        self, batch: Mapping[str, Any], places: Places, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """(B, 2, 2) the places the decoder reads: the goal net's, or in training with
+        ``fusion.goal_teacher`` those of the training trace plus noise (the net's where a trace has no
+        moving point). Detached either way."""
+        fc = self.config.fusion
+        if not (self.training and fc.goal_teacher and "uvz" in batch):
+            return places.positions.detach()
+        with torch.no_grad():
+            target, has = self.keypoint_places(batch, "lead")
+            noise = torch.randn(target.shape, device=target.device, generator=generator) * fc.goal_noise
+            return torch.where(has[:, None, None], target + noise, places.positions).detach()
 
     def _query_grid(self, batch: Mapping[str, Any]) -> torch.Tensor:
         """The query points in ``grid_sample`` coordinates (B, 1, N, 2), x then y in [-1, 1]."""
@@ -330,10 +364,12 @@ class TraceGen(nn.Module):
         visual: list[torch.Tensor],
         keypoints: torch.Tensor | None = None,
         instruction: torch.Tensor | None = None,
+        places: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, Endpoints | None]:
         """(B, N, local_condition_dim): features under each query point and, given keypoints (B, K, 2),
         the offsets to them: du, dv in image fractions, dz in metres from the depth image (0 where
-        either point has no depth); with ``fusion.endpoints`` the same to each point's expected end,
+        either point has no depth); the same to the goal net's places (B, 2, 2), given them (detached);
+        with ``fusion.endpoints`` the same to each point's expected end,
         which the head computes from those features and the pooled ``instruction`` (B, text dim)
         (see :meth:`conditions`). Also returns the end points (or None)."""
         grid = self._query_grid(batch)
@@ -363,6 +399,9 @@ class TraceGen(nn.Module):
         if keypoints is not None:
             kp = keypoints.float()
             parts.append(steps(kp[:, None] - query[:, :, None], depth_at(kp)[:, None, :]).flatten(2))
+        if places is not None:
+            pl = places.detach().float()
+            parts.append(steps(pl[:, None] - query[:, :, None], depth_at(pl)[:, None, :]).flatten(2))
         endpoints = None
         if self.endpoint_head is not None and self.endpoint_net is not None:
             if instruction is None:
@@ -455,7 +494,7 @@ class TraceGen(nn.Module):
         check_traces(batch, self.config.trace)
         x0, mask = self.targets(batch)
         weight = self.loss_weights(batch)
-        cond, cmask, local, located = self._conditions(batch, frozen)
+        cond, cmask, local, located = self._conditions(batch, frozen, generator)
         b = x0.shape[0]
         dropped = torch.zeros(b, dtype=torch.bool, device=self.device)
         if self.training:
@@ -479,6 +518,10 @@ class TraceGen(nn.Module):
         if located.endpoints is not None and fc.endpoint_supervision > 0:
             endpoint_loss = self.endpoint_loss(batch, located.endpoints)
             loss = loss + fc.endpoint_supervision * endpoint_loss
+        goal_loss = torch.zeros((), device=self.device)
+        if located.places is not None:
+            goal_loss = self.goal_loss(batch, located.places)
+            loss = loss + fc.goal_supervision * goal_loss
         with torch.no_grad():
             loss_uv = flow.masked_mse(pred[..., :2], target[..., :2], mask[..., :2])
             loss_z = flow.masked_mse(pred[..., 2:], target[..., 2:], mask[..., 2:])
@@ -491,18 +534,23 @@ class TraceGen(nn.Module):
             "cond_dropped": dropped.float().mean(),
             "loss_keypoints": keypoint_loss.detach(),
             "loss_endpoints": endpoint_loss.detach(),
+            "loss_goal": goal_loss.detach(),
         }
 
-    def keypoint_places(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
+    def keypoint_places(
+        self, batch: Mapping[str, Any], target: str | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Where supervised keypoints belong, read off the traces: (B, 2, 2) in image fractions — the
-        mean u/W, v/H of the ``fusion.keypoint_target`` points (every moving point, or the lead: those
+        mean u/W, v/H of the ``target`` points (default ``fusion.keypoint_target``: every moving point,
+        or ``"lead"``: those
         that travel at least ``fusion.lead_fraction`` of the farthest's 2D distance) at their last valid
         step (the goal), then at step 0 (the object or tool) — and (B,) bool, whether the sample has
         moving points at all."""
         end, is_moving = self.trace_ends(batch)
         uvz = batch["uvz"].to(self.device, torch.float32)
         start_uv = uvz[:, :, 0, :2]
-        chosen = self.lead_points(batch) if self.config.fusion.keypoint_target == "lead" else is_moving
+        target = self.config.fusion.keypoint_target if target is None else target
+        chosen = self.lead_points(batch) if target == "lead" else is_moving
         moving = chosen.float()  # (B, N)
         count = moving.sum(dim=1)
         weight = moving / count.clamp_min(1.0)[:, None]
@@ -520,6 +568,14 @@ class TraceGen(nn.Module):
             err = heatmap_divergence(keypoints.logits[:, :2], places, fc.keypoint_sigma).sum(-1)
         else:
             err = 100.0 * (keypoints.positions[:, :2] - places).pow(2).sum(-1).sum(-1)
+        return torch.where(has, err, torch.zeros_like(err)).sum() / has.sum().clamp_min(1)
+
+    def goal_loss(self, batch: Mapping[str, Any], places: Places) -> torch.Tensor:
+        """Heatmap divergence (``fusion.keypoint_sigma`` cells) of the goal net's two maps from where the
+        lead ends and starts (:meth:`keypoint_places` with the lead), summed over the two maps; mean over
+        samples whose trace moves."""
+        target, has = self.keypoint_places(batch, "lead")
+        err = heatmap_divergence(places.logits, target, self.config.fusion.keypoint_sigma).sum(-1)
         return torch.where(has, err, torch.zeros_like(err)).sum() / has.sum().clamp_min(1)
 
     def trace_ends(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:

@@ -1,0 +1,87 @@
+"""Where the end-effector goes and where it starts: two heatmaps over the image, found by a convolutional net.
+
+In a table-top window the lead (the gripper and what it holds: the points that travel farthest) starts
+somewhere visible and ends over a place the instruction names (a purple square, a box, a dustpan). Both
+are *appearance* questions: a net that is translation-equivariant and sees a few centimetres around each
+cell answers them on layouts it has never seen, where a regressor or a head with position codes
+memorises its training layouts (issue 11, fourth round). :class:`GoalNet` is such a net: a few strided
+3x3 convolutions on the RGB-D pixels down to ``grid`` x ``grid``, FiLM from the pooled instruction, dilated
+3x3 convolutions for context, and one logit map per place. Its maps are trained alone
+(:func:`tracegen.model.keypoints.heatmap_divergence` against where the training trace's lead ends and
+starts); the decoder reads the offsets from each query point to the two places, detached, so the trace
+loss cannot blur the maps.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import nn
+
+from tracegen.model.keypoints import cell_centres
+
+GOAL_PLACES = 2
+"""Maps of the goal head: 0 = where the lead ends (the goal), 1 = where it starts."""
+
+GOAL_DILATIONS = (1, 2, 4, 8)
+"""Dilations of the context convolutions at the map's resolution (a receptive field of ~30 cells)."""
+
+GOAL_STRIDES = 2
+"""Stride-2 convolutions from the input (4 x grid pixels a side) to the map (grid cells a side)."""
+
+GOAL_WINDOW_CELLS = 2
+"""Half-width of the window around a map's best cell over which its position is averaged (cells)."""
+
+
+class Places(NamedTuple):
+    """positions (B, 2, 2) in image fractions (u/W, v/H) of the goal and the start; logits (B, 2, grid²)."""
+
+    positions: torch.Tensor
+    logits: torch.Tensor
+
+
+def windowed_soft_argmax(logits: torch.Tensor, grid: int, window: int) -> torch.Tensor:
+    """(..., grid²) logits over a row-major grid -> (..., 2) expected cell centre (image fractions) over
+    the cells within ``window`` cells (Chebyshev) of the best one: a sharp position even where a map
+    spreads some mass over far-away cells."""
+    centres = cell_centres(grid).to(logits.device)
+    best = centres[logits.argmax(dim=-1)]  # (..., 2)
+    near = ((centres - best[..., None, :]).abs() * grid).amax(dim=-1) <= window + 1e-3
+    probs = torch.where(near, logits.float(), float("-inf")).softmax(dim=-1)
+    return probs @ centres
+
+
+class GoalNet(nn.Module):
+    """(RGB-D pixels (B, 5, H, W), pooled instruction (B, text_dim)) -> :class:`Places`.
+
+    Pixels are RGB in [0, 1], depth in metres (0 = none) and its validity; they are resized to
+    ``4 * grid`` a side first, so the maps are ``grid`` x ``grid`` whatever the input size.
+    """
+
+    def __init__(self, grid: int, channels: int, text_dim: int) -> None:
+        super().__init__()
+        self.grid = grid
+        layers: list[nn.Module] = [nn.Conv2d(5, channels, 3, padding=1), nn.GELU()]
+        for _ in range(GOAL_STRIDES):
+            layers += [nn.Conv2d(channels, channels, 3, stride=2, padding=1), nn.GELU()]
+        self.stem = nn.Sequential(*layers)
+        self.film = nn.Linear(text_dim, 2 * channels)
+        nn.init.zeros_(self.film.weight)
+        nn.init.zeros_(self.film.bias)
+        context: list[nn.Module] = []
+        for d in GOAL_DILATIONS:
+            context += [nn.Conv2d(channels, channels, 3, padding=d, dilation=d), nn.GELU()]
+        self.context = nn.Sequential(*context)
+        self.out = nn.Conv2d(channels, GOAL_PLACES, 1)
+
+    def forward(self, pixels: torch.Tensor, instruction: torch.Tensor) -> Places:
+        side = self.grid * 2**GOAL_STRIDES
+        x = nn.functional.interpolate(pixels.float(), size=(side, side), mode="area")
+        h = self.stem(x)
+        scale, shift = self.film(instruction.to(h.dtype)).chunk(2, dim=-1)
+        h = h * (1.0 + scale[..., None, None]) + shift[..., None, None]
+        logits = self.out(self.context(h)).flatten(2).float()  # (B, 2, grid²)
+        with torch.no_grad():
+            positions = windowed_soft_argmax(logits, self.grid, GOAL_WINDOW_CELLS)
+        return Places(positions, logits)

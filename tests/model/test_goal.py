@@ -1,0 +1,132 @@
+"""The goal net: heatmaps of where the lead ends and starts, read by the decoder as offsets, detached."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from tracegen.errors import ConfigError
+from tracegen.model import TraceGen
+from tracegen.model.goal import GOAL_WINDOW_CELLS, GoalNet, Places, windowed_soft_argmax
+from tracegen.model.keypoints import cell_centres, heatmap_divergence
+
+
+def test_windowed_soft_argmax_ignores_mass_far_from_the_best_cell():
+    grid = 8
+    logits = torch.full((1, grid * grid), -20.0)
+    logits[0, 2 * grid + 3] = 5.0  # the peak: row 2, column 3
+    logits[0, 7 * grid + 7] = 4.5  # a second mode in the far corner
+    centres = cell_centres(grid)
+    plain = logits.softmax(-1) @ centres  # pulled towards the corner
+    assert (plain - centres[2 * grid + 3]).norm() > 0.1
+    torch.testing.assert_close(windowed_soft_argmax(logits, grid, GOAL_WINDOW_CELLS), centres[[2 * grid + 3]])
+
+
+def test_windowed_soft_argmax_averages_inside_the_window():
+    grid = 8
+    logits = torch.full((1, grid * grid), -30.0)
+    logits[0, [3 * grid + 3, 3 * grid + 4]] = 2.0  # two equal neighbours: halfway between them
+    expected = (cell_centres(grid)[3 * grid + 3] + cell_centres(grid)[3 * grid + 4]) / 2
+    torch.testing.assert_close(windowed_soft_argmax(logits, grid, 1)[0], expected)
+
+
+def _squares(n: int, side: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """n RGB-D images (B, 5, side, side) of grey noise with one purple 6-px square; its centre (B, 2)."""
+    pixels = torch.rand(n, 5, side, side, generator=generator) * 0.2 + 0.4
+    pixels[:, 3] = 1.0  # depth, metres
+    pixels[:, 4] = 1.0  # valid
+    centre = torch.empty(n, 2)
+    for i in range(n):
+        x0, y0 = torch.randint(0, side - 6, (2,), generator=generator).tolist()
+        pixels[i, :3, y0 : y0 + 6, x0 : x0 + 6] = torch.tensor([0.5, 0.1, 0.6])[:, None, None]
+        centre[i] = torch.tensor([x0 + 3.0, y0 + 3.0]) / side
+    return pixels, centre
+
+
+def test_goal_net_learns_to_find_a_coloured_square_on_unseen_images():
+    """What a table-top goal is: a place that looks a certain way. Trained on 64 images, tested on others."""
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(0)
+    net = GoalNet(grid=8, channels=16, text_dim=4)
+    train_px, train_goal = _squares(64, 32, g)
+    test_px, test_goal = _squares(16, 32, g)
+    text = torch.zeros(64, 4)
+    before = (net(test_px, text[:16]).positions[:, 0] - test_goal).norm(dim=-1).median()
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    for _ in range(150):
+        idx = torch.randint(64, (16,), generator=g)
+        places = net(train_px[idx], text[idx])
+        target = torch.stack([train_goal[idx], train_goal[idx]], dim=1)
+        loss = heatmap_divergence(places.logits, target, 1.0).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    after = (net(test_px, text[:16]).positions[:, 0] - test_goal).norm(dim=-1).median()
+    assert after < 0.06 < before  # within ~half a cell (1/8 = 0.125) of the square on unseen images
+
+
+def _with_goal(make_small_config):
+    cfg = make_small_config()
+    fusion = dataclasses.replace(cfg.fusion, goal=True, keypoint_grid=8)
+    return dataclasses.replace(cfg, fusion=fusion)
+
+
+def test_goal_needs_the_local_condition(make_small_config):
+    cfg = _with_goal(make_small_config)
+    with pytest.raises(ConfigError, match="local_condition_dim"):
+        dataclasses.replace(cfg, decoder=dataclasses.replace(cfg.decoder, local_condition_dim=0))
+
+
+def test_the_local_condition_holds_the_offsets_to_both_places(make_small_config, batch):
+    torch.manual_seed(0)
+    m = TraceGen(_with_goal(make_small_config)).eval()
+    m.local_proj = torch.nn.Identity()
+    visual = [torch.zeros(3, s.num_tokens, s.dim) for s in m.streams.values()]
+    places = torch.tensor([[0.2, 0.3], [0.7, 0.6]]).expand(3, 2, 2)
+    raw, _ = m._local_condition(batch, visual, None, torch.zeros(3, m.text.dim), places)
+    query = (m._query_grid(batch)[:, 0] + 1.0) / 2.0
+    offsets = raw[..., -6:].reshape(3, -1, 2, 3)
+    torch.testing.assert_close(offsets[..., :2], places[:, None] - query[:, :, None], atol=1e-6, rtol=0)
+    assert m.locate(batch).places.positions.shape == (3, 2, 2)
+
+
+def test_goal_loss_prefers_maps_on_the_lead_and_only_it_trains_the_net(make_small_config, batch):
+    torch.manual_seed(0)
+    m = TraceGen(_with_goal(make_small_config))
+    target, has = m.keypoint_places(batch, "lead")
+    assert bool(has.all())
+    centres = cell_centres(8)
+    nearest = (target[..., None, :] - centres).pow(2).sum(-1).argmin(-1)  # (B, 2)
+    good = torch.full((3, 2, 64), -10.0).scatter(-1, nearest[..., None], 10.0)
+    bad = torch.full((3, 2, 64), -10.0).scatter(-1, (nearest[..., None] + 27) % 64, 10.0)
+    pos = torch.zeros(3, 2, 2)
+    assert m.goal_loss(batch, Places(pos, good)) < m.goal_loss(batch, Places(pos, bad))
+    m.train()
+    _, _, local, _ = m._conditions(batch)
+    local.sum().backward()  # the decoder's input: no gradient may reach the goal net through it
+    assert all(p.grad is None or p.grad.abs().sum() == 0 for p in m.goal_net.parameters())
+    m.zero_grad()
+    out = m.loss(batch)
+    assert out["loss_goal"] > 0
+    out["loss"].backward()
+    assert m.goal_net.out.weight.grad.abs().sum() > 0
+
+
+def test_in_training_the_decoder_reads_the_traces_places_with_noise_and_in_eval_the_nets(
+    make_small_config, batch
+):
+    torch.manual_seed(0)
+    cfg = _with_goal(make_small_config)
+    m = TraceGen(dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, goal_noise=0.0)))
+    target, _ = m.keypoint_places(batch, "lead")
+    places = m.locate(batch).places
+    m.train()
+    torch.testing.assert_close(m._places_read(batch, places), target)
+    m.eval()
+    torch.testing.assert_close(m._places_read(batch, places), places.positions)
+    noisy = TraceGen(cfg).train()  # goal_noise 0.03 by default
+    read = noisy._places_read(batch, places, torch.Generator().manual_seed(0))
+    spread = (read - target).std().item()
+    assert 0.01 < spread < 0.06
