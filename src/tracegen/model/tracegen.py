@@ -26,8 +26,8 @@ from tracegen.model.config import TraceGenConfig
 from tracegen.model.decoder import TraceDecoder, pack, unpack
 from tracegen.model.encoders import ImageEncoder, TextEncoder, count_parameters, token_grid
 from tracegen.model.endpoints import ENDPOINT_CHANNELS, EndpointHead, Endpoints
-from tracegen.model.goal import GOAL_PLACES, GoalNet, Places
 from tracegen.model.fusion import PrismaticFusion
+from tracegen.model.goal import GOAL_PLACES, GoalNet, Places
 from tracegen.model.keypoints import (
     KEYPOINT_OFFSET_CHANNELS,
     Keypoints,
