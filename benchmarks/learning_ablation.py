@@ -30,7 +30,9 @@ the end-effector and what it holds), ``deep`` (four-layer dilated pixel nets for
 keys without the cell's position code: appearance only), ``follow`` (``lead`` + the
 end-point head scoring "moves with the lead": query point + keypoint 0 - 1), ``goal`` (the goal net,
 ``model/goal.py``: a strided, dilated convolutional net with two heatmaps of where the lead ends and starts,
-trained alone on them; the offsets from each query point to both join the local condition, detached).
+trained alone on them; the offsets from each query point to both join the local condition, detached),
+``prior`` (with ``goal``: the lead prior, a learned per-point share of the goal - start step added to the
+predicted clean trace on a learned schedule).
 
     .venv/bin/python benchmarks/learning_ablation.py --train DATA/train --heldout DATA/heldout \
         --steps 1500 --variants paper,full,full-norm,full-local,full-tokens,full-disp,full-weight
@@ -104,6 +106,7 @@ EXTRA = {
     "endlead": ("fusion.endpoint_target=lead",),
     "nokeypos": ("fusion.endpoint_key_position=false",),
     "goal": ("fusion.goal=true",),
+    "prior": ("fusion.goal_prior=true",),
     "follow": (
         "fusion.keypoints=2",
         "fusion.keypoint_source=pixels",

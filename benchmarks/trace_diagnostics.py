@@ -36,7 +36,7 @@ def clean_trace_errors(model, batch, times: list[float], seed: int) -> dict[str,
 
     x0, mask = model.targets(batch)
     weight = model.loss_weights(batch)
-    cond, cmask, local = model.conditions(batch)
+    cond, cmask, local, prior = model.conditions(batch)
     g, s = model.config.trace.grid_size, model.decoder.steps_per_frame
     noise = torch.randn(x0.shape, generator=torch.Generator().manual_seed(seed))
     out = {"zero": flow.masked_mse(torch.zeros_like(x0), x0, mask, weight).item()}
@@ -44,6 +44,8 @@ def clean_trace_errors(model, batch, times: list[float], seed: int) -> dict[str,
         t = torch.full((x0.shape[0],), float(value))
         xt = flow.interpolate(pack(x0, g, s), pack(noise, g, s), t)
         raw = model.decoder(xt, t, cond, cmask, local).float()
+        if prior is not None:  # the lead prior adds to the clean trace
+            raw = raw + pack(prior, g, s)
         if model.config.flow.prediction == "velocity":
             raw = xt - t.reshape(-1, 1, 1, 1, 1) * raw  # x0 = x_t - t v
         out[f"t={value:g}"] = flow.masked_mse(unpack(raw, s), x0, mask, weight).item()

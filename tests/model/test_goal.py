@@ -9,7 +9,7 @@ import torch
 
 from tracegen.errors import ConfigError
 from tracegen.model import TraceGen
-from tracegen.model.goal import GOAL_WINDOW_CELLS, GoalNet, Places, windowed_soft_argmax
+from tracegen.model.goal import GOAL_WINDOW_CELLS, GoalNet, LeadPrior, Places, windowed_soft_argmax
 from tracegen.model.keypoints import cell_centres, heatmap_divergence
 
 
@@ -130,3 +130,51 @@ def test_in_training_the_decoder_reads_the_traces_places_with_noise_and_in_eval_
     read = noisy._places_read(batch, places, torch.Generator().manual_seed(0))
     spread = (read - target).std().item()
     assert 0.01 < spread < 0.06
+
+
+def test_lead_prior_moves_gated_points_by_the_step_on_a_schedule_that_ends_there():
+    torch.manual_seed(0)
+    prior = LeadPrior(local_dim=4, steps=5, hidden=8)
+    with torch.no_grad():
+        prior.profile_logits.copy_(torch.tensor([0.0, 1.0, -1.0, 2.0, 0.5]))
+        prior.gate[-1].weight.zero_()
+        prior.gate[-1].bias.fill_(30.0)  # gate = 1
+    profile = prior.profile()
+    assert bool((profile[1:] > profile[:-1]).all()) and profile[-1].item() == pytest.approx(1.0)
+    step = torch.tensor([[2.0, -1.0, 3.0]])
+    out = prior(torch.randn(1, 3, 4), step)  # (1, 3 points, 5 steps, 3)
+    expected = profile[:, None] * torch.tensor([2.0, -1.0, 0.0])  # z gain starts at 0
+    torch.testing.assert_close(out[0, 1], expected)
+
+
+def test_with_the_prior_and_a_silent_decoder_every_gated_point_ends_at_start_plus_goal_step(
+    make_small_config, batch
+):
+    """The whole path: places -> normalised step -> prior -> sampler -> de-normalised absolute trace."""
+    torch.manual_seed(0)
+    cfg = _with_goal(make_small_config)
+    cfg = dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, goal_prior=True))
+    m = TraceGen(cfg).eval()
+    with torch.no_grad():
+        m.lead_prior.gate[-1].weight.zero_()
+        m.lead_prior.gate[-1].bias.fill_(30.0)
+    places = torch.tensor([[0.6, 0.7], [0.2, 0.3]]).expand(3, 2, 2)  # goal, start
+    m.goal_net.forward = lambda pixels, instruction: Places(places.clone(), torch.zeros(3, 2, 64))
+    m.decoder.forward = lambda x, t, cond, mask=None, local=None: torch.zeros_like(x)
+    uvz = m.sample(batch, steps=3, seed=0)[:, 0]  # (B, N, L+1, 3)
+    moved = uvz[:, :, -1, :2] - uvz[:, :, 0, :2]
+    torch.testing.assert_close(
+        moved, (places[:, 0] - places[:, 1])[:, None].expand_as(moved), atol=1e-5, rtol=0
+    )
+
+
+def test_goal_prior_needs_the_goal_and_clean_trace_prediction(make_small_config):
+    cfg = make_small_config()
+    with pytest.raises(ConfigError, match="goal_prior"):
+        dataclasses.replace(cfg.fusion, goal_prior=True)
+    with_goal = _with_goal(make_small_config)
+    fusion = dataclasses.replace(with_goal.fusion, goal_prior=True)
+    with pytest.raises(ConfigError, match="goal_prior"):
+        dataclasses.replace(
+            with_goal, fusion=fusion, flow=dataclasses.replace(with_goal.flow, prediction="velocity")
+        )

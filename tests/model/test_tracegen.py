@@ -403,11 +403,11 @@ def test_local_condition_follows_the_image_under_each_query_point(make_small_con
     torch.manual_seed(0)
     m = TraceGen(cfg).eval()
     b = {k: (v.clone() if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
-    _, _, local = m.conditions(b)
+    local = m.conditions(b).local
     assert local.shape == (3, cfg.trace.num_points, 8)
     changed = {**b, "image": b["image"].clone()}
     changed["image"][:, :, :4, :4] = 0.0  # under grid point 0 (top left); the background is grey
-    _, _, local2 = m.conditions(changed)
+    local2 = m.conditions(changed).local
     delta = (local2 - local).abs().mean(dim=(0, 2))
     assert delta[0] > 5 * delta[-1]  # point 0 vs the bottom-right point
 

@@ -159,6 +159,9 @@ class FusionConfig:
         the net's places are noise, and a decoder that learns to ignore them never reads them later
         (measured: with the net's places it ignored them, a swap between samples changed nothing).
     goal_noise: that noise's standard deviation (image fractions; 0.03 = 7.7 px at 256).
+    goal_prior: a :class:`tracegen.model.goal.LeadPrior` adds to the predicted clean trace a learned
+        share (per point, from its local condition) of the step from the start place to the goal place,
+        on a learned schedule over the steps (needs ``goal`` and ``flow.prediction="sample"``).
     """
 
     width: int = 256
@@ -184,6 +187,7 @@ class FusionConfig:
     goal_supervision: float = 1.0
     goal_teacher: bool = True
     goal_noise: float = 0.03
+    goal_prior: bool = False
 
     def __post_init__(self) -> None:
         if self.width < 1 or self.keypoints < 0 or self.keypoint_frequencies < 0:
@@ -208,6 +212,8 @@ class FusionConfig:
             raise ConfigError("fusion: goal_channels must be >= 1 and goal_supervision > 0")
         if self.goal_noise < 0:
             raise ConfigError("fusion.goal_noise: must be >= 0")
+        if self.goal_prior and not self.goal:
+            raise ConfigError("fusion.goal_prior: needs fusion.goal")
 
 
 @dataclass(frozen=True)
@@ -375,6 +381,8 @@ class TraceGenConfig:
             raise ConfigError("fusion.endpoints needs decoder.local_condition_dim > 0 (the end goes there)")
         if self.fusion.goal and not self.decoder.local_condition_dim:
             raise ConfigError("fusion.goal needs decoder.local_condition_dim > 0 (the offsets go there)")
+        if self.fusion.goal_prior and self.flow.prediction != "sample":
+            raise ConfigError("fusion.goal_prior needs flow.prediction='sample' (it adds to the clean trace)")
 
     @property
     def num_trace_tokens(self) -> int:

@@ -85,3 +85,36 @@ class GoalNet(nn.Module):
         with torch.no_grad():
             positions = windowed_soft_argmax(logits, self.grid, GOAL_WINDOW_CELLS)
         return Places(positions, logits)
+
+
+class LeadPrior(nn.Module):
+    """Moves the points that go with the lead by the goal net's displacement: an additive prior on the
+    predicted clean trace, so "carry this to the goal" is an output the decoder corrects, not a mapping
+    it has to discover (it did not: given the offsets only, a swap of the places between samples moved
+    its traces by ~1 px).
+
+    prior (B, N, L, 3) = gate_n * profile_l * (du, dv, w_z dz), in the normalised target units: gate_n in
+    (0, 1) from the point's local condition (is it on the gripper or what it holds?), profile_l a learned
+    monotone schedule from 0 to 1 at the last step, (du, dv, dz) the step from the start place to the goal
+    place divided by the target scale, and w_z a learned gain (0 at first: the depth under the goal place
+    is the table's, not where the gripper ends).
+    """
+
+    def __init__(self, local_dim: int, steps: int, hidden: int) -> None:
+        super().__init__()
+        self.gate = nn.Sequential(
+            nn.LayerNorm(local_dim), nn.Linear(local_dim, hidden), nn.GELU(), nn.Linear(hidden, 1)
+        )
+        self.profile_logits = nn.Parameter(torch.zeros(steps))
+        self.z_gain = nn.Parameter(torch.zeros(()))
+
+    def profile(self) -> torch.Tensor:
+        """(L,) the share of the displacement reached at each output step: increasing, last = 1."""
+        return self.profile_logits.float().softmax(dim=0).cumsum(dim=0)
+
+    def forward(self, local: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+        """local (B, N, D), step (B, 3) normalised goal - start -> prior (B, N, L, 3)."""
+        gate = torch.sigmoid(self.gate(local.float()))  # (B, N, 1)
+        gain = torch.stack([torch.ones_like(self.z_gain), torch.ones_like(self.z_gain), self.z_gain])
+        d = step.float() * gain.float()  # (B, 3)
+        return gate[..., None] * self.profile()[None, None, :, None] * d[:, None, None, :]

@@ -29,9 +29,10 @@ import torch
 from tracegen.errors import InputError
 from tracegen.model import flow
 from tracegen.model.batch import check_observation
-from tracegen.model.decoder import unpack
+from tracegen.model.decoder import pack, unpack
 from tracegen.model.normalization import to_absolute
 from tracegen.model.samplers import Sampler, get_sampler
+from tracegen.model.tracegen import Conditions
 from tracegen.trace import Trace, TraceMeta, denormalize_increments
 
 TEXT_CACHE_SIZE = 64
@@ -169,24 +170,31 @@ class TraceGenPipeline:
         num_samples: int = 1,
         guided: bool = False,
         frozen: Mapping[str, torch.Tensor] | None = None,
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """Encoders + fusion once: (cond (B K [x2], S, width), mask, local or None), repeated for the K
-        samples of each observation, then (``guided``) the null-condition branch appended."""
+    ) -> Conditions:
+        """Encoders + fusion once: (cond (B K [x2], S, width), mask, local or None, the lead prior packed
+        as the decoder's output (B K [x2], F, C, G, G) or None), repeated for the K samples of each
+        observation, then (``guided``) the null-condition branch appended (its prior zero)."""
         model = self.model
-        cond, cmask, local = model.conditions(batch, self._frozen_text(batch, frozen))
+        cond, cmask, local, prior = model.conditions(batch, self._frozen_text(batch, frozen))
         k = num_samples
         cond, cmask = cond.repeat_interleave(k, 0), cmask.repeat_interleave(k, 0)
         if local is not None:
             local = local.repeat_interleave(k, 0)
+        offset = None
+        if prior is not None:  # added to the decoder's clean-trace output, in its packed layout
+            g, s = model.config.trace.grid_size, model.decoder.steps_per_frame
+            offset = pack(prior.float(), g, s).repeat_interleave(k, 0)
         if guided:
             cond = torch.cat([cond, model.null_condition[None].expand_as(cond).float()])
             cmask = torch.cat([cmask, torch.ones_like(cmask)])
             if local is not None:
                 local = torch.cat([local, torch.zeros_like(local)])
+            if offset is not None:
+                offset = torch.cat([offset, torch.zeros_like(offset)])
         if self.decoder_dtype is not None:
             cond = cond.to(self.decoder_dtype)
             local = None if local is None else local.to(self.decoder_dtype)
-        return cond, cmask, local
+        return Conditions(cond, cmask, local, offset)
 
     def initial_noise(self, b: int, k: int, seed: int | Sequence[int] | None) -> torch.Tensor:
         """x1 (B K, F, C, G, G): one int seeds the whole batch; B ints seed each observation's K rows."""
@@ -209,8 +217,10 @@ class TraceGenPipeline:
         cmask: torch.Tensor,
         local: torch.Tensor | None,
         scale: float,
+        offset: torch.Tensor | None = None,
     ):
-        """v(x, t) for the sampler: one decoder call per evaluation (both CFG branches batched)."""
+        """v(x, t) for the sampler: one decoder call per evaluation (both CFG branches batched);
+        ``offset`` (the lead prior, packed) is added to the network's clean-trace output."""
         model = self.model
         f = model.config.flow
         guided = scale != 1.0
@@ -223,6 +233,8 @@ class TraceGenPipeline:
                 x, t = torch.cat([x, x]), torch.cat([t, t])
             xin = x if dtype is None else x.to(dtype)
             out = decoder(xin, t, cond, cmask, local).float()
+            if offset is not None:
+                out = out + offset
             if f.prediction == "sample":
                 out = flow.velocity_from_sample(x, out, t, f.min_sample_time)
             return out
@@ -272,9 +284,9 @@ class TraceGenPipeline:
             raise InputError(f"steps: expected >= 1, got {steps}")
         sampler = self.get_sampler(solver)
         b = check_observation(batch)
-        cond, cmask, local = self.encode(batch, num_samples, scale != 1.0, frozen)
+        cond, cmask, local, offset = self.encode(batch, num_samples, scale != 1.0, frozen)
         x1 = self.initial_noise(b, num_samples, seed)
-        x0 = sampler(self.velocity_fn(cond, cmask, local, scale), x1, steps, f.time_shift)
+        x0 = sampler(self.velocity_fn(cond, cmask, local, scale, offset), x1, steps, f.time_shift)
         return self.decode(x0, batch, num_samples)
 
     @torch.no_grad()

@@ -27,7 +27,7 @@ from tracegen.model.decoder import TraceDecoder, pack, unpack
 from tracegen.model.encoders import ImageEncoder, TextEncoder, count_parameters, token_grid
 from tracegen.model.endpoints import ENDPOINT_CHANNELS, EndpointHead, Endpoints
 from tracegen.model.fusion import PrismaticFusion
-from tracegen.model.goal import GOAL_PLACES, GoalNet, Places
+from tracegen.model.goal import GOAL_PLACES, GoalNet, LeadPrior, Places
 from tracegen.model.keypoints import (
     KEYPOINT_OFFSET_CHANNELS,
     Keypoints,
@@ -47,6 +47,18 @@ class Located(NamedTuple):
     keypoints: Keypoints | None
     endpoints: Endpoints | None
     places: Places | None = None
+    prior: torch.Tensor | None = None
+
+
+class Conditions(NamedTuple):
+    """What the decoder is conditioned on: tokens (B, S, width), their mask (B, S) bool (False = text
+    padding), the local condition (B, N, D) or None, and the lead prior (B, N, L, 3) added to the
+    predicted clean trace (normalised units; ``fusion.goal_prior``) or None."""
+
+    cond: torch.Tensor
+    mask: torch.Tensor
+    local: torch.Tensor | None
+    prior: torch.Tensor | None = None
 
 
 CONFIG_NAME = "config.json"
@@ -143,6 +155,9 @@ class TraceGen(nn.Module):
                 key_position=fc.endpoint_key_position,
             )
         self.goal_net = GoalNet(fc.keypoint_grid, fc.goal_channels, self.text.dim) if fc.goal else None
+        self.lead_prior = (
+            LeadPrior(local_dim, config.trace.horizon, fc.goal_channels) if fc.goal_prior else None
+        )
         self.local_proj: nn.Module | None = None
         if local_dim:
             local_in = visual_width + LOCAL_PIXEL_CHANNELS + KEYPOINT_OFFSET_CHANNELS * num_keypoints
@@ -252,21 +267,22 @@ class TraceGen(nn.Module):
         self, batch: Mapping[str, Any], frozen: Mapping[str, torch.Tensor] | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Fused condition tokens (B, S, width) and their mask (B, S) bool (False = text padding)."""
-        cond, mask, _ = self.conditions(batch, frozen)
-        return cond, mask
+        c = self.conditions(batch, frozen)
+        return c.cond, c.mask
 
     def conditions(
         self, batch: Mapping[str, Any], frozen: Mapping[str, torch.Tensor] | None = None
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """(condition tokens (B, S, width), their mask (B, S), local condition (B, N, D) or None).
+    ) -> Conditions:
+        """:class:`Conditions`: condition tokens (B, S, width), their mask (B, S), the local condition
+        (B, N, D) or None, the lead prior (B, N, L, 3) or None.
 
         The local condition (``decoder.local_condition_dim`` > 0) is, per query point, every visual
         stream's token map and the RGB-D pixel sampled (bilinearly) under that point, and with
         ``fusion.keypoints`` the offsets (u/W, v/H and depth in metres) from the point to each keypoint,
         projected to D.
         """
-        cond, mask, local, _ = self._conditions(batch, frozen)
-        return cond, mask, local
+        cond, mask, local, located = self._conditions(batch, frozen)
+        return Conditions(cond, mask, local, located.prior)
 
     def _conditions(
         self,
@@ -312,7 +328,7 @@ class TraceGen(nn.Module):
                 positions, kp_tokens, kp_logits = self.keypoints(source)
                 keypoints = Keypoints(positions.float(), kp_logits.float())
                 cond = torch.cat([cond[:, :n_image], kp_tokens.to(cond.dtype), cond[:, n_image:]], dim=1)
-            local, endpoints, places = None, None, None
+            local, endpoints, places, prior = None, None, None, None
             if self.local_proj is not None:
                 valid = mask.float()[..., None]
                 instruction = (text_tokens.float() * valid).sum(1) / valid.sum(1).clamp_min(1.0)
@@ -323,8 +339,10 @@ class TraceGen(nn.Module):
                 local, endpoints = self._local_condition(
                     batch, visual, None if keypoints is None else keypoints.positions, instruction, read
                 )
+                if self.lead_prior is not None and read is not None:
+                    prior = self.lead_prior(local, self._place_step(batch, read))
         full_mask = torch.cat([mask.new_ones(b, self.num_visual_tokens), mask], dim=1)
-        located = Located(keypoints, endpoints, places)
+        located = Located(keypoints, endpoints, places, prior)
         return cond.float(), full_mask, None if local is None else local.float(), located
 
     def _places_read(
@@ -340,6 +358,16 @@ class TraceGen(nn.Module):
             target, has = self.keypoint_places(batch, "lead")
             noise = torch.randn(target.shape, device=target.device, generator=generator) * fc.goal_noise
             return torch.where(has[:, None, None], target + noise, places.positions).detach()
+
+    def _place_step(self, batch: Mapping[str, Any], places: torch.Tensor) -> torch.Tensor:
+        """(B, 3) the step from the start place to the goal place (places (B, 2, 2) image fractions) in
+        normalised target units: du, dv and the depth image's dz between them (0 where either has none)."""
+        depth = self._rgbd_pixels(batch)[:, 3:4]
+        z = F.grid_sample(depth, places.float()[:, None] * 2.0 - 1.0, align_corners=False)[:, 0, 0]  # (B, 2)
+        dz = torch.where((z > 0).all(dim=1), z[:, 0] - z[:, 1], torch.zeros_like(z[:, 0]))
+        step = torch.cat([places[:, 0] - places[:, 1], dz[:, None]], dim=1).float()
+        scale = torch.tensor(self.config.trace.increment_scale, device=step.device, dtype=step.dtype)
+        return step / scale
 
     def _query_grid(self, batch: Mapping[str, Any]) -> torch.Tensor:
         """The query points in ``grid_sample`` coordinates (B, 1, N, 2), x then y in [-1, 1]."""
@@ -435,10 +463,12 @@ class TraceGen(nn.Module):
 
     @staticmethod
     def drop_local(local: torch.Tensor | None, dropped: torch.Tensor) -> torch.Tensor | None:
-        """The local condition of samples whose whole condition was dropped becomes zero (the null)."""
+        """The local condition (or the lead prior) of samples whose whole condition was dropped becomes
+        zero (the null)."""
         if local is None:
             return None
-        return torch.where(dropped[:, None, None], torch.zeros_like(local), local)
+        where = dropped.reshape(-1, *([1] * (local.dim() - 1)))
+        return torch.where(where, torch.zeros_like(local), local)
 
     # ------------------------------------------------------------------ training
 
@@ -497,9 +527,11 @@ class TraceGen(nn.Module):
         cond, cmask, local, located = self._conditions(batch, frozen, generator)
         b = x0.shape[0]
         dropped = torch.zeros(b, dtype=torch.bool, device=self.device)
+        prior = located.prior
         if self.training:
             cond, cmask, dropped = self.drop_condition(cond, cmask, generator)
             local = self.drop_local(local, dropped)
+            prior = self.drop_local(prior, dropped)
         t = flow.sample_time(b, self.config.flow, self.device, generator)
         noise = torch.randn(x0.shape, device=self.device, generator=generator)
         g, s = self.config.trace.grid_size, self.decoder.steps_per_frame
@@ -507,6 +539,8 @@ class TraceGen(nn.Module):
         with self._autocast():
             v = self.decoder(xt, t, cond, cmask, local)
         pred = unpack(v.float(), s)
+        if prior is not None:
+            pred = pred + prior
         target = x0 if self.config.flow.prediction == "sample" else flow.velocity_target(x0, noise)
         loss = flow.masked_mse(pred, target, mask, weight)
         fc = self.config.fusion

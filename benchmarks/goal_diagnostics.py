@@ -1,0 +1,77 @@
+"""Does the decoder read the goal net's places, and how far are they from where the lead ends and starts?
+
+For a checkpoint with a goal net (``fusion.goal``), per dataset: the median 2D error (px at 256) of its two
+places (goal = where the lead ends, start = where it starts; ``TraceGen.keypoint_places(batch, "lead")``),
+then the trace errors (moving ADE / FDE, lead FDE) of samples drawn with three sets of places given to the
+decoder: the net's (what prediction does), the training trace's own (an oracle: how good the traces get with
+a perfect goal net) and the trace's places of another sample of the batch (swapped: if this changes nothing,
+the decoder ignores the places).
+
+    .venv/bin/python benchmarks/goal_diagnostics.py --checkpoint RUN/final --data DATA/train DATA/heldout
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+REFERENCE_PX = 256.0
+METRICS = ("ade_px_moving", "fde_px_moving", "fde_px_lead")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--checkpoint", type=Path, required=True, help="a trained model with a goal net")
+    parser.add_argument("--data", type=Path, nargs="+", required=True, help="forged datasets")
+    parser.add_argument("--samples", type=int, default=30, help="samples per dataset evaluated")
+    parser.add_argument("--image-size", type=int, default=128)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--steps", type=int, default=10)
+    args = parser.parse_args()
+    import torch
+
+    torch.set_num_threads(args.threads)
+    from tracegen.bench.metrics import TraceErrorAccumulator
+    from tracegen.model import TraceGen
+    from tracegen.model.goal import Places
+    from tracegen.trace import TraceSpec
+    from tracegen.train.config import DataConfig
+    from tracegen.train.datasets import collate, open_datasets
+
+    model = TraceGen.from_pretrained(args.checkpoint).eval()
+    if model.goal_net is None:
+        raise SystemExit(f"goal_diagnostics: {args.checkpoint} has no goal net (fusion.goal)")
+    net_forward = model.goal_net.forward
+    for path in args.data:
+        data = DataConfig(paths=(str(path),), val_fraction=0.0, image_size=args.image_size)
+        dataset = open_datasets(data, TraceSpec()).train
+        batch = collate([dataset[i] for i in range(min(args.samples, len(dataset)))])
+        located = model.locate(batch)
+        truth, has = model.keypoint_places(batch, "lead")
+        err = torch.linalg.vector_norm(located.places.positions - truth, dim=-1)[has] * REFERENCE_PX
+        print(
+            f"{path.name}: {int(has.sum())} samples; goal {err[:, 0].median():.1f} px, "
+            f"start {err[:, 1].median():.1f} px (median)",
+            flush=True,
+        )
+        given = {"net": None, "oracle": truth, "swapped": truth.roll(1, dims=0)}
+        for name, places in given.items():
+            if places is not None:
+                fixed = Places(places.clone(), located.places.logits)
+                model.goal_net.forward = lambda pixels, instruction, fixed=fixed: fixed
+            try:
+                with torch.no_grad():
+                    pred = model.sample(batch, steps=args.steps, solver="heun", seed=0)
+            finally:
+                model.goal_net.forward = net_forward
+            acc = TraceErrorAccumulator(moving_threshold_px=5.0)
+            keys = ("uvz", "valid", "visible", "has_depth", "K", "has_K", "image_wh")
+            acc.update(pred.float(), *(batch[k] for k in keys))
+            out = acc.compute()
+            print(f"  places {name:8s} " + "  ".join(f"{k} {out[k]:.2f}" for k in METRICS), flush=True)
+
+
+if __name__ == "__main__":
+    main()
