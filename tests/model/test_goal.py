@@ -142,8 +142,7 @@ def test_lead_prior_moves_gated_points_by_the_step_on_a_schedule_that_ends_there
     profile = prior.profile()
     assert bool((profile[1:] > profile[:-1]).all()) and profile[-1].item() == pytest.approx(1.0)
     step = torch.tensor([[2.0, -1.0, 3.0]])
-    out, logits = prior(torch.randn(1, 3, 4), step)  # (1, 3 points, 5 steps, 3), (1, 3)
-    assert logits.shape == (1, 3)
+    out = prior(torch.randn(1, 3, 4), step)  # (1, 3 points, 5 steps, 3)
     expected = profile[:, None] * torch.tensor([2.0, -1.0, 0.0])  # z gain starts at 0
     torch.testing.assert_close(out[0, 1], expected)
 
@@ -179,15 +178,3 @@ def test_goal_prior_needs_the_goal_and_clean_trace_prediction(make_small_config)
         dataclasses.replace(
             with_goal, fusion=fusion, flow=dataclasses.replace(with_goal.flow, prediction="velocity")
         )
-
-
-def test_the_lead_gate_is_trained_towards_the_lead_points(make_small_config, batch):
-    torch.manual_seed(0)
-    cfg = _with_goal(make_small_config)
-    m = TraceGen(dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, goal_prior=True)))
-    lead = m.lead_points(batch)
-    assert bool(lead.any()) and not bool(lead.all())
-    places = m.locate(batch).places
-    right = torch.where(lead, 20.0, -20.0)
-    assert m.goal_loss(batch, places, right) < m.goal_loss(batch, places, -right)
-    assert m.goal_loss(batch, places, -right) - m.goal_loss(batch, places) > 1.0

@@ -94,8 +94,7 @@ class LeadPrior(nn.Module):
     its traces by ~1 px).
 
     prior (B, N, L, 3) = gate_n * profile_l * (du, dv, w_z dz), in the normalised target units: gate_n in
-    (0, 1) from the point's local condition (is it on the gripper or what it holds? trained towards the
-    training trace's lead points as well as by the trace loss), profile_l a learned
+    (0, 1) from the point's local condition (is it on the gripper or what it holds?), profile_l a learned
     monotone schedule from 0 to 1 at the last step, (du, dv, dz) the step from the start place to the goal
     place divided by the target scale, and w_z a learned gain (0 at first: the depth under the goal place
     is the table's, not where the gripper ends).
@@ -113,11 +112,9 @@ class LeadPrior(nn.Module):
         """(L,) the share of the displacement reached at each output step: increasing, last = 1."""
         return self.profile_logits.float().softmax(dim=0).cumsum(dim=0)
 
-    def forward(self, local: torch.Tensor, step: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """local (B, N, D), step (B, 3) normalised goal - start -> (prior (B, N, L, 3), the gate's
-        logits (B, N): trained towards the lead points, see ``TraceGen.goal_loss``)."""
-        logits = self.gate(local.float())  # (B, N, 1)
+    def forward(self, local: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+        """local (B, N, D), step (B, 3) normalised goal - start -> prior (B, N, L, 3)."""
+        gate = torch.sigmoid(self.gate(local.float()))  # (B, N, 1)
         gain = torch.stack([torch.ones_like(self.z_gain), torch.ones_like(self.z_gain), self.z_gain])
         d = step.float() * gain.float()  # (B, 3)
-        prior = torch.sigmoid(logits)[..., None] * self.profile()[None, None, :, None] * d[:, None, None, :]
-        return prior, logits[..., 0]
+        return gate[..., None] * self.profile()[None, None, :, None] * d[:, None, None, :]

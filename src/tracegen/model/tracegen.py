@@ -48,7 +48,6 @@ class Located(NamedTuple):
     endpoints: Endpoints | None
     places: Places | None = None
     prior: torch.Tensor | None = None
-    gate: torch.Tensor | None = None
 
 
 class Conditions(NamedTuple):
@@ -329,7 +328,7 @@ class TraceGen(nn.Module):
                 positions, kp_tokens, kp_logits = self.keypoints(source)
                 keypoints = Keypoints(positions.float(), kp_logits.float())
                 cond = torch.cat([cond[:, :n_image], kp_tokens.to(cond.dtype), cond[:, n_image:]], dim=1)
-            local, endpoints, places, prior, gate = None, None, None, None, None
+            local, endpoints, places, prior = None, None, None, None
             if self.local_proj is not None:
                 valid = mask.float()[..., None]
                 instruction = (text_tokens.float() * valid).sum(1) / valid.sum(1).clamp_min(1.0)
@@ -341,9 +340,9 @@ class TraceGen(nn.Module):
                     batch, visual, None if keypoints is None else keypoints.positions, instruction, read
                 )
                 if self.lead_prior is not None and read is not None:
-                    prior, gate = self.lead_prior(local, self._place_step(batch, read))
+                    prior = self.lead_prior(local, self._place_step(batch, read))
         full_mask = torch.cat([mask.new_ones(b, self.num_visual_tokens), mask], dim=1)
-        located = Located(keypoints, endpoints, places, prior, gate)
+        located = Located(keypoints, endpoints, places, prior)
         return cond.float(), full_mask, None if local is None else local.float(), located
 
     def _places_read(
@@ -555,7 +554,7 @@ class TraceGen(nn.Module):
             loss = loss + fc.endpoint_supervision * endpoint_loss
         goal_loss = torch.zeros((), device=self.device)
         if located.places is not None:
-            goal_loss = self.goal_loss(batch, located.places, located.gate)
+            goal_loss = self.goal_loss(batch, located.places)
             loss = loss + fc.goal_supervision * goal_loss
         with torch.no_grad():
             loss_uv = flow.masked_mse(pred[..., :2], target[..., :2], mask[..., :2])
@@ -605,18 +604,12 @@ class TraceGen(nn.Module):
             err = 100.0 * (keypoints.positions[:, :2] - places).pow(2).sum(-1).sum(-1)
         return torch.where(has, err, torch.zeros_like(err)).sum() / has.sum().clamp_min(1)
 
-    def goal_loss(
-        self, batch: Mapping[str, Any], places: Places, gate: torch.Tensor | None = None
-    ) -> torch.Tensor:
+    def goal_loss(self, batch: Mapping[str, Any], places: Places) -> torch.Tensor:
         """Heatmap divergence (``fusion.keypoint_sigma`` cells) of the goal net's two maps from where the
-        lead ends and starts (:meth:`keypoint_places` with the lead), summed over the two maps, plus with
-        the lead prior's ``gate`` logits (B, N) their binary cross-entropy against the lead points
-        (:meth:`lead_points`, mean over points); mean over samples whose trace moves."""
+        lead ends and starts (:meth:`keypoint_places` with the lead), summed over the two maps; mean over
+        samples whose trace moves."""
         target, has = self.keypoint_places(batch, "lead")
         err = heatmap_divergence(places.logits, target, self.config.fusion.keypoint_sigma).sum(-1)
-        if gate is not None:
-            lead = self.lead_points(batch).float()
-            err = err + F.binary_cross_entropy_with_logits(gate.float(), lead, reduction="none").mean(-1)
         return torch.where(has, err, torch.zeros_like(err)).sum() / has.sum().clamp_min(1)
 
     def trace_ends(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
