@@ -5,7 +5,10 @@ places (goal = where the lead ends, start = where it starts; ``TraceGen.keypoint
 then the trace errors (moving ADE / FDE, lead FDE) of samples drawn with three sets of places given to the
 decoder: the net's (what prediction does), the training trace's own (an oracle: how good the traces get with
 a perfect goal net) and the trace's places of another sample of the batch (swapped: if this changes nothing,
-the decoder ignores the places).
+the decoder ignores the places). Then the rigid reference — every true lead point moved by the true step
+from the start place to the goal place (how far a perfect gate and goal get with a rigid move) — and, with
+a lead prior (``fusion.goal_prior``), the mean gate on the lead points, on the other moving points and on the
+static ones.
 
     .venv/bin/python benchmarks/goal_diagnostics.py --checkpoint RUN/final --data DATA/train DATA/heldout
 """
@@ -71,6 +74,20 @@ def main() -> None:
             acc.update(pred.float(), *(batch[k] for k in keys))
             out = acc.compute()
             print(f"  places {name:8s} " + "  ".join(f"{k} {out[k]:.2f}" for k in METRICS), flush=True)
+        lead = model.lead_points(batch)
+        ends, moving = model.trace_ends(batch)
+        start_uv = batch["uvz"][:, :, 0, :2].float()
+        rigid = start_uv + (truth[:, 0] - truth[:, 1])[:, None]
+        rigid_err = torch.linalg.vector_norm(rigid - ends, dim=-1)[lead] * REFERENCE_PX
+        print(f"  rigid move of the true lead by the true step: {rigid_err.mean():.2f} px (mean)", flush=True)
+        if model.lead_prior is not None:
+            with torch.no_grad():
+                gate = torch.sigmoid(model.lead_prior.gate(model.conditions(batch).local.float()))[..., 0]
+            print(
+                f"  lead prior gate: lead {gate[lead].mean():.2f}, other moving "
+                f"{gate[moving & ~lead].mean():.2f}, static {gate[~moving].mean():.2f}",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

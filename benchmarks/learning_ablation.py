@@ -15,7 +15,9 @@ network predicts the clean trace, not the velocity), ``hold`` (padding after a w
 there"), ``clip20`` (clip 5 instead of 20), ``regress`` (the generative schedule, shift 1, instead of
 ``tiny``'s shift 1000, which puts every time at t ~ 1: a deterministic regressor from image and instruction),
 ``ends`` (the end-point head: per query point a distribution over image cells of where it ends, supervised by
-the traces at weight 0.05, its expected end in the point's local condition).
+the traces at weight 0.05, its expected end in the point's local condition), ``goal`` (the goal net,
+``model/goal.py``: heatmaps of where the lead ends and starts, read as offsets, and the lead prior that moves
+the points it gates by the start-to-goal step), ``prior`` (the lead prior alone off: offsets only).
 Y in ``keypoints`` (16 spatial soft-argmax keypoints on the fused
 tokens: condition tokens and offsets from every query point), ``pkeypoints`` (the same on a shallow conv of
 the RGB-D pixels), ``shift5`` / ``shift10`` (training and sampling times shifted by 5 / 10 instead),
@@ -28,11 +30,8 @@ supervised to where the *lead* ends / starts: the moving points travelling at le
 the end-effector and what it holds), ``deep`` (four-layer dilated pixel nets for keypoints and end points),
 ``endlead`` (the end-point head trained on the lead and the static points only), ``nokeypos`` (the head's cell
 keys without the cell's position code: appearance only), ``follow`` (``lead`` + the
-end-point head scoring "moves with the lead": query point + keypoint 0 - 1), ``goal`` (the goal net,
-``model/goal.py``: a strided, dilated convolutional net with two heatmaps of where the lead ends and starts,
-trained alone on them; the offsets from each query point to both join the local condition, detached),
-``prior`` (with ``goal``: the lead prior, a learned per-point share of the goal - start step added to the
-predicted clean trace on a learned schedule).
+end-point head scoring "moves with the lead": query point + keypoint 0 - 1), ``noteacher`` (the decoder
+reads the goal net's places in training too, not the training trace's own).
 
     .venv/bin/python benchmarks/learning_ablation.py --train DATA/train --heldout DATA/heldout \
         --steps 1500 --variants paper,full,full-norm,full-local,full-tokens,full-disp,full-weight
@@ -58,6 +57,7 @@ FULL = {
     "hold": ("flow.hold_end=true",),
     "regress": ("flow.time_shift=1000.0",),
     "ends": ("fusion.endpoints=true",),
+    "goal": ("fusion.goal=true", "fusion.goal_prior=true"),
 }
 OFF = {
     "norm": ("flow.normalization=fixed", "trace.increment_clip=1.0"),
@@ -70,6 +70,8 @@ OFF = {
     "clip20": ("trace.increment_clip=5.0",),
     "regress": ("flow.time_shift=1.0",),
     "ends": ("fusion.endpoints=false",),
+    "goal": ("fusion.goal=false", "fusion.goal_prior=false"),
+    "prior": ("fusion.goal_prior=false",),
 }
 EXTRA = {
     "keypoints": ("fusion.keypoints=16",),
@@ -105,8 +107,7 @@ EXTRA = {
     "deep": ("fusion.keypoint_layers=4",),
     "endlead": ("fusion.endpoint_target=lead",),
     "nokeypos": ("fusion.endpoint_key_position=false",),
-    "goal": ("fusion.goal=true",),
-    "prior": ("fusion.goal_prior=true",),
+    "noteacher": ("fusion.goal_teacher=false",),
     "follow": (
         "fusion.keypoints=2",
         "fusion.keypoint_source=pixels",

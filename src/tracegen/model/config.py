@@ -427,8 +427,13 @@ network regresses the clean trace from the image and instruction (``benchmarks/l
 
 TINY_ENDPOINTS = True
 """``fusion.endpoints`` of the ``tiny`` preset: the end-point head (``benchmarks/learning_ablation.py``:
-``full+ends``, moving ADE 10.5 px against 13.6 for ``full`` on unseen layouts); the paper presets, which
+``full+ends``; its third-round gain was one lucky seed, docs/training.md); the paper presets, which
 cannot be trained at scale here, keep the paper's fusion."""
+
+TINY_GOAL = True
+"""``fusion.goal`` and ``fusion.goal_prior`` of the ``tiny`` preset: the goal net and the lead prior
+(``full`` against ``full-goal``: lead FDE 21.4 px against 26.9-29.2 for three seeds on unseen layouts,
+docs/training.md, fifth round)."""
 
 
 def _fixed(decoder: DecoderConfig) -> dict:
@@ -445,11 +450,11 @@ def tiny() -> TraceGenConfig:
     128 px images -> 8 x 8 = 64 visual tokens, 24 text tokens; decoder 4 layers x 4 heads x 64 (width 256)
     with one token per query point carrying its whole 32-step trace (32 steps per frame, 1 x 1 patches ->
     400 trace tokens; the paper: 1600 tokens of 2 steps x 2 x 2 points), plus :data:`LEARNING_FIXES`,
-    :data:`TINY_TIME_SHIFT` and :data:`TINY_ENDPOINTS`.
+    :data:`TINY_TIME_SHIFT`, :data:`TINY_ENDPOINTS` and :data:`TINY_GOAL`.
     """
     cfg = TraceGenConfig(
         **_fixed(DecoderConfig(steps_per_frame=0, patch_size=1)),
-        fusion=FusionConfig(endpoints=TINY_ENDPOINTS),
+        fusion=FusionConfig(endpoints=TINY_ENDPOINTS, goal=TINY_GOAL, goal_prior=TINY_GOAL),
     )
     # At the demo's scale (hundreds of windows, minutes of CPU) the deterministic limit of the flow (all
     # training and sampling times at the noise end) measured far better than any milder shift

@@ -78,6 +78,18 @@ fusion:
   endpoints: true
   endpoint_dim: 64
   endpoint_supervision: 0.05
+  keypoint_target: moving
+  lead_fraction: 0.7
+  keypoint_layers: 2
+  endpoint_target: all
+  endpoint_follow: false
+  endpoint_key_position: true
+  goal: true
+  goal_channels: 48
+  goal_supervision: 1.0
+  goal_teacher: true
+  goal_noise: 0.03
+  goal_prior: true
 decoder:
   num_layers: 4
   num_heads: 4
