@@ -99,6 +99,8 @@ def small_config(text_dir: Path, **overrides: object) -> TraceGenConfig:
             "decoder.steps_per_frame=4",
             "trace.grid_size=10",
             "fusion.endpoints=false",
+            "fusion.goal_prior=false",
+            "fusion.goal=false",
             "autocast_bf16=false",
         ],
     )
