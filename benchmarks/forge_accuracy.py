@@ -13,6 +13,7 @@ retargeted source times:
     against the end-effector trajectory (paper: mean 1.66 / 1.79 / 2.26, std 0.82 / 1.82 / 2.69 cm), and
     against the ground-truth track of that same grid point;
 (b) all points visible in both: mean 3D error (cm) and 2D error (pixels), plus 2D end-point error;
+    and the same on the moving points alone (ground truth moving > ``MOVING_PX`` in the window);
 (c) visibility: the share of (point, step) pairs visible in the ground truth that the trace marks
     visible, and the share of points unoccluded through the whole window still visible at its end;
 (d) the tail: the 99th percentile of the 3D error, the share of the summed error carried by errors
@@ -49,6 +50,10 @@ BEFORE = (
     "depth_pose.camera_motion.background_only=false",
 )
 DEMO = ("sampling.max_side=128", "tracking.max_queries_per_chunk=1")
+MOVING_PX = 2.0
+"""Points whose ground-truth track moves more than this (pixels of the 256-pixel renders) in a window
+are "moving" (the arm, the block): their errors are reported apart, so holding still points cannot
+hide a frozen arm."""
 
 
 def body_class(name: str) -> str:
@@ -99,6 +104,8 @@ def episode_errors(
     gripper = [i for i, name in enumerate(names) if name in ("fr3/hand", "fr3/finger1", "fr3/finger2")]
     out = {
         "err3d_cm": [],
+        "err3d_moving_cm": [],
+        "err2d_moving_px": [],
         "err2d_px": [],
         "fde2d_px": [],
         "ee_vs_fk_cm": [],
@@ -131,6 +138,13 @@ def episode_errors(
         g_xyz = geometry.unproject(g[..., :2], np.maximum(g[..., 2], 1e-6), K)
         err3d = 100 * np.linalg.norm(p_xyz - g_xyz, axis=-1)
         out["err3d_cm"].append(err3d[mask])
+        # points whose ground truth moves in the image (the arm, the block): must not be frozen
+        gt_motion = np.linalg.norm(g[..., :2] - g[:, :1, :2], axis=-1)
+        moving = np.where(gv & valid[None], gt_motion, 0.0).max(axis=1) > MOVING_PX * (1 / scale)
+        out["err3d_moving_cm"].append(err3d[mask & moving[:, None]])
+        out["err2d_moving_px"].append(
+            np.linalg.norm(p[..., :2] - g[..., :2], axis=-1)[mask & moving[:, None]]
+        )
         bodies = np.array([body_class(names[b]) if b >= 0 else "none" for b in tracked.body])
         out["err3d_body"].append(np.broadcast_to(bodies[:, None], mask.shape)[mask])
         gt_seen = gv & valid[None]
@@ -188,6 +202,9 @@ def summarise(rows: list[dict], tail_cm: float) -> dict:
         "tail_share_points": float(tail.mean()),
         "tail_share_error": float(err[tail].sum() / max(err.sum(), 1e-12)),
         "tail_bodies": {str(names[i]): int(counts[i]) for i in order[:3]},
+        "moving3d_mean_cm": float(cat("err3d_moving_cm").mean()),
+        "moving2d_mean_px": float(cat("err2d_moving_px").mean()),
+        "moving2d_p90_px": float(np.percentile(cat("err2d_moving_px"), 90)),
         "median2d_px": float(np.median(cat("err2d_px"))),
         "mean2d_px": float(cat("err2d_px").mean()),
         "fde2d_px": float(cat("fde2d_px").mean()),
@@ -244,9 +261,9 @@ def main() -> None:
         f"tail > {args.tail_cm:g} cm: points / error share (bodies) | "
         "2D err median / mean (px) | 2D FDE (px) | visible recall / kept to end | "
         "EE displacement vs FK x/y/z mean (std) cm | EE endpoint vs FK x/y/z mean cm | "
-        "endpoint vs GT track of that point x/y/z cm |"
+        "endpoint vs GT track of that point x/y/z cm | moving points: 3D mean (cm) / 2D mean / p90 (px) |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for camera in args.cameras.split(","):
         eps = sorted(p for p in (root / camera).iterdir() if (p / "meta.json").is_file())[: args.max_episodes]
         for variant in args.variants.split(","):
@@ -274,7 +291,9 @@ def main() -> None:
                     f"{s['p99_3d_cm']:.1f} | "
                     f"{s['tail_share_points']:.1%} / {s['tail_share_error']:.0%} ({bodies}) | "
                     f"{s['median2d_px']:.2f} / {s['mean2d_px']:.2f} | {s['fde2d_px']:.2f} | "
-                    f"{s['visible_recall']:.0%} / {s['kept_to_end']:.0%} | {disp} | {fk} | {tr} |",
+                    f"{s['visible_recall']:.0%} / {s['kept_to_end']:.0%} | {disp} | {fk} | {tr} | "
+                    f"{s['moving3d_mean_cm']:.2f} / {s['moving2d_mean_px']:.2f} / "
+                    f"{s['moving2d_p90_px']:.2f} |",
                     flush=True,
                 )
     print(

@@ -101,6 +101,18 @@ class OcclusionConfig:
         synthetic scenes (95th-percentile error 3.3 -> 1.5 px) but loses gripper points whose
         surroundings change, which makes the end-effector traces of the 128-pixel training data worse
         (``benchmarks/forge_accuracy.py``, demo rows).
+    still_hold: a textured point whose query patch still matches the frame at its query pixel (the
+        ``hold_quantile`` of the patch's absolute grey differences, 1 = the largest, within the frame's
+        noise) is held there: it has not moved, whatever chained LK says (LK drifts on weak texture and
+        beside moving arms). The noise of frame t is the ``hold_noise_percentile`` of that difference
+        at the accepted tracked positions of the textured points (so a moving camera holds nothing),
+        times ``hold_noise_factor``, clipped to [``hold_min_difference``, ``hold_max_difference``] grey
+        levels; a point whose tracked position matches its query patch
+        better than its query pixel by more than ``hold_margin`` times that limit is not held (it
+        moved; a smaller margin lets the sub-pixel smoothing of an interpolated patch release still
+        points).
+    flat_still_at_query: a flat point kept because the scene around it is still stays at its query
+        pixel (False: at its dense-flow prediction, which wanders by up to ``flat_max_shift_px``).
     """
 
     enabled: bool = True
@@ -119,7 +131,15 @@ class OcclusionConfig:
     flat_max_shift_px: float = 1.5
     chain_appearance_check: bool = False
     chain_min_ncc: float = 0.4
-    RANGES: ClassVar[Rules] = {"*": P, "dense_preset": NN}
+    still_hold: bool = True
+    hold_noise_percentile: float = 25.0
+    hold_noise_factor: float = 3.0
+    hold_min_difference: float = 0.5
+    hold_max_difference: float = 12.0
+    hold_margin: float = 1.0
+    hold_quantile: float = 1.0
+    flat_still_at_query: bool = True
+    RANGES: ClassVar[Rules] = {"*": P, "dense_preset": NN, "hold_margin": NN}
 
 
 @dataclass(frozen=True)

@@ -125,3 +125,71 @@ def test_a_small_flat_patch_moves_with_its_textured_neighbours():
     expected = queries[0] + np.arange(6)[:, None] * shift
     assert result.visible[0].all()
     assert np.abs(result.uv[0] - expected).max() < 0.3
+
+
+def noisy_still_scene_with_a_sliding_card(frames: int = 12, step_px: float = 0.4):
+    """A weakly textured wall under sensor noise (grey std 3) and a textured card sliding by step_px
+    per frame; returns frames (T, H, W, 3), queries (M, 2), whether each query is on the card (M,)
+    and the card's true shift per frame (T, 2)."""
+    import cv2
+
+    from tracegen.forge.synthetic import texture
+
+    rng = np.random.default_rng(7)
+    wall = (0.25 * texture(96, seed=8).astype(np.float32) + 96).astype(np.float32)  # weak texture
+    card = texture(32, seed=9).astype(np.float32)
+    out, shifts = [], []
+    for t in range(frames):
+        shift = np.array([step_px * t, 0.0])
+        layer = np.zeros_like(wall)
+        mask = np.zeros(wall.shape[:2], np.float32)
+        M = np.array([[1.0, 0.0, 20.0 + shift[0]], [0.0, 1.0, 30.0]])
+        layer = cv2.warpAffine(card, M, (96, 96), dst=layer, borderMode=cv2.BORDER_TRANSPARENT)
+        mask = cv2.warpAffine(np.ones((32, 32), np.float32), M, (96, 96))[..., None]
+        image = wall * (1 - mask) + layer * mask + rng.normal(0, 3, wall.shape)
+        out.append(np.clip(image, 0, 255).astype(np.uint8))
+        shifts.append(shift)
+    queries = query_grid(96, 96, 12)
+    on_card = (queries[:, 0] > 26) & (queries[:, 0] < 46) & (queries[:, 1] > 36) & (queries[:, 1] < 56)
+    return np.stack(out), queries, on_card, np.array(shifts)
+
+
+def test_still_points_are_held_at_their_query_pixel_and_moving_ones_still_move():
+    frames, queries, on_card, shifts = noisy_still_scene_with_a_sliding_card()
+    far = np.array(
+        [not on_card[i] and np.abs(queries[i] - [36.0, 46.0]).max() > 30 for i in range(len(queries))]
+    )
+
+    def drift_and_card_error(result):
+        drift = np.linalg.norm(result.uv[far] - queries[far, None], axis=-1).max(axis=1)
+        card = np.linalg.norm(result.uv[on_card] - (queries[on_card, None] + shifts[None]), axis=-1)
+        return float(np.median(drift)), float(np.median(card[:, -1]))
+
+    held_drift, held_card = drift_and_card_error(tracker().track(frames, queries))
+    free_drift, free_card = drift_and_card_error(tracker(still_hold=False).track(frames, queries))
+    assert free_drift > 0.1  # chained LK wanders on the noisy, weakly textured wall ...
+    assert held_drift < 0.02  # ... held points do not
+    assert held_card < 0.5 and held_card <= free_card + 0.1  # the sliding card is not frozen
+    assert on_card.sum() >= 4 and far.sum() >= 20
+
+
+def test_a_slowly_panning_camera_holds_no_point():
+    """Every pixel moves a little each frame: no point may be left behind at its query pixel."""
+    import cv2
+
+    from tracegen.forge.synthetic import texture
+
+    rng = np.random.default_rng(3)
+    tex = texture(160, seed=6).astype(np.float32)
+    shift = np.array([0.35, 0.2])
+    frames = []
+    for k in range(10):
+        M = np.array([[1.0, 0, -30 + shift[0] * k], [0, 1.0, -30 + shift[1] * k]])
+        image = cv2.warpAffine(tex, M, (96, 96)) + rng.normal(0, 1.0, (96, 96, 3))
+        frames.append(np.clip(image, 0, 255).astype(np.uint8))
+    queries = query_grid(96, 96, 8)[query_grid(96, 96, 8).min(axis=1) > 8]
+    result = tracker().track(np.stack(frames), queries)
+    end = queries + 9 * shift
+    err = np.linalg.norm(result.uv[:, -1] - end, axis=1)[result.visible[:, -1]]
+    assert result.visible[:, -1].mean() > 0.6
+    assert np.median(err) < 0.3  # nobody stayed behind at the query pixel (3.6 px away)

@@ -12,9 +12,14 @@ Occlusion-aware (``tracking.occlusion.enabled``, default), every frame t:
 3. *lost textured points* are looked for again by LK from their query-frame patch, starting at the
    prediction, and count as found within ``reacquire_radius_px`` where the patch matches the query
    patch (NCC >= ``min_ncc``), so points re-appear after an occlusion;
-4. *flat points* (query patch without texture: LK cannot measure them, dense flow there is mostly
+4. *still textured points* (``still_hold``): where the query patch still matches the frame at the
+   query pixel within the frame's noise (measured from the accepted tracks' residuals), and not
+   clearly worse than at the tracked position, the point is held at its query pixel, so LK's slow
+   slide on weak texture and beside a moving arm does not accumulate; a point released from a hold
+   is measured by LK from the query frame;
+5. *flat points* (query patch without texture: LK cannot measure them, dense flow there is mostly
    interpolation) move by the agreeing displacement of their textured neighbours, or stay at their
-   pixel while the scene there is still; either way only while their patch keeps its grey level.
+   query pixel while the scene there is still; either way only while their patch keeps its grey level.
 
 A point that fails is invisible at that frame (it keeps its last good position in the result) and is
 looked for again in every later frame.
@@ -224,6 +229,7 @@ class LKTracker:
         last_good = queries.copy()
         ghost = queries.copy()  # where each point is expected (visible: its position)
         alive = inside0.copy()
+        was_held = np.zeros(len(queries), bool)
         for t in range(1, len(grays)):
             flow_f, flow_b = self._flow_pair(grays[t - 1], grays[t], (keys[t - 1], keys[t]))
             step = sample_flow(flow_f, ghost)
@@ -261,6 +267,23 @@ class LKTracker:
                 good &= appearance_ok(template[lost], sample_patches(grays[t], found, cfg.patch), cfg)
                 cand[lost[good]] = found[good]
                 ok[lost[good]] = True
+            # Still textured points: where the query patch still matches the frame at the query pixel
+            # (within this frame's noise) and no better elsewhere, the point has not moved.
+            if cfg.still_hold and len(textured_idx):
+                held = still_at_query(grays[t], queries, template, cand, ok, textured_idx, cfg)
+                # A point released after a hold moved by less than the hold could see, so its chained
+                # LK (which started from the query pixel) misses that: measure it from the query frame.
+                released = np.nonzero(was_held & ~held & ok)[0]
+                if len(released):
+                    found, status = self._lk(grays[0], grays[t], queries[released], cand[released])
+                    good = status & (
+                        np.linalg.norm(found - cand[released], axis=1) <= cfg.reacquire_radius_px
+                    )
+                    good &= inside_image(found, w, h, BORDER_TOLERANCE_PX)
+                    cand[released[good]] = found[good]
+                cand[held] = queries[held]
+                ok[held] = True
+                was_held = held
             # Flat points (no evidence of their own): moved like their textured neighbours where those
             # agree, or kept in place while the camera and the dense flow there are still.
             if len(flat_idx):
@@ -279,6 +302,47 @@ class LKTracker:
             alive = ok
             uv[:, t] = last_good
             vis[:, t] = ok
+
+
+def robust_difference(template: np.ndarray, patches: np.ndarray, quantile: float) -> np.ndarray:
+    """(M,) ``quantile`` of the absolute grey differences of patches (M, P) from their templates (M, P).
+
+    Below 1 it ignores that share of changed pixels (an arm entering the patch's edge)."""
+    return np.quantile(np.abs(patches - template), quantile, axis=1)
+
+
+def still_at_query(
+    gray: np.ndarray,
+    queries: np.ndarray,
+    template: np.ndarray,
+    cand: np.ndarray,
+    ok: np.ndarray,
+    textured_idx: np.ndarray,
+    cfg: OcclusionConfig,
+) -> np.ndarray:
+    """(M,) True for the textured points (indices textured_idx) whose query patch (M, P) still matches
+    gray (H, W) at their query pixel (M, 2) within the frame's noise, and not clearly worse than at
+    their accepted candidate (M, 2; accepted: ok, M): they have not moved (``still_hold``).
+
+    The noise is measured where the tracking is right, not where the points started: the residual of
+    the query patch at the accepted candidates (its ``hold_noise_percentile``), so a moving camera,
+    which changes every query pixel, holds nothing."""
+    held = np.zeros(len(queries), bool)
+    tex_ok = textured_idx[ok[textured_idx]]
+    at_query = robust_difference(
+        template[textured_idx], sample_patches(gray, queries[textured_idx], cfg.patch), cfg.hold_quantile
+    )
+    at_cand = np.full(len(queries), np.inf)
+    if len(tex_ok):
+        at_cand[tex_ok] = robust_difference(
+            template[tex_ok], sample_patches(gray, cand[tex_ok], cfg.patch), cfg.hold_quantile
+        )
+        noise = float(np.percentile(at_cand[tex_ok], cfg.hold_noise_percentile))
+    else:
+        noise = 0.0
+    limit = float(np.clip(cfg.hold_noise_factor * noise, cfg.hold_min_difference, cfg.hold_max_difference))
+    held[textured_idx] = (at_query <= limit) & (at_query <= at_cand[textured_idx] + cfg.hold_margin * limit)
+    return held
 
 
 def flat_neighbours(
@@ -340,5 +404,6 @@ def flat_prediction(
         still = (near <= cfg.flat_max_shift_px) & (
             np.linalg.norm(dense - fq, axis=1) <= cfg.flat_max_shift_px
         )
-    out = np.where(agree[:, None], fq + median, dense)
+    kept = fq if cfg.flat_still_at_query else dense
+    out = np.where(agree[:, None], fq + median, np.where(still[:, None], kept, dense))
     return out, agree | still
