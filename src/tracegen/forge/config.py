@@ -111,6 +111,10 @@ class OcclusionConfig:
         better than its query pixel by more than ``hold_margin`` times that limit is not held (it
         moved; a smaller margin lets the sub-pixel smoothing of an interpolated patch release still
         points).
+    hold_max_camera_px: points are held only in frames where the dominant similarity of the tracked
+        textured points (query frame -> this frame; the camera's motion) moves them by at most this
+        many pixels (median): under a moving camera, edges along the motion and flat-shaded surfaces
+        look unchanged at their query pixels (the hand-held simulated renders).
     flat_still_at_query: a flat point kept because the scene around it is still stays at its query
         pixel (False: at its dense-flow prediction, which wanders by up to ``flat_max_shift_px``).
     """
@@ -133,11 +137,12 @@ class OcclusionConfig:
     chain_min_ncc: float = 0.4
     still_hold: bool = True
     hold_noise_percentile: float = 25.0
-    hold_noise_factor: float = 3.0
+    hold_noise_factor: float = 2.0
     hold_min_difference: float = 0.5
     hold_max_difference: float = 12.0
     hold_margin: float = 1.0
     hold_quantile: float = 1.0
+    hold_max_camera_px: float = 0.5
     flat_still_at_query: bool = True
     RANGES: ClassVar[Rules] = {"*": P, "dense_preset": NN, "hold_margin": NN}
 

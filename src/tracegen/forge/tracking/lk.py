@@ -271,6 +271,13 @@ class LKTracker:
             # (within this frame's noise) and no better elsewhere, the point has not moved.
             if cfg.still_hold and len(textured_idx):
                 held = still_at_query(grays[t], queries, template, cand, ok, textured_idx, cfg)
+                # ... only under a still camera: the tracked points' dominant similarity from the query
+                # frame must move them by at most hold_max_camera_px (a moving camera holds nothing)
+                tracked = np.nonzero(ok & ~flat)[0]
+                camera = similarity_step(queries[tracked], cand[tracked])
+                shift = np.inf if camera is None else camera_shift(camera, queries[inside0])
+                if shift > cfg.hold_max_camera_px:
+                    held[:] = False
                 # A point released after a hold moved by less than the hold could see, so its chained
                 # LK (which started from the query pixel) misses that: measure it from the query frame.
                 released = np.nonzero(was_held & ~held & ok)[0]
@@ -343,6 +350,14 @@ def still_at_query(
     limit = float(np.clip(cfg.hold_noise_factor * noise, cfg.hold_min_difference, cfg.hold_max_difference))
     held[textured_idx] = (at_query <= limit) & (at_query <= at_cand[textured_idx] + cfg.hold_margin * limit)
     return held
+
+
+def camera_shift(similarity: np.ndarray, points: np.ndarray) -> float:
+    """Median distance (pixels) by which a 2x3 similarity moves points (M, 2)."""
+    if len(points) == 0:
+        return 0.0
+    moved = points @ similarity[:, :2].T + similarity[:, 2]
+    return float(np.median(np.linalg.norm(moved - points, axis=1)))
 
 
 def flat_neighbours(
