@@ -193,3 +193,32 @@ def test_a_slowly_panning_camera_holds_no_point():
     err = np.linalg.norm(result.uv[:, -1] - end, axis=1)[result.visible[:, -1]]
     assert result.visible[:, -1].mean() > 0.6
     assert np.median(err) < 0.3  # nobody stayed behind at the query pixel (3.6 px away)
+
+
+def test_no_point_is_held_while_the_camera_moves():
+    """A gentle grey ramp (like a shaded surface) under sensor noise changes by less than the noise at
+    its query pixels while the camera pans 3.5 px; the textured points show that the camera moves, so
+    nothing may be held there (hold_max_camera_px)."""
+    import cv2
+
+    from tracegen.forge.synthetic import texture
+
+    rng = np.random.default_rng(5)
+    scene = texture(160, seed=12).astype(np.float32)
+    scene[:, :80] = (40 + 0.7 * np.arange(80, dtype=np.float32))[None, :, None]
+    frames = []
+    for k in range(8):
+        M = np.array([[1.0, 0, -30 + 0.5 * k], [0, 1.0, -30.0]])
+        image = cv2.warpAffine(scene, M, (96, 96)) + rng.normal(0, 2.0, (96, 96, 3))
+        frames.append(np.clip(image, 0, 255).astype(np.uint8))
+    queries = query_grid(96, 96, 10)
+    ramp = (queries[:, 0] > 6) & (queries[:, 0] < 40) & (queries[:, 1] > 6) & (queries[:, 1] < 90)
+
+    def held_share(result):
+        return (np.abs(result.uv[ramp, -1] - queries[ramp]).max(axis=1) < 1e-9).mean()
+
+    assert held_share(tracker(hold_max_camera_px=1e3).track(np.stack(frames), queries)) > 0.9
+    result = tracker().track(np.stack(frames), queries)
+    assert held_share(result) < 0.05
+    end_x = result.uv[ramp, -1, 0][result.visible[ramp, -1]]
+    assert np.median(np.abs(end_x - (queries[ramp, 0][result.visible[ramp, -1]] + 3.5))) < 0.5
