@@ -432,7 +432,7 @@ cannot be trained at scale here, keep the paper's fusion."""
 
 TINY_GOAL = True
 """``fusion.goal`` and ``fusion.goal_prior`` of the ``tiny`` preset: the goal net and the lead prior
-(``full`` against ``full-goal``: lead FDE 21.4 px against 26.9-29.2 for three seeds on unseen layouts,
+(``full`` against ``full-goal``, three seeds each: lead FDE 21.4-23.1 px against 26.9-29.2 on unseen layouts,
 docs/training.md, fifth round)."""
 
 
