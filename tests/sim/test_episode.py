@@ -186,3 +186,33 @@ def test_cli_eval_saves_rollouts_as_episodes(tmp_path, capsys):
     ep = read_episode(folder)
     assert ep.meta["policy"] == "no_motion" and ep.meta["success"] is False
     assert episode_ground_truth(folder, 0, grid_size=4, horizon=4).uvz.shape == (16, 5, 3)
+
+
+def test_robot_state_is_written_read_and_forged_into_the_end_effector_track(recorded_block, tmp_path):
+    """robot.npz holds the TCP per frame (the live TCP at the end of the rollout); the RGB-D reader hands it
+    to the forger, which stores its projection into the query camera beside each window's trace."""
+    import tracegen.forge.sources.rgbd as rgbd
+    from tracegen.forge.config import tiny_config
+    from tracegen.forge.episode import EpisodeRef
+    from tracegen.forge.forger import EpisodeForger
+
+    env, result = recorded_block
+    folder = write_episode(env, tmp_path / "ep", result)
+    tcp = np.load(folder / "robot.npz")["tcp_world"]
+    assert tcp.shape == (env.recording.num_frames, 3)
+    np.testing.assert_allclose(tcp[-1], env.tcp_pose()[:3, 3], atol=1e-6)
+    ref = EpisodeRef("rgbd", str(folder), "simtest", "ep")
+    frames = list(rgbd.open_rgbd(ref).reader())
+    np.testing.assert_allclose(frames[5].ee_world, tcp[5])
+
+    forged = EpisodeForger(tiny_config()).forge(ref)
+    assert forged.rows, forged.rejected
+    for row in forged.rows[:3]:
+        meta = json.loads(row["meta_json"])
+        ee = np.asarray(meta["extra"]["ee_uvz"])
+        assert ee.shape == (row["num_steps"], 3)
+        q = row["query_frame"]
+        # By hand: the TCP of the query frame through that frame's pose and the row's intrinsics.
+        cam = np.linalg.inv(env.recording.T_world_cam[q]) @ np.append(tcp[q], 1.0)
+        uv = np.asarray(row["K"]).reshape(3, 3) @ (cam[:3] / cam[2])
+        np.testing.assert_allclose(ee[0], [uv[0] / row["width"], uv[1] / row["height"], cam[2]], atol=1e-4)

@@ -278,3 +278,29 @@ def test_motion_in_depth_alone_keeps_a_sample():
     flat = uvz.copy()
     flat[..., 2] = 0.0  # no depth: nothing moves
     assert filter_reason(flat, 6, filt) == "no_moving_point"
+
+
+def test_end_effector_track_is_read_padded_and_mirrored(tmp_path: Path):
+    """A row whose meta_json carries extra.ee_uvz gives ``ee_uvz`` (held after the last valid step) and
+    ``has_ee``; a horizontal flip mirrors its u like the image's; rows without it give zeros and False."""
+    rows = _rows(2)
+    meta = json.loads(rows[0]["meta_json"])
+    num_valid = int(np.sum(rows[0]["valid"]))
+    ee = np.stack(
+        [np.linspace(0.2, 0.6, SPEC.num_steps), np.full(SPEC.num_steps, 0.5), np.full(SPEC.num_steps, 0.9)], 1
+    )
+    meta.setdefault("extra", {})["ee_uvz"] = ee.tolist()
+    rows[0]["meta_json"] = json.dumps(meta)
+    root = write_forged(tmp_path / "ee", rows, SPEC)
+    by_id = {}
+    for flip in (0.0, 1.0):
+        ds = open_datasets(_data(root, val_fraction=0.0, augment=AugmentConfig(hflip_prob=flip)), SPEC).train
+        by_id[flip] = {ds[(i, 1)]["sample_id"]: ds[(i, 1)] for i in range(len(ds))}
+    plain, flipped = by_id[0.0][rows[0]["sample_id"]], by_id[1.0][rows[0]["sample_id"]]
+    expected = ee.copy()
+    expected[num_valid:] = ee[num_valid - 1]
+    assert bool(plain["has_ee"]) and plain["ee_uvz"].shape == (SPEC.num_steps, 3)
+    np.testing.assert_allclose(plain["ee_uvz"].numpy(), expected, atol=1e-6)
+    np.testing.assert_allclose(flipped["ee_uvz"][:, 0].numpy(), 31.0 / 32.0 - expected[:, 0], atol=1e-6)
+    other = by_id[0.0][rows[1]["sample_id"]]
+    assert not bool(other["has_ee"]) and float(other["ee_uvz"].abs().sum()) == 0.0

@@ -40,6 +40,8 @@ class Frame:
     index: frame number in the source episode.  rgb: (H, W, 3) uint8.
     depth: (H, W) float32 metres (0 = no measurement) or None.  K: (3, 3) or None.
     T_world_cam: (4, 4) camera pose or None.
+    ee_world: (3,) the end-effector's (tool centre point's) position in the same world frame, metres, when
+        the recording logs it (robot proprioception), or None.
     """
 
     index: int
@@ -47,6 +49,7 @@ class Frame:
     depth: np.ndarray | None = None
     K: np.ndarray | None = None
     T_world_cam: np.ndarray | None = None
+    ee_world: np.ndarray | None = None
 
 
 @dataclass(frozen=True)

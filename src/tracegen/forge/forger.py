@@ -24,6 +24,7 @@ from tracegen.forge.config import ForgeConfig
 from tracegen.forge.depth_pose import resolve_backend
 from tracegen.forge.depth_pose.camera_motion import background_mask, is_still
 from tracegen.forge.depth_pose.odometry import estimate_poses
+from tracegen.forge.end_effector import end_effector_track
 from tracegen.forge.episode import Episode, EpisodeRef, Frame
 from tracegen.forge.homography import camera_homographies
 from tracegen.forge.instructions import InstructionGenerator
@@ -86,7 +87,7 @@ class EpisodeForger:
                 depth = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
             K = fallback_K if frame.K is None else geometry.scale_intrinsics(frame.K, size, (w, h))
             timer.add("decode", start)
-            yield Frame(frame.index, rgb, depth, K, frame.T_world_cam)
+            yield Frame(frame.index, rgb, depth, K, frame.T_world_cam, frame.ee_world)
 
     # ----- chunking
 
@@ -254,6 +255,16 @@ class EpisodeForger:
             timer.add("lift_retarget", start)
             return None, "too_few_visible_points", None
         trace = trace.retargeted(spec)
+        if meta.extra.get("pose_source") == "sensor" and all(f.ee_world is not None for f in frames):
+            ee = end_effector_track(
+                np.stack([f.ee_world for f in frames]),
+                trace.meta.T_world_cam[0],
+                K0,
+                (w, h),
+                np.asarray(trace.meta.retarget["source_time"]),
+            )
+            if ee is not None:
+                trace.meta.extra["ee_uvz"] = ee.tolist()
         timer.add("lift_retarget", start)
         if trace.num_valid < cfg.lift.min_valid_steps:
             return None, "too_few_valid_steps", None

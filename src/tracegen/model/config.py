@@ -152,6 +152,11 @@ class FusionConfig:
         farthest's distance) ends and starts, from the RGB-D pixels and the
         instruction; the offsets (du, dv, dz) from each query point to both places join its local
         condition, detached (needs ``decoder.local_condition_dim`` > 0).
+    goal_source: what the goal net's two places are in training samples whose recording logged the
+        end-effector (``ee_uvz``, see docs/data-format.md): ``"end_effector"`` — where the end-effector
+        itself ends and starts (the points a controller follows; a fixed offset from the object's target
+        that a convolution learns, where the lead's end mixes arm links and stray points) — or ``"lead"``;
+        samples without the end-effector's track use the lead either way.
     goal_channels: width of the goal net's convolutions.
     goal_supervision: weight of its heatmap loss (``keypoint_sigma`` cells); the net learns from it alone.
     goal_teacher: in training, the decoder reads the places the training trace itself gives (plus
@@ -183,6 +188,7 @@ class FusionConfig:
     endpoint_follow: bool = False
     endpoint_key_position: bool = True
     goal: bool = False
+    goal_source: Literal["end_effector", "lead"] = "end_effector"
     goal_channels: int = 48
     goal_supervision: float = 1.0
     goal_teacher: bool = True
@@ -212,6 +218,8 @@ class FusionConfig:
             raise ConfigError("fusion: goal_channels must be >= 1 and goal_supervision > 0")
         if self.goal_noise < 0:
             raise ConfigError("fusion.goal_noise: must be >= 0")
+        if self.goal_source not in ("end_effector", "lead"):
+            raise ConfigError("fusion.goal_source: must be 'end_effector' or 'lead'")
         if self.goal_prior and not self.goal:
             raise ConfigError("fusion.goal_prior: needs fusion.goal")
 

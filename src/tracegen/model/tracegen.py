@@ -579,7 +579,8 @@ class TraceGen(nn.Module):
         or ``"lead"``: those
         that travel at least ``fusion.lead_fraction`` of the farthest's 2D distance) at their last valid
         step (the goal), then at step 0 (the object or tool) — and (B,) bool, whether the sample has
-        moving points at all."""
+        moving points at all. With ``"lead"`` and ``fusion.goal_source="end_effector"``, samples that
+        carry the end-effector's track (``has_ee``) give its own end and start instead."""
         end, is_moving = self.trace_ends(batch)
         uvz = batch["uvz"].to(self.device, torch.float32)
         start_uv = uvz[:, :, 0, :2]
@@ -590,7 +591,18 @@ class TraceGen(nn.Module):
         weight = moving / count.clamp_min(1.0)[:, None]
         goal = (weight[..., None] * end).sum(dim=1)
         start = (weight[..., None] * start_uv).sum(dim=1)
-        return torch.stack([goal, start], dim=1), count > 0
+        has = count > 0
+        if target == "lead" and self.config.fusion.goal_source == "end_effector" and "has_ee" in batch:
+            has_ee = batch["has_ee"].to(self.device)
+            ee = batch["ee_uvz"].to(self.device, torch.float32)  # (B, L+1, 3)
+            valid = batch["valid"].to(self.device)
+            steps = torch.arange(valid.shape[1], device=self.device)
+            last = torch.where(valid, steps, torch.zeros_like(steps)).amax(dim=1)  # (B,)
+            ee_goal = ee[torch.arange(len(last), device=self.device), last, :2]
+            goal = torch.where(has_ee[:, None], ee_goal, goal)
+            start = torch.where(has_ee[:, None], ee[:, 0, :2], start)
+            has = has | has_ee
+        return torch.stack([goal, start], dim=1), has
 
     def keypoint_loss(self, batch: Mapping[str, Any], keypoints: Keypoints) -> torch.Tensor:
         """Keypoint supervision from the traces themselves (:meth:`keypoint_places`): keypoint 0 at the

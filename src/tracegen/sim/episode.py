@@ -14,6 +14,9 @@ truth lives apart under ``sim/`` so a pipeline cannot use it by accident:
   (joints, actuators, TCP site), grasp-assist bodies, the task layout and the success details.
 - ``sim/model.xml``: the compiled scene as MJCF (reload with ``mujoco.MjModel.from_xml_path``).
 
+Beside the cameras, ``robot.npz`` holds what a real robot logs too (its proprioception, not scene ground
+truth): ``tcp_world`` (T, 3), the tool centre point in the world frame per frame (metres).
+
 The episode is written into a hidden temporary folder and renamed when complete, so an interrupted run
 leaves no partial episode and a resumed run can skip finished ones.
 """
@@ -42,6 +45,22 @@ def _names(model, kind, count: int) -> list[str]:
     import mujoco
 
     return [mujoco.mj_id2name(model, kind, i) or "" for i in range(count)]
+
+
+def tcp_positions(model, qpos: np.ndarray, tcp_site: str) -> np.ndarray:
+    """(T, 3) world position of the site ``tcp_site`` for each row of ``qpos`` (T, nq), by forward kinematics."""
+    import mujoco
+
+    site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, tcp_site)
+    if site < 0:
+        raise InputError(f"tcp_positions: the model has no site {tcp_site!r}")
+    data = mujoco.MjData(model)
+    out = np.empty((len(qpos), 3))
+    for i, q in enumerate(qpos):
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        out[i] = data.site_xpos[site]
+    return out
 
 
 def write_episode(env, out_dir: str | Path, result, extra: dict[str, Any] | None = None) -> Path:
@@ -78,6 +97,7 @@ def write_episode(env, out_dir: str | Path, result, extra: dict[str, Any] | None
     m = env.model
     robot = env.robot
     qpos = np.stack(rec.qpos)
+    np.savez_compressed(tmp / "robot.npz", tcp_world=tcp_positions(m, qpos, env.robot_spec.tcp_site))
     np.savez_compressed(
         tmp / "sim" / "state.npz",
         version=np.array(SIM_STATE_VERSION),

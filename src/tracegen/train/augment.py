@@ -49,6 +49,13 @@ def mirror_trace(uvz: torch.Tensor, visible: torch.Tensor, width: int) -> tuple[
     return out[order], visible[order]
 
 
+def mirror_points(uvz: torch.Tensor, width: int) -> torch.Tensor:
+    """(..., 3) u/W, v/H, z of points (e.g. the end-effector's track) in the horizontally flipped image."""
+    out = uvz.clone()
+    out[..., 0] = (width - 1.0) / width - uvz[..., 0]
+    return out
+
+
 def mirror_intrinsics(K: torch.Tensor, width: int) -> torch.Tensor:
     """K of the flipped image: the principal point cx -> W-1-cx (fx stays positive: the image is mirrored)."""
     out = K.clone()

@@ -7,6 +7,7 @@ in the model's batch layout (after :func:`collate`):
 - ``image`` (3, S, S) float [0, 1] and ``depth`` (1, S, S) metres (0 = missing), S = ``image_size``;
 - ``has_depth`` () bool; ``instruction`` str (drawn at random among the sample's instructions);
 - ``uvz`` (N, L+1, 3), ``valid`` (L+1,), ``visible`` (N, L+1);
+- ``ee_uvz`` (L+1, 3) the end-effector's track where the recording logged it (zeros otherwise), ``has_ee`` ();
 - ``K`` (3, 3) float64 of the original image, ``has_K`` () bool, ``image_wh`` (2,) original size in pixels;
 - ``sample_id``, ``episode_id``, ``source`` str.
 """
@@ -88,6 +89,8 @@ def prepare_sample(
         depth = torch.zeros(1, size, size)
     uvz = torch.from_numpy(raw.uvz).float()
     visible = torch.from_numpy(raw.visible)
+    has_ee = raw.ee_uvz is not None
+    ee_uvz = torch.from_numpy(raw.ee_uvz).float() if has_ee else torch.zeros(uvz.shape[1], 3)
     K = torch.from_numpy(raw.K) if raw.K is not None else torch.eye(3, dtype=torch.float64)
 
     instructions = raw.instructions or [config.default_instruction]
@@ -101,6 +104,8 @@ def prepare_sample(
         if aug.hflip_prob > 0 and float(torch.rand((), generator=generator)) < aug.hflip_prob:
             image, depth = image.flip(-1), depth.flip(-1)
             uvz, visible = augment.mirror_trace(uvz, visible, width)
+            if has_ee:
+                ee_uvz = augment.mirror_points(ee_uvz, width)
             if raw.K is not None:
                 K = augment.mirror_intrinsics(K, width)
             if aug.swap_left_right:
@@ -116,6 +121,8 @@ def prepare_sample(
         "uvz": uvz,
         "valid": torch.from_numpy(raw.valid),
         "visible": visible,
+        "ee_uvz": ee_uvz,
+        "has_ee": torch.tensor(has_ee),
         "K": K.to(torch.float64),
         "has_K": torch.tensor(raw.K is not None),
         "image_wh": torch.tensor([width, height], dtype=torch.float64),

@@ -10,6 +10,8 @@ then loads one sample at a time as a :class:`RawSample` (numpy, original resolut
 
 from __future__ import annotations
 
+import json
+
 import collections
 import io
 import math
@@ -36,7 +38,8 @@ class RawSample:
 
     image: (H, W, 3) uint8. depth: (H, W) float32 metres (0 = missing) or None.
     K: (3, 3) float64 pixels of this image, or None. uvz: (N, S, 3) float32 truncated to the spec's L+1 steps.
-    valid: (S,) bool. visible: (N, S) bool.
+    valid: (S,) bool. visible: (N, S) bool. ee_uvz: (S, 3) float32 the end-effector's track in the same
+    units (forged from recordings that log it, ``meta.extra.ee_uvz``; padded like uvz), or None.
     """
 
     sample_id: str
@@ -50,6 +53,7 @@ class RawSample:
     visible: np.ndarray
     has_depth: bool
     instructions: list[str]
+    ee_uvz: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -314,6 +318,7 @@ def decode_forged_row(
         raise InputError(f"{where}: visible/valid lengths do not match N={n}, L+1={t}")
     visible = visible_raw.reshape(n, t)[:, :s]
     instructions = [str(x) for x in (scalar("instructions") or []) if str(x).strip()]
+    ee_uvz = _end_effector(tab, where, t, s, num_valid)
     return RawSample(
         sample_id=sample_id,
         episode_id=episode_id,
@@ -326,7 +331,27 @@ def decode_forged_row(
         visible=visible,
         has_depth=bool(scalar("has_depth")),
         instructions=instructions,
+        ee_uvz=ee_uvz,
     )
+
+
+def _end_effector(tab: Any, where: str, t: int, s: int, num_valid: int) -> np.ndarray | None:
+    """The row's ``meta_json`` ``extra.ee_uvz`` as (S, 3) float32 padded after the valid steps, or None."""
+    if "meta_json" not in tab.column_names:
+        return None
+    text = tab.column("meta_json")[0].as_py()
+    if not text or "ee_uvz" not in text:
+        return None
+    try:
+        raw = json.loads(text).get("extra", {}).get("ee_uvz")
+    except (json.JSONDecodeError, AttributeError):
+        raise InputError(f"{where}: meta_json is not a JSON object") from None
+    if raw is None:
+        return None
+    ee = np.asarray(raw, dtype=np.float32)
+    if ee.shape != (t, 3) or not np.isfinite(ee).all():
+        raise InputError(f"{where}: meta_json extra.ee_uvz must be finite ({t}, 3), got {ee.shape}")
+    return pad_after_valid(ee[None, :s], num_valid)[0]
 
 
 def pad_after_valid(uvz: np.ndarray, num_valid: int) -> np.ndarray:

@@ -85,6 +85,7 @@ fusion:
   endpoint_follow: false
   endpoint_key_position: true
   goal: true
+  goal_source: end_effector
   goal_channels: 48
   goal_supervision: 1.0
   goal_teacher: true

@@ -90,6 +90,19 @@ def _load_cameras(path: Path, num_frames: int) -> tuple[np.ndarray | None, np.nd
     return K, T
 
 
+def _load_robot(path: Path, num_frames: int) -> np.ndarray | None:
+    """``robot.npz``'s ``tcp_world`` (T, 3) metres (the end-effector in the cameras' world), or None."""
+    if not path.is_file():
+        return None
+    with open_npz(path, "robot state") as data:
+        if "tcp_world" not in data.files:
+            return None
+        tcp = np.asarray(data["tcp_world"], dtype=np.float64)
+    if tcp.shape != (num_frames, 3) or not np.isfinite(tcp).all():
+        raise InputError(f"{path}: tcp_world must be finite (T, 3) with T = {num_frames}, got {tcp.shape}")
+    return tcp
+
+
 def open_rgbd(ref: EpisodeRef) -> Episode:
     folder = Path(ref.path)
     if not folder.is_dir():
@@ -134,6 +147,7 @@ def open_rgbd(ref: EpisodeRef) -> Episode:
     if "num_frames" in meta and int(meta["num_frames"]) != num:
         raise InputError(f"{folder}: meta.json says {meta['num_frames']} frames but rgb/ holds {num}")
     K_all, T_all = _load_cameras(folder / "cameras.npz", num)
+    tcp_all = _load_robot(folder / "robot.npz", num) if T_all is not None else None
     if K_all is None:
         K_side = find_intrinsics(side)
         if K_side is not None:
@@ -159,6 +173,7 @@ def open_rgbd(ref: EpisodeRef) -> Episode:
                 depth=depth,
                 K=None if K_all is None else K_all[index],
                 T_world_cam=None if T_all is None else T_all[index],
+                ee_world=None if tcp_all is None else tcp_all[index],
             )
 
     events = [Event(str(e.get("label", "")), int(e["start"]), int(e["end"])) for e in meta.get("events", [])]

@@ -1,0 +1,131 @@
+"""Why a TraceGen rollout fails: per episode, where the planned tool path ends against where the expert
+goes, whether the gripper opened, and the task's own success detail — beside the ground-truth trace.
+
+    python benchmarks/closed_loop_diagnostics.py --checkpoint RUN/final --tasks block,ball,brush \
+        --episodes 10 --seed 100000 --set render.width=128 --set render.height=128
+
+Columns (world frame, cm): ``end`` = distance in the table plane from the plan's last TCP target (or, with
+a gripper event, the TCP where the gripper opens) to the expert's goal point (block: region centre;
+ball: box centre; brush: the sweep's end point), ``start`` (brush) = distance from the lowest point of
+the plan's first dip to the expert's point behind the trash, ``opened`` = whether the plan opens the
+gripper, then the task's success detail.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+def expert_points(task, layout: dict) -> dict[str, np.ndarray]:
+    """The expert's goal (and, for brush, start) points in the table plane (world, m)."""
+    if task.name == "block":
+        return {"goal": np.asarray(layout["regions"][0]["center"], float)}
+    if task.name == "ball":
+        return {"goal": np.asarray(layout["box_center"], float)}
+    if task.name == "brush":
+        d = np.asarray(layout["direction"], float)
+        trash = np.asarray(layout["trash_pos"], float)
+        behind = trash - d * (task.head_half[0] + task.trash_half + 0.025)
+        end = np.asarray(layout["pan_center"], float) - d * (task.head_half[0] + 2 * task.trash_half)
+        return {"goal": end, "start": behind}
+    raise SystemExit(f"--tasks: no expert points for {task.name!r}")
+
+
+def plan_points(plan, T_world_base: np.ndarray) -> dict[str, object]:
+    """The plan's TCP path in the world: its end (or where it opens), the bottom of its first dip."""
+    traj = plan.trajectory
+    T = traj.tcp_targets
+    pos = (T_world_base[:3, :3] @ T[:, :3, 3].T).T + T_world_base[:3, 3]
+    times = np.asarray(traj.times)
+    opens = [e for e in traj.gripper_events if e.action == "open"]
+    if opens:
+        i = int(np.searchsorted(times, opens[0].time_s).clip(0, len(times) - 1))
+        end = pos[i]
+    else:
+        end = pos[-1]
+    z = pos[:, 2]
+    low = int(np.argmin(z[: max(2, len(z) // 2)]))
+    return {"end": end, "first_low": pos[low], "opened": bool(opens), "path": pos}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--checkpoint", required=True)
+    parser.add_argument("--tasks", default="block,ball,brush")
+    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--seed", type=int, default=100_000)
+    parser.add_argument("--samples", type=int, default=4)
+    parser.add_argument("--steps", type=int, default=10)
+    parser.add_argument("--sampler", default="heun")
+    parser.add_argument("--set", action="append", default=[], dest="overrides")
+    parser.add_argument("--json", default="")
+    args = parser.parse_args()
+
+    from tracegen.control.policy import ExpertTracePredictor, ModelPredictor, PolicyConfig, TracePolicy
+    from tracegen.model import TraceGen
+    from tracegen.sim.config import sim_config
+    from tracegen.sim.env import SimEnv
+    from tracegen.sim.policy import rollout
+    from tracegen.sim.tasks import make_task
+
+    sim_cfg = sim_config("default", args.overrides)
+    model = TraceGen.from_pretrained(args.checkpoint)
+    policies = {
+        "tracegen": TracePolicy(ModelPredictor(model, args.samples, args.steps, args.sampler, None, seed=0)),
+        "gt_trace": TracePolicy(ExpertTracePredictor()),
+    }
+    rows = []
+    for name in args.tasks.split(","):
+        task = make_task(name)
+        for seed in range(args.seed, args.seed + args.episodes):
+            row: dict[str, object] = {"task": name, "seed": seed}
+            for pname, pol in policies.items():
+                with SimEnv(make_task(name), seed, sim_cfg, render=True) as env:
+                    ref = expert_points(task, env.layout)
+                    r = rollout(env, pol)
+                    plan = pol.plans[0]
+                    pts = plan_points(plan, env.T_world_base())
+                    row[f"{pname}_ok"] = bool(r.success)
+                    row[f"{pname}_end_cm"] = 100 * float(np.linalg.norm(pts["end"][:2] - ref["goal"]))
+                    if "start" in ref:
+                        row[f"{pname}_start_cm"] = 100 * float(
+                            np.linalg.norm(pts["first_low"][:2] - ref["start"])
+                        )
+                    row[f"{pname}_opened"] = pts["opened"]
+                    row[f"{pname}_end_z_cm"] = 100 * float(pts["end"][2])
+                    row[f"{pname}_detail"] = {
+                        k: v for k, v in r.final.detail.items() if not isinstance(v, list)
+                    }
+            rows.append(row)
+            cells = [f"{name:<6} {seed}"]
+            for pname in policies:
+                cells.append(
+                    f"{pname}: {'OK ' if row[f'{pname}_ok'] else 'no '} end {row[f'{pname}_end_cm']:5.1f} cm"
+                    + (f" start {row[f'{pname}_start_cm']:5.1f}" if f"{pname}_start_cm" in row else "")
+                    + f" z {row[f'{pname}_end_z_cm']:5.1f} open {int(row[f'{pname}_opened'])}"
+                    + f" {row[f'{pname}_detail']}"
+                )
+            print(" | ".join(cells), flush=True)
+    for name in args.tasks.split(","):
+        sel = [r for r in rows if r["task"] == name]
+        for pname in policies:
+            ends = np.array([r[f"{pname}_end_cm"] for r in sel])
+            ok = sum(bool(r[f"{pname}_ok"]) for r in sel)
+            line = f"{name:<6} {pname:<9} {ok}/{len(sel)}  end median {np.median(ends):.1f} cm"
+            if f"{pname}_start_cm" in sel[0]:
+                line += f", start median {np.median([r[f'{pname}_start_cm'] for r in sel]):.1f} cm"
+            print(line)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=1, default=str)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

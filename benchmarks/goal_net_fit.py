@@ -1,0 +1,121 @@
+"""How well, and how fast, can the goal net alone learn where the lead ends and starts?
+
+Trains only ``TraceGen.goal_net`` (and the text head that feeds its FiLM) of a model preset with its own
+heatmap loss (``TraceGen.goal_loss``) on a forged dataset, and reports the median 2D error (px at 256) of
+its two places on the training samples and on held-out datasets every ``--every`` steps — against its own
+target (``fusion.goal_source``) and, in brackets, against the end-effector's own end and start where the
+samples carry its track — with the time per step. A cheap way to try goal-net changes (``--set fusion.goal_channels=64``) before a full training run.
+
+    .venv/bin/python benchmarks/goal_net_fit.py --train DEMO/dataset --heldout DEMO/dataset_val \
+        --steps 600 --batch-size 16 [--set fusion.goal_channels=64]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+REFERENCE_PX = 256.0
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--train", type=Path, required=True)
+    parser.add_argument("--heldout", type=Path, nargs="*", default=[])
+    parser.add_argument("--preset", default="tiny")
+    parser.add_argument("--set", action="append", default=[], dest="overrides")
+    parser.add_argument("--steps", type=int, default=600)
+    parser.add_argument("--batch-size", type=int, default=16)
+    parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument("--every", type=int, default=150)
+    parser.add_argument("--image-size", type=int, default=128)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    import torch
+
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    from tracegen.model import TraceGen, load_config
+    from tracegen.trace import TraceSpec
+    from tracegen.train.config import DataConfig
+    from tracegen.train.datasets import collate, open_datasets
+
+    config = load_config(args.preset, args.overrides)
+    if not config.fusion.goal:
+        raise SystemExit("goal_net_fit: the preset has no goal net (fusion.goal=false)")
+    model = TraceGen(config)
+
+    def load(path: Path) -> dict:
+        data = DataConfig(paths=(str(path),), val_fraction=0.0, image_size=args.image_size)
+        ds = open_datasets(data, TraceSpec()).train
+        return collate([ds[i] for i in range(len(ds))])
+
+    def pooled(batch: dict) -> torch.Tensor:
+        with torch.no_grad():
+            text, mask = model.text.backbone_tokens(list(batch["instruction"]), model.device)
+        tokens = model.text.head(text.float())
+        valid = mask.float()[..., None]
+        return (tokens * valid).sum(1) / valid.sum(1).clamp_min(1.0)
+
+    def subset(batch: dict, idx: torch.Tensor) -> dict:
+        return {
+            k: (v[idx] if isinstance(v, torch.Tensor) else [v[int(i)] for i in idx]) for k, v in batch.items()
+        }
+
+    def errors(batch: dict) -> list[float]:
+        """Median goal and start errors against the configured target, then against the
+        end-effector's own end and start (samples that carry its track; NaN without)."""
+        model.eval()
+        with torch.no_grad():
+            places = model.goal_net(model._rgbd_pixels(batch), pooled(batch))
+            truth, has = model.keypoint_places(batch, "lead")
+        model.train()
+        err = torch.linalg.vector_norm(places.positions - truth, dim=-1)[has] * REFERENCE_PX
+        out = [float(err[:, 0].median()), float(err[:, 1].median())]
+        has_ee = batch["has_ee"]
+        if bool(has_ee.any()):
+            last = batch["valid"].long().cumsum(1).argmax(1)
+            ee = batch["ee_uvz"][torch.arange(len(last)), last, :2]
+            ee = torch.stack([ee, batch["ee_uvz"][:, 0, :2]], dim=1)
+            e = torch.linalg.vector_norm(places.positions - ee, dim=-1)[has_ee] * REFERENCE_PX
+            out += [float(e[:, 0].median()), float(e[:, 1].median())]
+        else:
+            out += [float("nan")] * 2
+        return out
+
+    train = load(args.train)
+    heldout = {p.name: load(p) for p in args.heldout}
+    n = len(train["instruction"])
+    probe = subset(train, torch.arange(min(n, 100)))
+    params = list(model.goal_net.parameters()) + list(model.text.norm.parameters())
+    optim = torch.optim.AdamW(params, lr=args.lr, weight_decay=0.0)
+    print(
+        f"goal net {sum(p.numel() for p in model.goal_net.parameters()):,} parameters; {n} training samples; "
+        f"overrides {args.overrides}",
+        flush=True,
+    )
+    gen = torch.Generator().manual_seed(args.seed)
+    start = time.perf_counter()
+    for step in range(1, args.steps + 1):
+        idx = torch.randint(0, n, (args.batch_size,), generator=gen)
+        batch = subset(train, idx)
+        places = model.goal_net(model._rgbd_pixels(batch), pooled(batch))
+        loss = model.goal_loss(batch, places)
+        optim.zero_grad(set_to_none=True)
+        loss.backward()
+        optim.step()
+        if step % args.every == 0 or step == args.steps:
+            per_step = (time.perf_counter() - start) / step
+            cells = [f"step {step:5d} loss {float(loss):.3f} ({1000 * per_step:.0f} ms/step)"]
+            for name, batch_h in {"train": probe, **heldout}.items():
+                g, s, eg, es = errors(batch_h)
+                cells.append(f"{name} goal {g:5.1f} start {s:5.1f} (ee {eg:5.1f} / {es:5.1f})")
+            print(" | ".join(cells), flush=True)
+
+
+if __name__ == "__main__":
+    main()
