@@ -68,7 +68,7 @@ def main() -> None:
     parser.add_argument("--json", default="")
     args = parser.parse_args()
 
-    from tracegen.control.policy import ExpertTracePredictor, ModelPredictor, PolicyConfig, TracePolicy
+    from tracegen.control.policy import ExpertTracePredictor, ModelPredictor, TracePolicy
     from tracegen.model import TraceGen
     from tracegen.sim.config import sim_config
     from tracegen.sim.env import SimEnv

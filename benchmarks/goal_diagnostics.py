@@ -62,7 +62,7 @@ def main() -> None:
         given = {"net": None, "oracle": truth, "swapped": truth.roll(1, dims=0)}
         for name, places in given.items():
             if places is not None:
-                fixed = Places(places.clone(), located.places.logits)
+                fixed = Places(places.clone(), located.places.logits, located.places.depth_maps)
                 model.goal_net.forward = lambda pixels, instruction, fixed=fixed: fixed
             try:
                 with torch.no_grad():

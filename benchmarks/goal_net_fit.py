@@ -1,10 +1,11 @@
-"""How well, and how fast, can the goal net alone learn where the lead ends and starts?
+"""How well, and how fast, can the goal net alone learn where the end-effector (or the lead) ends and starts?
 
 Trains only ``TraceGen.goal_net`` (and the text head that feeds its FiLM) of a model preset with its own
 heatmap loss (``TraceGen.goal_loss``) on a forged dataset, and reports the median 2D error (px at 256) of
 its two places on the training samples and on held-out datasets every ``--every`` steps — against its own
 target (``fusion.goal_source``) and, in brackets, against the end-effector's own end and start where the
-samples carry its track — with the time per step. A cheap way to try goal-net changes (``--set fusion.goal_channels=64``) before a full training run.
+samples carry its track — with the time per step. A cheap way to try goal-net changes
+(``--set fusion.goal_channels=64``) before a full training run.
 
     .venv/bin/python benchmarks/goal_net_fit.py --train DEMO/dataset --heldout DEMO/dataset_val \
         --steps 600 --batch-size 16 [--set fusion.goal_channels=64]

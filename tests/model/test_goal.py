@@ -123,11 +123,11 @@ def test_in_training_the_decoder_reads_the_traces_places_with_noise_and_in_eval_
     target, _ = m.keypoint_places(batch, "lead")
     places = m.locate(batch).places
     m.train()
-    torch.testing.assert_close(m._places_read(batch, places), target)
+    torch.testing.assert_close(m._places_read(batch, places)[0], target)
     m.eval()
-    torch.testing.assert_close(m._places_read(batch, places), places.positions)
+    torch.testing.assert_close(m._places_read(batch, places)[0], places.positions)
     noisy = TraceGen(cfg).train()  # goal_noise 0.03 by default
-    read = noisy._places_read(batch, places, torch.Generator().manual_seed(0))
+    read, _ = noisy._places_read(batch, places, torch.Generator().manual_seed(0))
     spread = (read - target).std().item()
     assert 0.01 < spread < 0.06
 
@@ -178,3 +178,61 @@ def test_goal_prior_needs_the_goal_and_clean_trace_prediction(make_small_config)
         dataclasses.replace(
             with_goal, fusion=fusion, flow=dataclasses.replace(with_goal.flow, prediction="velocity")
         )
+
+
+def _with_end_effector(batch, has=(True, False, True)):
+    """The batch plus an end-effector track: it moves from (0.3, 0.4, 0.9) to (0.7, 0.2, 0.8) over the
+    valid steps (held after them); sample 1 has none."""
+    b, n, steps, _ = batch["uvz"].shape
+    valid = batch["valid"]
+    frac = (valid.long().cumsum(1) - 1).clamp_min(0).float()
+    frac = frac / frac.amax(dim=1, keepdim=True).clamp_min(1.0)
+    start, end = torch.tensor([0.3, 0.4, 0.9]), torch.tensor([0.7, 0.2, 0.8])
+    ee = start + frac[..., None] * (end - start)
+    out = dict(batch)
+    out["ee_uvz"] = torch.where(torch.tensor(has)[:, None, None], ee, torch.zeros_like(ee))
+    out["has_ee"] = torch.tensor(has)
+    return out
+
+
+def test_goal_places_are_the_end_effectors_own_where_the_sample_has_its_track(make_small_config, batch):
+    m = TraceGen(_with_goal(make_small_config))
+    lead, _ = m.keypoint_places(batch, "lead")
+    with_ee = _with_end_effector(batch)
+    places, has = m.keypoint_places(with_ee, "lead")
+    expected = torch.tensor([[0.7, 0.2], [0.3, 0.4]])
+    torch.testing.assert_close(places[0], expected)
+    torch.testing.assert_close(places[2], expected)
+    torch.testing.assert_close(places[1], lead[1])  # no track: the lead
+    assert bool(has.all())
+    cfg = _with_goal(make_small_config)
+    by_lead = TraceGen(dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, goal_source="lead")))
+    torch.testing.assert_close(by_lead.keypoint_places(with_ee, "lead")[0], lead)
+
+
+def test_goal_depth_maps_learn_where_in_depth_the_end_effector_is_and_set_the_priors_depth_step(
+    make_small_config, batch
+):
+    torch.manual_seed(0)
+    cfg = _with_goal(make_small_config)
+    fusion = dataclasses.replace(cfg.fusion, goal_depth=True, goal_prior=True, goal_noise=0.0)
+    m = TraceGen(dataclasses.replace(cfg, fusion=fusion))
+    with_ee = _with_end_effector(batch)
+    with_ee["depth"] = torch.full_like(batch["depth"], 1.0)  # a wall 1 m away
+    logits = torch.zeros(3, 2, 64)
+    # The end-effector ends 0.2 m and starts 0.1 m in front of the wall: maps of -0.2 / -0.1 are right.
+    right = torch.stack([torch.full((3, 8, 8), -0.2), torch.full((3, 8, 8), -0.1)], dim=1)
+    assert m.goal_depth_loss(with_ee, right).item() == pytest.approx(0.0, abs=1e-6)
+    assert m.goal_depth_loss(with_ee, torch.zeros_like(right)).item() > 0.5
+    assert m.goal_depth_loss(batch, right).item() == 0.0  # no track, no depth supervision
+    places = Places(torch.tensor([[0.5, 0.5], [0.2, 0.2]]).expand(3, 2, 2), logits, right)
+    m.eval()  # the net's places: the depth image there plus its maps
+    _, z = m._places_read(with_ee, places)
+    torch.testing.assert_close(z, torch.tensor([0.8, 0.9]).expand(3, 2))
+    m.train()  # the teacher: the track's own depths where there is one
+    _, z = m._places_read(with_ee, places)
+    torch.testing.assert_close(z[0], torch.tensor([0.8, 0.9]))
+    step = m._place_step(with_ee, torch.tensor([[0.7, 0.2], [0.3, 0.4]]).expand(3, 2, 2), z)
+    scale = torch.tensor(m.config.trace.increment_scale)
+    torch.testing.assert_close(step[0] * scale, torch.tensor([0.4, -0.2, -0.1]), atol=1e-5, rtol=0)
+    assert m.lead_prior.z_gain.item() == 1.0  # the depth step is meaningful: the prior starts using it

@@ -157,6 +157,10 @@ class FusionConfig:
         itself ends and starts (the points a controller follows; a fixed offset from the object's target
         that a convolution learns, where the lead's end mixes arm links and stray points) — or ``"lead"``;
         samples without the end-effector's track use the lead either way.
+    goal_depth: the goal net also predicts, per cell, where in depth each place lies relative to the depth
+        image there (metres; the end-effector ends in the air in front of the table it is over), trained
+        on samples with the end-effector's track; the lead prior's depth step then comes from it (and, in
+        training with ``goal_teacher``, from the track itself) instead of the depth image's difference.
     goal_channels: width of the goal net's convolutions.
     goal_supervision: weight of its heatmap loss (``keypoint_sigma`` cells); the net learns from it alone.
     goal_teacher: in training, the decoder reads the places the training trace itself gives (plus
@@ -189,6 +193,7 @@ class FusionConfig:
     endpoint_key_position: bool = True
     goal: bool = False
     goal_source: Literal["end_effector", "lead"] = "end_effector"
+    goal_depth: bool = False
     goal_channels: int = 48
     goal_supervision: float = 1.0
     goal_teacher: bool = True
@@ -222,6 +227,8 @@ class FusionConfig:
             raise ConfigError("fusion.goal_source: must be 'end_effector' or 'lead'")
         if self.goal_prior and not self.goal:
             raise ConfigError("fusion.goal_prior: needs fusion.goal")
+        if self.goal_depth and not self.goal:
+            raise ConfigError("fusion.goal_depth: needs fusion.goal")
 
 
 @dataclass(frozen=True)

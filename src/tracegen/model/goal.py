@@ -30,15 +30,33 @@ GOAL_DILATIONS = (1, 2, 4, 8)
 GOAL_STRIDES = 2
 """Stride-2 convolutions from the input (4 x grid pixels a side) to the map (grid cells a side)."""
 
+GOAL_DEPTH_SCALE_M = 0.05
+"""The unit (metres) in which the depth maps' smooth-L1 loss is measured (its quadratic zone: 5 cm)."""
+
 GOAL_WINDOW_CELLS = 2
 """Half-width of the window around a map's best cell over which its position is averaged (cells)."""
 
 
 class Places(NamedTuple):
-    """positions (B, 2, 2) in image fractions (u/W, v/H) of the goal and the start; logits (B, 2, grid²)."""
+    """positions (B, 2, 2) in image fractions (u/W, v/H) of the goal and the start; logits (B, 2, grid²);
+    with depth maps, depth_maps (B, 2, grid, grid): per cell, how far (metres, along the optical axis) the
+    place would lie in front of (negative) or behind the depth image there — the end-effector ends in the
+    air, in front of the table it is over."""
 
     positions: torch.Tensor
     logits: torch.Tensor
+    depth_maps: torch.Tensor | None = None
+
+
+def read_map(maps: torch.Tensor, positions: torch.Tensor) -> torch.Tensor:
+    """(B, M, grid, grid) maps read bilinearly at positions (B, M, 2) image fractions, map m at place m
+    -> (B, M)."""
+    b, m = positions.shape[:2]
+    grid = positions.float().reshape(b * m, 1, 1, 2) * 2.0 - 1.0
+    out = torch.nn.functional.grid_sample(
+        maps.float().reshape(b * m, 1, *maps.shape[-2:]), grid, align_corners=False
+    )
+    return out.reshape(b, m)
 
 
 def windowed_soft_argmax(logits: torch.Tensor, grid: int, window: int) -> torch.Tensor:
@@ -59,9 +77,10 @@ class GoalNet(nn.Module):
     ``4 * grid`` a side first, so the maps are ``grid`` x ``grid`` whatever the input size.
     """
 
-    def __init__(self, grid: int, channels: int, text_dim: int) -> None:
+    def __init__(self, grid: int, channels: int, text_dim: int, depth_maps: bool = False) -> None:
         super().__init__()
         self.grid = grid
+        self.depth_maps = depth_maps
         layers: list[nn.Module] = [nn.Conv2d(5, channels, 3, padding=1), nn.GELU()]
         for _ in range(GOAL_STRIDES):
             layers += [nn.Conv2d(channels, channels, 3, stride=2, padding=1), nn.GELU()]
@@ -73,7 +92,7 @@ class GoalNet(nn.Module):
         for d in GOAL_DILATIONS:
             context += [nn.Conv2d(channels, channels, 3, padding=d, dilation=d), nn.GELU()]
         self.context = nn.Sequential(*context)
-        self.out = nn.Conv2d(channels, GOAL_PLACES, 1)
+        self.out = nn.Conv2d(channels, GOAL_PLACES * (2 if depth_maps else 1), 1)
 
     def forward(self, pixels: torch.Tensor, instruction: torch.Tensor) -> Places:
         side = self.grid * 2**GOAL_STRIDES
@@ -81,10 +100,12 @@ class GoalNet(nn.Module):
         h = self.stem(x)
         scale, shift = self.film(instruction.to(h.dtype)).chunk(2, dim=-1)
         h = h * (1.0 + scale[..., None, None]) + shift[..., None, None]
-        logits = self.out(self.context(h)).flatten(2).float()  # (B, 2, grid²)
+        out = self.out(self.context(h)).float()
+        logits = out[:, :GOAL_PLACES].flatten(2)  # (B, 2, grid²)
         with torch.no_grad():
             positions = windowed_soft_argmax(logits, self.grid, GOAL_WINDOW_CELLS)
-        return Places(positions, logits)
+        depth_maps = out[:, GOAL_PLACES:] if self.depth_maps else None
+        return Places(positions, logits, depth_maps)
 
 
 class LeadPrior(nn.Module):
@@ -96,17 +117,18 @@ class LeadPrior(nn.Module):
     prior (B, N, L, 3) = gate_n * profile_l * (du, dv, w_z dz), in the normalised target units: gate_n in
     (0, 1) from the point's local condition (is it on the gripper or what it holds?), profile_l a learned
     monotone schedule from 0 to 1 at the last step, (du, dv, dz) the step from the start place to the goal
-    place divided by the target scale, and w_z a learned gain (0 at first: the depth under the goal place
-    is the table's, not where the gripper ends).
+    place divided by the target scale, and w_z a learned gain (0 at first when dz is the depth image's
+    difference between the places — the depth under the goal place is the table's, not where the gripper
+    ends — and 1 when the goal net's depth maps say where in depth the places are).
     """
 
-    def __init__(self, local_dim: int, steps: int, hidden: int) -> None:
+    def __init__(self, local_dim: int, steps: int, hidden: int, z_gain: float = 0.0) -> None:
         super().__init__()
         self.gate = nn.Sequential(
             nn.LayerNorm(local_dim), nn.Linear(local_dim, hidden), nn.GELU(), nn.Linear(hidden, 1)
         )
         self.profile_logits = nn.Parameter(torch.zeros(steps))
-        self.z_gain = nn.Parameter(torch.zeros(()))
+        self.z_gain = nn.Parameter(torch.full((), float(z_gain)))
 
     def profile(self) -> torch.Tensor:
         """(L,) the share of the displacement reached at each output step: increasing, last = 1."""

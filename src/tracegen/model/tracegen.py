@@ -27,7 +27,7 @@ from tracegen.model.decoder import TraceDecoder, pack, unpack
 from tracegen.model.encoders import ImageEncoder, TextEncoder, count_parameters, token_grid
 from tracegen.model.endpoints import ENDPOINT_CHANNELS, EndpointHead, Endpoints
 from tracegen.model.fusion import PrismaticFusion
-from tracegen.model.goal import GOAL_PLACES, GoalNet, LeadPrior, Places
+from tracegen.model.goal import GOAL_DEPTH_SCALE_M, GOAL_PLACES, GoalNet, LeadPrior, Places, read_map
 from tracegen.model.keypoints import (
     KEYPOINT_OFFSET_CHANNELS,
     Keypoints,
@@ -154,9 +154,15 @@ class TraceGen(nn.Module):
                 follow=fc.endpoint_follow,
                 key_position=fc.endpoint_key_position,
             )
-        self.goal_net = GoalNet(fc.keypoint_grid, fc.goal_channels, self.text.dim) if fc.goal else None
+        self.goal_net = (
+            GoalNet(fc.keypoint_grid, fc.goal_channels, self.text.dim, depth_maps=fc.goal_depth)
+            if fc.goal
+            else None
+        )
         self.lead_prior = (
-            LeadPrior(local_dim, config.trace.horizon, fc.goal_channels) if fc.goal_prior else None
+            LeadPrior(local_dim, config.trace.horizon, fc.goal_channels, z_gain=float(fc.goal_depth))
+            if fc.goal_prior
+            else None
         )
         self.local_proj: nn.Module | None = None
         if local_dim:
@@ -335,35 +341,60 @@ class TraceGen(nn.Module):
                 read = None
                 if self.goal_net is not None:
                     places = self.goal_net(self._rgbd_pixels(batch), instruction)
-                    read = self._places_read(batch, places, generator)
+                    read, read_z = self._places_read(batch, places, generator)
                 local, endpoints = self._local_condition(
                     batch, visual, None if keypoints is None else keypoints.positions, instruction, read
                 )
                 if self.lead_prior is not None and read is not None:
-                    prior = self.lead_prior(local, self._place_step(batch, read))
+                    prior = self.lead_prior(local, self._place_step(batch, read, read_z))
         full_mask = torch.cat([mask.new_ones(b, self.num_visual_tokens), mask], dim=1)
         located = Located(keypoints, endpoints, places, prior)
         return cond.float(), full_mask, None if local is None else local.float(), located
 
     def _places_read(
         self, batch: Mapping[str, Any], places: Places, generator: torch.Generator | None = None
-    ) -> torch.Tensor:
-        """(B, 2, 2) the places the decoder reads: the goal net's, or in training with
-        ``fusion.goal_teacher`` those of the training trace plus noise (the net's where a trace has no
-        moving point). Detached either way."""
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The places the decoder reads, (B, 2, 2) image fractions, and with ``fusion.goal_depth`` their
+        depths (B, 2) metres (0 = unknown): the goal net's, or in training with ``fusion.goal_teacher``
+        those of the training trace plus noise (the net's where a trace has no moving point; the
+        end-effector's own depths where the sample has its track). Detached either way."""
         fc = self.config.fusion
+        positions = places.positions.detach()
+        z = None
+        if places.depth_maps is not None:
+            z = self._place_depths(batch, positions, places.depth_maps).detach()
         if not (self.training and fc.goal_teacher and "uvz" in batch):
-            return places.positions.detach()
+            return positions, z
         with torch.no_grad():
             target, has = self.keypoint_places(batch, "lead")
             noise = torch.randn(target.shape, device=target.device, generator=generator) * fc.goal_noise
-            return torch.where(has[:, None, None], target + noise, places.positions).detach()
+            positions = torch.where(has[:, None, None], target + noise, positions).detach()
+            if z is not None:
+                ee, has_ee = self.end_effector_places(batch)
+                taught = self._place_depths(batch, positions, places.depth_maps)
+                if ee is not None:
+                    taught = torch.where(has_ee[:, None], ee[..., 2], taught)
+                z = taught.detach()
+        return positions, z
 
-    def _place_step(self, batch: Mapping[str, Any], places: torch.Tensor) -> torch.Tensor:
-        """(B, 3) the step from the start place to the goal place (places (B, 2, 2) image fractions) in
-        normalised target units: du, dv and the depth image's dz between them (0 where either has none)."""
+    def _place_depths(
+        self, batch: Mapping[str, Any], positions: torch.Tensor, maps: torch.Tensor
+    ) -> torch.Tensor:
+        """(B, 2) metres: the depth image at each place plus the goal net's depth map there (0 where the
+        image has no depth)."""
         depth = self._rgbd_pixels(batch)[:, 3:4]
-        z = F.grid_sample(depth, places.float()[:, None] * 2.0 - 1.0, align_corners=False)[:, 0, 0]  # (B, 2)
+        z = F.grid_sample(depth, positions.float()[:, None] * 2.0 - 1.0, align_corners=False)[:, 0, 0]
+        return torch.where(z > 0, z + read_map(maps, positions), torch.zeros_like(z))
+
+    def _place_step(
+        self, batch: Mapping[str, Any], places: torch.Tensor, z: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """(B, 3) the step from the start place to the goal place (places (B, 2, 2) image fractions) in
+        normalised target units: du, dv and dz — between the places' depths ``z`` (B, 2) metres when
+        given, else the depth image's between them (0 where either has none)."""
+        if z is None:
+            depth = self._rgbd_pixels(batch)[:, 3:4]
+            z = F.grid_sample(depth, places.float()[:, None] * 2.0 - 1.0, align_corners=False)[:, 0, 0]
         dz = torch.where((z > 0).all(dim=1), z[:, 0] - z[:, 1], torch.zeros_like(z[:, 0]))
         step = torch.cat([places[:, 0] - places[:, 1], dz[:, None]], dim=1).float()
         scale = torch.tensor(self.config.trace.increment_scale, device=step.device, dtype=step.dtype)
@@ -592,17 +623,27 @@ class TraceGen(nn.Module):
         goal = (weight[..., None] * end).sum(dim=1)
         start = (weight[..., None] * start_uv).sum(dim=1)
         has = count > 0
-        if target == "lead" and self.config.fusion.goal_source == "end_effector" and "has_ee" in batch:
-            has_ee = batch["has_ee"].to(self.device)
-            ee = batch["ee_uvz"].to(self.device, torch.float32)  # (B, L+1, 3)
-            valid = batch["valid"].to(self.device)
-            steps = torch.arange(valid.shape[1], device=self.device)
-            last = torch.where(valid, steps, torch.zeros_like(steps)).amax(dim=1)  # (B,)
-            ee_goal = ee[torch.arange(len(last), device=self.device), last, :2]
-            goal = torch.where(has_ee[:, None], ee_goal, goal)
-            start = torch.where(has_ee[:, None], ee[:, 0, :2], start)
-            has = has | has_ee
-        return torch.stack([goal, start], dim=1), has
+        places = torch.stack([goal, start], dim=1)
+        if target == "lead" and self.config.fusion.goal_source == "end_effector":
+            ee, has_ee = self.end_effector_places(batch)
+            if ee is not None:
+                places = torch.where(has_ee[:, None, None], ee[..., :2], places)
+                has = has | has_ee
+        return places, has
+
+    def end_effector_places(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor | None, torch.Tensor]:
+        """Where the end-effector ends (its last valid step) and starts, from the samples' own track:
+        (B, 2, 3) u/W, v/H, z, or None when the batch carries no track, and (B,) bool, which samples do."""
+        b = len(batch["valid"])
+        if "has_ee" not in batch:
+            return None, torch.zeros(b, dtype=torch.bool, device=self.device)
+        has_ee = batch["has_ee"].to(self.device)
+        ee = batch["ee_uvz"].to(self.device, torch.float32)  # (B, L+1, 3)
+        valid = batch["valid"].to(self.device)
+        steps = torch.arange(valid.shape[1], device=self.device)
+        last = torch.where(valid, steps, torch.zeros_like(steps)).amax(dim=1)  # (B,)
+        end = ee[torch.arange(b, device=self.device), last]
+        return torch.stack([end, ee[:, 0]], dim=1), has_ee
 
     def keypoint_loss(self, batch: Mapping[str, Any], keypoints: Keypoints) -> torch.Tensor:
         """Keypoint supervision from the traces themselves (:meth:`keypoint_places`): keypoint 0 at the
@@ -622,7 +663,26 @@ class TraceGen(nn.Module):
         samples whose trace moves."""
         target, has = self.keypoint_places(batch, "lead")
         err = heatmap_divergence(places.logits, target, self.config.fusion.keypoint_sigma).sum(-1)
-        return torch.where(has, err, torch.zeros_like(err)).sum() / has.sum().clamp_min(1)
+        loss = torch.where(has, err, torch.zeros_like(err)).sum() / has.sum().clamp_min(1)
+        if places.depth_maps is not None:
+            loss = loss + self.goal_depth_loss(batch, places.depth_maps)
+        return loss
+
+    def goal_depth_loss(self, batch: Mapping[str, Any], maps: torch.Tensor) -> torch.Tensor:
+        """Smooth L1 (in units of ``GOAL_DEPTH_SCALE_M``) of the goal net's depth maps, read at the
+        end-effector's true end and start, from where it really is in depth relative to the depth image;
+        mean over samples with its track and depth there (0 without any)."""
+        ee, has_ee = self.end_effector_places(batch)
+        if ee is None or not bool(has_ee.any()):
+            return maps.sum() * 0.0
+        depth = self._rgbd_pixels(batch)[:, 3:4]
+        image_z = F.grid_sample(depth, ee[..., :2][:, None] * 2.0 - 1.0, align_corners=False)[:, 0, 0]
+        ok = has_ee[:, None] & (image_z > 0)  # (B, 2)
+        predicted = read_map(maps, ee[..., :2])
+        err = F.smooth_l1_loss(
+            predicted / GOAL_DEPTH_SCALE_M, (ee[..., 2] - image_z) / GOAL_DEPTH_SCALE_M, reduction="none"
+        )
+        return torch.where(ok, err, torch.zeros_like(err)).sum() / ok.sum().clamp_min(1)
 
     def trace_ends(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
         """Where each training trace ends: (B, N, 2) u/W, v/H at the last valid step, and (B, N) bool,

@@ -48,7 +48,7 @@ def _names(model, kind, count: int) -> list[str]:
 
 
 def tcp_positions(model, qpos: np.ndarray, tcp_site: str) -> np.ndarray:
-    """(T, 3) world position of the site ``tcp_site`` for each row of ``qpos`` (T, nq), by forward kinematics."""
+    """(T, 3) world position of the site ``tcp_site`` for each row of ``qpos`` (T, nq): forward kinematics."""
     import mujoco
 
     site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, tcp_site)

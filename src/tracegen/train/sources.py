@@ -10,10 +10,9 @@ then loads one sample at a time as a :class:`RawSample` (numpy, original resolut
 
 from __future__ import annotations
 
-import json
-
 import collections
 import io
+import json
 import math
 from collections import Counter, OrderedDict
 from dataclasses import dataclass, field
