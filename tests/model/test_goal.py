@@ -183,7 +183,6 @@ def test_goal_prior_needs_the_goal_and_clean_trace_prediction(make_small_config)
 def _with_end_effector(batch, has=(True, False, True)):
     """The batch plus an end-effector track: it moves from (0.3, 0.4, 0.9) to (0.7, 0.2, 0.8) over the
     valid steps (held after them); sample 1 has none."""
-    b, n, steps, _ = batch["uvz"].shape
     valid = batch["valid"]
     frac = (valid.long().cumsum(1) - 1).clamp_min(0).float()
     frac = frac / frac.amax(dim=1, keepdim=True).clamp_min(1.0)
