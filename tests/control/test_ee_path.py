@@ -140,3 +140,36 @@ def test_kabsch_falls_back_to_fixed_orientation_for_non_rigid_motion():
     path = aggregate_path(soft, T_base_cam, sel, np.eye(4), PathConfig(orientation="kabsch"))
     assert path.orientation == "fixed"
     assert any("rigidly" in n for n in path.notes)
+
+
+def test_a_trace_with_an_end_effector_track_is_followed_by_that_track():
+    """The track (u/W, v/H, z in the query camera) is lifted to the base frame and its displacement moves
+    the start pose; with ``use_ee_track=False`` the grid points decide again."""
+    from tracegen.control.ee_path import ee_path_from_trace
+
+    centre = np.array([0.45, 0.0, 0.0])
+    motion = motion_sequence(np.array([0.05, 0.12, 0.08]), np.zeros(3), centre, 7)
+    trace, T_base_cam, _ = rigid_scene_trace(centre, 0.07, motion)
+    # The end-effector goes from 5 cm over the centre 20 cm along base -y and 3 cm down, linearly.
+    base = centre + np.array([0.0, 0.0, 0.05]) + np.linspace(0, 1, 7)[:, None] * np.array([0.0, -0.2, -0.03])
+    cam = (np.linalg.inv(T_base_cam) @ np.c_[base, np.ones(7)].T).T[:, :3]
+    K = trace.meta.K
+    pix = (K @ (cam / cam[:, 2:3]).T).T
+    w, h = trace.meta.image_size
+    trace.meta.extra["ee_uvz"] = np.c_[pix[:, 0] / w, pix[:, 1] / h, cam[:, 2]].tolist()
+    start = np.eye(4)
+    start[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    start[:3, 3] = [0.3, 0.1, 0.2]  # the robot's TCP, wherever it is: the track's motion is applied to it
+    path = ee_path_from_trace(trace, T_base_cam, start, None, PathConfig(smooth_window=1))
+    assert path.selection.method == "ee-track"
+    np.testing.assert_allclose(path.positions - path.positions[0], base - base[0], atol=1e-6)
+    np.testing.assert_allclose(path.poses[0], start, atol=1e-12)
+    points = ee_path_from_trace(
+        trace,
+        T_base_cam,
+        start,
+        SelectionConfig(use_ee_track=False, gripper_radius_m=0.08, depth_tolerance_m=0.2),
+        PathConfig(smooth_window=1),
+    )
+    assert points.selection.method != "ee-track"
+    assert np.linalg.norm(points.positions[-1] - path.positions[-1]) > 0.05

@@ -59,6 +59,8 @@ class SelectionConfig:
     displacement tracks agree within ``cluster_tolerance_m`` (RMS over steps).
     gripper_offsets_m: points along the TCP z axis (0 = TCP, negative = towards the hand) that are
         projected as gripper centres, so the fingers and the hand count, not only the TCP.
+    use_ee_track: follow the trace's own end-effector track (``meta.extra["ee_uvz"]``: logged, or
+        predicted by a model with ``fusion.ee_track``) instead of selecting points, when it has one.
     """
 
     gripper_radius_m: float = 0.05
@@ -70,6 +72,7 @@ class SelectionConfig:
     moving_threshold_m: float = 0.02
     cluster_tolerance_m: float = 0.03
     min_cluster_points: int = 2
+    use_ee_track: bool = True
 
     def __post_init__(self) -> None:
         if self.gripper_radius_m <= 0 or self.max_radius_m < self.gripper_radius_m or self.radius_growth <= 1:

@@ -168,6 +168,11 @@ def rescale_trace(
     out = uvz.copy()
     out[..., 2] = uvz[..., 2] * scale
     meta = dataclasses.replace(trace.meta, extra=dict(trace.meta.extra))
+    if meta.extra.get("ee_uvz") is not None:  # the end-effector's own track, rescaled the same way
+        ee = np.asarray(meta.extra["ee_uvz"], dtype=np.float64)
+        at = ee[:, :2] if cfg.sample_at == "step" else np.broadcast_to(ee[:1, :2], ee[:, :2].shape)
+        ee[:, 2] = ee[:, 2] * sample_map(ratio, at[None])[0]
+        meta.extra["ee_uvz"] = ee.tolist()
     meta.extra["depth_rescale"] = {
         "method": cfg.method,
         "global_ratio": global_ratio,

@@ -26,7 +26,7 @@ from tracegen.errors import InputError
 from tracegen.geometry import kabsch, make_transform, matrix_to_rotvec, rotation_angle, rotvec_to_matrix
 from tracegen.trace import Trace
 
-SelectionMethod = Literal["gripper", "moving-cluster", "none"]
+SelectionMethod = Literal["gripper", "moving-cluster", "none", "ee-track"]
 
 
 @dataclass(frozen=True)
@@ -309,6 +309,57 @@ def aggregate_path(
     return EEPath(poses, selection, inlier_fraction, "kabsch" if use_rotation else "fixed", notes)
 
 
+def end_effector_track(trace: Trace) -> np.ndarray | None:
+    """The trace's own end-effector track, ``meta.extra["ee_uvz"]`` as (L+1, 3), or None without one.
+
+    Forged traces of robot recordings carry the logged one, traces predicted by a model with
+    ``fusion.ee_track`` the predicted one (docs/data-format.md)."""
+    raw = trace.meta.extra.get("ee_uvz")
+    if raw is None:
+        return None
+    track = np.asarray(raw, dtype=np.float64)
+    if track.shape != (trace.num_steps, 3) or not np.isfinite(track).all():
+        raise InputError(
+            f"trace.meta.extra.ee_uvz: expected finite ({trace.num_steps}, 3), got {track.shape}"
+        )
+    return track
+
+
+def path_from_ee_track(
+    trace: Trace,
+    track: np.ndarray,
+    T_base_cam: np.ndarray,
+    T_base_tcp0: np.ndarray | None = None,
+    config: PathConfig | None = None,
+) -> EEPath:
+    """The TCP path that moves as the end-effector track (L+1, 3) does: the start pose translated by the
+    track's displacement in the base frame (orientation kept), one pose per valid trace step.
+
+    Without robot state the path starts at the track's own start, pointing down."""
+    cfg = config or PathConfig()
+    if trace.meta.K is None:
+        raise InputError("trace.meta.K: intrinsics are needed to lift the end-effector track to 3D")
+    steps = max(trace.num_valid, 1)
+    w, h = trace.meta.image_size
+    pixels = np.stack([track[:steps, 0] * w, track[:steps, 1] * h], axis=-1)
+    K = np.asarray(trace.meta.K, dtype=np.float64)
+    rays = np.linalg.solve(K, np.concatenate([pixels, np.ones((steps, 1))], axis=1).T).T
+    cam = rays * track[:steps, 2:3]
+    base = geometry.transform_points(np.asarray(T_base_cam, dtype=np.float64), cam)
+    translations = _smooth(base - base[:1], cfg.smooth_window)
+    notes = ["followed the trace's end-effector track"]
+    if T_base_tcp0 is None:
+        start = make_transform(np.diag([1.0, -1.0, -1.0]), base[0])
+        notes.append("start pose from the track's start (top-down)")
+    else:
+        start = np.asarray(T_base_tcp0, dtype=np.float64)
+        geometry.check_transform(start, name="T_base_tcp0")
+    poses = np.repeat(start[None], steps, axis=0)
+    poses[:, :3, 3] += translations
+    selection = Selection(np.zeros(0, int), "ee-track")
+    return EEPath(poses, selection, np.ones(steps), "fixed", notes)
+
+
 def ee_path_from_trace(
     trace: Trace,
     T_base_cam: np.ndarray,
@@ -316,8 +367,14 @@ def ee_path_from_trace(
     selection_config: SelectionConfig | None = None,
     path_config: PathConfig | None = None,
 ) -> EEPath:
-    """Select the end-effector points and aggregate them (``select_ee_points`` + ``aggregate_path``)."""
+    """The end-effector's own track when the trace carries one and ``selection.use_ee_track`` (see
+    :func:`path_from_ee_track`), else select the end-effector points and aggregate them
+    (``select_ee_points`` + ``aggregate_path``)."""
     if not trace.has_depth:
         raise InputError("end-effector path: the trace has no depth (2D-only); a 3D path needs z")
+    cfg = selection_config or SelectionConfig()
+    track = end_effector_track(trace) if cfg.use_ee_track else None
+    if track is not None:
+        return path_from_ee_track(trace, track, T_base_cam, T_base_tcp0, path_config)
     selection = select_ee_points(trace, T_base_cam, T_base_tcp0, selection_config)
     return aggregate_path(trace, T_base_cam, selection, T_base_tcp0, path_config)

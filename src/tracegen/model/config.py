@@ -161,6 +161,10 @@ class FusionConfig:
         image there (metres; the end-effector ends in the air in front of the table it is over), trained
         on samples with the end-effector's track; the lead prior's depth step then comes from it (and, in
         training with ``goal_teacher``, from the track itself) instead of the depth image's difference.
+    ee_track: an :class:`tracegen.model.ee_track.EndEffectorHead` predicts the end-effector's own track
+        from the goal net's places and the instruction, trained on samples with the end-effector's track
+        (weight ``ee_track_supervision``); predicted traces carry it as ``meta.extra["ee_uvz"]`` and the
+        controller follows it (needs ``goal``).
     goal_channels: width of the goal net's convolutions.
     goal_supervision: weight of its heatmap loss (``keypoint_sigma`` cells); the net learns from it alone.
     goal_teacher: in training, the decoder reads the places the training trace itself gives (plus
@@ -194,6 +198,8 @@ class FusionConfig:
     goal: bool = False
     goal_source: Literal["end_effector", "lead"] = "end_effector"
     goal_depth: bool = False
+    ee_track: bool = False
+    ee_track_supervision: float = 1.0
     goal_channels: int = 48
     goal_supervision: float = 1.0
     goal_teacher: bool = True
@@ -229,6 +235,10 @@ class FusionConfig:
             raise ConfigError("fusion.goal_prior: needs fusion.goal")
         if self.goal_depth and not self.goal:
             raise ConfigError("fusion.goal_depth: needs fusion.goal")
+        if self.ee_track and not self.goal:
+            raise ConfigError("fusion.ee_track: needs fusion.goal")
+        if self.ee_track_supervision < 0:
+            raise ConfigError("fusion.ee_track_supervision: must be >= 0")
 
 
 @dataclass(frozen=True)

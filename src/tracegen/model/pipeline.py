@@ -315,6 +315,13 @@ class TraceGenPipeline:
         uvz = self.sample(batch, num_samples, steps, sampler_name, guidance, seed)[0].cpu().numpy()
         if has_depth:
             uvz[..., 2] = np.maximum(uvz[..., 2], model.config.min_predicted_depth)
+        ee_uvz = None
+        if model.ee_head is not None:
+            ee_uvz = model.locate(batch).ee_track[0].float().cpu().numpy()
+            if has_depth:
+                ee_uvz[:, 2] = np.maximum(ee_uvz[:, 2], model.config.min_predicted_depth)
+            else:
+                ee_uvz[:, 2] = 0.0
         spec = model.config.trace
         traces = []
         for i in range(num_samples):
@@ -329,6 +336,7 @@ class TraceGenPipeline:
                     "guidance": float(guidance),
                     "seed": seed,
                     "sample_index": i,
+                    **({} if ee_uvz is None else {"ee_uvz": ee_uvz.tolist()}),
                 },
             )
             traces.append(

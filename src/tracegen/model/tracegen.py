@@ -24,6 +24,7 @@ from tracegen.model import flow
 from tracegen.model.batch import check_observation, check_traces
 from tracegen.model.config import TraceGenConfig
 from tracegen.model.decoder import TraceDecoder, pack, unpack
+from tracegen.model.ee_track import EndEffectorHead
 from tracegen.model.encoders import ImageEncoder, TextEncoder, count_parameters, token_grid
 from tracegen.model.endpoints import ENDPOINT_CHANNELS, EndpointHead, Endpoints
 from tracegen.model.fusion import PrismaticFusion
@@ -48,6 +49,8 @@ class Located(NamedTuple):
     endpoints: Endpoints | None
     places: Places | None = None
     prior: torch.Tensor | None = None
+    ee_track: torch.Tensor | None = None
+    """(B, L+1, 3) the end-effector's predicted track, u/W, v/H, z (``fusion.ee_track``), or None."""
 
 
 class Conditions(NamedTuple):
@@ -69,6 +72,8 @@ INIT_STD = 0.02
 """Standard deviation of the learned null condition and depth-mask token at initialisation."""
 LOCAL_PIXEL_CHANNELS = 5
 """RGB, depth (metres) and its validity sampled under each query point (part of the local condition)."""
+EE_HEAD_HIDDEN = 128
+"""Width of the end-effector head's MLP (``fusion.ee_track``)."""
 
 
 def config_digest(config: TraceGenConfig | Mapping[str, Any]) -> str:
@@ -164,6 +169,9 @@ class TraceGen(nn.Module):
             if fc.goal_prior
             else None
         )
+        self.ee_head = (
+            EndEffectorHead(self.text.dim, config.trace.horizon, EE_HEAD_HIDDEN) if fc.ee_track else None
+        )
         self.local_proj: nn.Module | None = None
         if local_dim:
             local_in = visual_width + LOCAL_PIXEL_CHANNELS + KEYPOINT_OFFSET_CHANNELS * num_keypoints
@@ -222,6 +230,7 @@ class TraceGen(nn.Module):
         for label, modules in (
             ("end points", [self.endpoint_net, self.endpoint_head]),
             ("goal", [self.goal_net]),
+            ("end-effector track", [self.ee_head]),
             ("local condition", [self.local_proj]),
         ):
             counts = [count_parameters(m) for m in modules if m is not None]
@@ -334,7 +343,7 @@ class TraceGen(nn.Module):
                 positions, kp_tokens, kp_logits = self.keypoints(source)
                 keypoints = Keypoints(positions.float(), kp_logits.float())
                 cond = torch.cat([cond[:, :n_image], kp_tokens.to(cond.dtype), cond[:, n_image:]], dim=1)
-            local, endpoints, places, prior = None, None, None, None
+            local, endpoints, places, prior, ee_track = None, None, None, None, None
             if self.local_proj is not None:
                 valid = mask.float()[..., None]
                 instruction = (text_tokens.float() * valid).sum(1) / valid.sum(1).clamp_min(1.0)
@@ -345,10 +354,14 @@ class TraceGen(nn.Module):
                 local, endpoints = self._local_condition(
                     batch, visual, None if keypoints is None else keypoints.positions, instruction, read
                 )
-                if self.lead_prior is not None and read is not None:
-                    prior = self.lead_prior(local, self._place_step(batch, read, read_z))
+                if read is not None and (self.lead_prior is not None or self.ee_head is not None):
+                    step = self._place_step(batch, read, read_z)
+                    if self.lead_prior is not None:
+                        prior = self.lead_prior(local, step)
+                    if self.ee_head is not None:
+                        ee_track = self._ee_track(batch, instruction, step, read, read_z)
         full_mask = torch.cat([mask.new_ones(b, self.num_visual_tokens), mask], dim=1)
-        located = Located(keypoints, endpoints, places, prior)
+        located = Located(keypoints, endpoints, places, prior, ee_track)
         return cond.float(), full_mask, None if local is None else local.float(), located
 
     def _places_read(
@@ -376,6 +389,42 @@ class TraceGen(nn.Module):
                     taught = torch.where(has_ee[:, None], ee[..., 2], taught)
                 z = taught.detach()
         return positions, z
+
+    def _ee_track(
+        self,
+        batch: Mapping[str, Any],
+        instruction: torch.Tensor,
+        step: torch.Tensor,
+        places: torch.Tensor,
+        z: torch.Tensor | None,
+    ) -> torch.Tensor:
+        """(B, L+1, 3) absolute u/W, v/H, z of the end-effector: its start place (and depth there: the
+        places' depths with ``fusion.goal_depth``, else the depth image's) plus the head's displacements."""
+        if z is None:
+            depth = self._rgbd_pixels(batch)[:, 3:4]
+            z = F.grid_sample(depth, places.float()[:, None] * 2.0 - 1.0, align_corners=False)[:, 0, 0]
+        start = torch.cat([places[:, 1].float(), z[:, 1:2].float()], dim=-1)  # (B, 3)
+        scale = torch.tensor(self.config.trace.increment_scale, device=start.device, dtype=start.dtype)
+        assert self.ee_head is not None
+        disp = self.ee_head(instruction, step) * scale  # (B, L, 3)
+        return torch.cat([start[:, None], start[:, None] + disp], dim=1)
+
+    def ee_track_loss(self, batch: Mapping[str, Any], track: torch.Tensor) -> torch.Tensor:
+        """Mean squared error, in normalised target units, of the predicted end-effector displacements
+        (track (B, L+1, 3)) from the sample's own (``ee_uvz``; z only with depth); mean over samples
+        with a track (0 without any)."""
+        ee, has_ee = self.end_effector_places(batch)
+        if ee is None or not bool(has_ee.any()):
+            return track.sum() * 0.0
+        truth = batch["ee_uvz"].to(self.device, torch.float32)
+        scale = torch.tensor(self.config.trace.increment_scale, device=track.device, dtype=torch.float32)
+        err = ((track[:, 1:] - track[:, :1]) - (truth[:, 1:] - truth[:, :1])) / scale
+        axes = torch.ones(3, device=track.device)
+        no_z = torch.tensor([1.0, 1.0, 0.0], device=track.device)
+        weight = torch.where(batch["has_depth"].to(self.device)[:, None], axes, no_z)
+        weight = weight * has_ee[:, None].float()  # (B, 3)
+        sq = err.pow(2).mean(dim=1) * weight  # (B, 3)
+        return sq.sum() / weight.sum().clamp_min(1.0)
 
     def _place_depths(
         self, batch: Mapping[str, Any], positions: torch.Tensor, maps: torch.Tensor
@@ -587,6 +636,10 @@ class TraceGen(nn.Module):
         if located.places is not None:
             goal_loss = self.goal_loss(batch, located.places)
             loss = loss + fc.goal_supervision * goal_loss
+        ee_loss = torch.zeros((), device=self.device)
+        if located.ee_track is not None:
+            ee_loss = self.ee_track_loss(batch, located.ee_track)
+            loss = loss + fc.ee_track_supervision * ee_loss
         with torch.no_grad():
             loss_uv = flow.masked_mse(pred[..., :2], target[..., :2], mask[..., :2])
             loss_z = flow.masked_mse(pred[..., 2:], target[..., 2:], mask[..., 2:])
@@ -600,6 +653,7 @@ class TraceGen(nn.Module):
             "loss_keypoints": keypoint_loss.detach(),
             "loss_endpoints": endpoint_loss.detach(),
             "loss_goal": goal_loss.detach(),
+            "loss_ee_track": ee_loss.detach(),
         }
 
     def keypoint_places(

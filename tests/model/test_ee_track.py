@@ -1,0 +1,80 @@
+"""The end-effector head: its track from the goal net's places, trained on the logged track, in predictions."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from tracegen.errors import ConfigError
+from tracegen.model import TraceGen
+from tracegen.model.ee_track import EndEffectorHead
+
+from .test_goal import _with_end_effector, _with_goal
+
+
+def _with_ee_head(make_small_config):
+    cfg = _with_goal(make_small_config)
+    return dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, ee_track=True, goal_noise=0.0))
+
+
+def test_untrained_head_goes_along_the_step_and_ends_at_it():
+    torch.manual_seed(0)
+    head = EndEffectorHead(text_dim=6, steps=5, hidden=16)
+    step = torch.tensor([[2.0, -1.0, 0.5]])
+    out = head(torch.randn(1, 6), step)  # (1, 5, 3)
+    torch.testing.assert_close(out[0, -1], step[0])
+    along = out[0] @ step[0] / step[0].norm() ** 2  # share of the step at each output step
+    assert bool((along[1:] >= along[:-1]).all())
+
+
+def test_ee_track_needs_the_goal_net(make_small_config):
+    fusion = make_small_config().fusion
+    with pytest.raises(ConfigError, match="ee_track"):
+        dataclasses.replace(fusion, ee_track=True)
+
+
+def test_the_head_learns_the_logged_track_from_the_places(make_small_config, batch):
+    """Its loss counts only samples with a track; training the head alone fits a track with a dip."""
+    torch.manual_seed(0)
+    m = TraceGen(_with_ee_head(make_small_config)).train()
+    with_ee = _with_end_effector(batch)
+    steps = with_ee["ee_uvz"].shape[1]
+    dip = torch.sin(torch.linspace(0, np.pi, steps)) * 0.1  # down (away from the camera) and back
+    with_ee["ee_uvz"][..., 2] += dip * with_ee["has_ee"][:, None].float()
+    assert float(m.loss(batch)["loss_ee_track"]) == 0.0  # no track in the batch: nothing to learn
+    first = float(m.loss(with_ee)["loss_ee_track"])
+    assert first > 0
+    opt = torch.optim.Adam(m.ee_head.parameters(), lr=3e-3)
+    for _ in range(150):
+        _, _, _, located = m._conditions(with_ee)
+        loss = m.ee_track_loss(with_ee, located.ee_track)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert float(loss.detach()) < 0.05 * first
+    track = located.ee_track.detach()
+    # Teacher-forced places (no noise): step 0 is the logged start, and the dip is reproduced.
+    torch.testing.assert_close(track[0, 0, :2], with_ee["ee_uvz"][0, 0, :2])
+    middle = steps // 2
+    truth = with_ee["ee_uvz"][0, :, 2]
+    assert float(truth[middle] - truth[0]) > 0.03  # the logged track dips away from the camera
+    assert float(track[0, middle, 2] - track[0, 0, 2]) == pytest.approx(
+        float(truth[middle] - truth[0]), abs=0.015
+    )
+
+
+def test_predicted_traces_carry_the_end_effector_track(make_small_config, batch):
+    torch.manual_seed(0)
+    m = TraceGen(_with_ee_head(make_small_config)).eval()
+    rgb = (batch["image"][0].permute(1, 2, 0).numpy() * 255).astype(np.uint8)
+    traces = m.predict(rgb, batch["depth"][0, 0].numpy(), "push it", steps=2)
+    ee = np.asarray(traces[0].meta.extra["ee_uvz"])
+    assert ee.shape == (m.config.trace.num_steps, 3) and np.isfinite(ee).all()
+    start = m.locate(
+        {k: v[:1] if hasattr(v, "shape") else v[:1] for k, v in batch.items() if k not in ("uvz",)}
+    ).places.positions[0, 1]
+    np.testing.assert_allclose(ee[0, :2], start.numpy(), atol=1e-5)
+    assert (ee[:, 2] > 0).all()
