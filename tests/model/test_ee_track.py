@@ -1,4 +1,4 @@
-"""The end-effector head: its track from the goal net's places, trained on the logged track, in predictions."""
+"""The end-effector head: its track from the goal net's places, learned from the logged track, predicted."""
 
 from __future__ import annotations
 
