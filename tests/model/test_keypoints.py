@@ -188,7 +188,7 @@ def test_locate_returns_the_keypoints_of_an_observation(make_small_config, small
     found = TraceGen(cfg).eval().locate(batch).keypoints
     assert found.positions.shape == (3, 2, 2) and found.logits.shape[:2] == (3, 2)
     assert ((found.positions >= 0) & (found.positions <= 1)).all()
-    assert small_model.locate(batch) == (None, None, None, None)  # nothing to locate configured
+    assert small_model.locate(batch) == (None, None, None, None, None)  # nothing to locate configured
 
 
 def test_lead_keypoints_follow_the_points_that_travel_farthest(make_small_config, batch):
