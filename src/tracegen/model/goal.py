@@ -92,7 +92,10 @@ class GoalNet(nn.Module):
         for d in GOAL_DILATIONS:
             context += [nn.Conv2d(channels, channels, 3, padding=d, dilation=d), nn.GELU()]
         self.context = nn.Sequential(*context)
-        self.out = nn.Conv2d(channels, GOAL_PLACES * (2 if depth_maps else 1), 1)
+        self.out = nn.Conv2d(channels, GOAL_PLACES, 1)
+        # Depth maps read the heatmaps' features, detached: their regression loss must not reshape the
+        # features that find the places (measured: trained through them, the goal place went 2 -> 20 px).
+        self.depth_out = nn.Conv2d(channels, GOAL_PLACES, 1) if depth_maps else None
 
     def forward(self, pixels: torch.Tensor, instruction: torch.Tensor) -> Places:
         side = self.grid * 2**GOAL_STRIDES
@@ -100,11 +103,11 @@ class GoalNet(nn.Module):
         h = self.stem(x)
         scale, shift = self.film(instruction.to(h.dtype)).chunk(2, dim=-1)
         h = h * (1.0 + scale[..., None, None]) + shift[..., None, None]
-        out = self.out(self.context(h)).float()
-        logits = out[:, :GOAL_PLACES].flatten(2)  # (B, 2, grid²)
+        features = self.context(h)
+        logits = self.out(features).float().flatten(2)  # (B, 2, grid²)
         with torch.no_grad():
             positions = windowed_soft_argmax(logits, self.grid, GOAL_WINDOW_CELLS)
-        depth_maps = out[:, GOAL_PLACES:] if self.depth_maps else None
+        depth_maps = None if self.depth_out is None else self.depth_out(features.detach()).float()
         return Places(positions, logits, depth_maps)
 
 
