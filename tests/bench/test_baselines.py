@@ -184,3 +184,26 @@ def test_evaluate_heldout_measures_the_goal_nets_places_in_px():
     assert out["goal_px"] == pytest.approx(0.0, abs=1e-6)
     assert out["goal_start_px"] == pytest.approx(12.8, rel=1e-5)  # 0.05 of 256 px
     assert "goal_px" not in evaluate_heldout(_Copycat(base), train, base, batch_size=4)["tracegen"]
+
+
+class _TrackLocator(_GoalLocator):
+    """A goal locator with an end-effector head whose track is the logged one shifted 0.1 widths right
+    and 3 cm deeper."""
+
+    def locate(self, batch):
+        located = super().locate(batch)
+        return located._replace(ee_track=batch["ee_uvz"] + torch.tensor([0.1, 0.0, 0.03]))
+
+
+def test_evaluate_heldout_measures_the_end_effector_track_on_samples_that_log_it():
+    items = _heldout_items(4)
+    for i, it in enumerate(items):
+        steps = it["uvz"].shape[1]
+        it["ee_uvz"] = torch.rand(steps, 3)
+        it["has_ee"] = torch.tensor(i != 3)
+    base = TrainingSetBaselines.fit(items)
+    out = evaluate_heldout(_TrackLocator(base), items, base, batch_size=4)["tracegen"]
+    assert out["ee_ade_px"] == pytest.approx(25.6, rel=1e-4)  # 0.1 of 256 px at every step
+    assert out["ee_fde_px"] == pytest.approx(25.6, rel=1e-4)
+    assert out["ee_fde_z_cm"] == pytest.approx(3.0, rel=1e-4)
+    assert "ee_fde_px" not in evaluate_heldout(_GoalLocator(base), items, base, batch_size=4)["tracegen"]

@@ -12,7 +12,10 @@ model and each baseline of :mod:`tracegen.bench.baselines`, the metrics of
 - ``endpoint_px_moving`` (models with an end-point head): the mean 2D distance (px at 256) of each moving
   point's expected end from where its trace ends;
 - ``goal_px`` / ``goal_start_px`` (models with a goal net): the mean 2D distance (px at 256) of its two
-  places from where the lead ends and starts.
+  places from where the lead (or, with its track, the end-effector) ends and starts;
+- ``ee_ade_px`` / ``ee_fde_px`` / ``ee_fde_z_cm`` (models with an end-effector head, samples with the logged
+  track): the mean 2D distance (px at 256) of the predicted end-effector track from the logged one over the
+  valid steps and at the last, and the depth error there (cm).
 """
 
 from __future__ import annotations
@@ -91,6 +94,7 @@ def evaluate_heldout(
     end_sum, end_n = 0.0, 0
     has_goal = getattr(model, "goal_net", None) is not None
     goal_sum, goal_n = torch.zeros(2, dtype=torch.float64), 0
+    ee_sum, ee_n = torch.zeros(3, dtype=torch.float64), 0
     was_training = model.training
     model.eval()
     try:
@@ -107,6 +111,8 @@ def evaluate_heldout(
                 dist = torch.linalg.vector_norm(located.places.positions - places, dim=-1)[has] * REFERENCE_PX
                 goal_sum += dist.sum(0).double().cpu()
                 goal_n += int(has.sum())
+            if located is not None and located.ee_track is not None and "has_ee" in batch:
+                ee_sum, ee_n = _ee_errors(located.ee_track, batch, ee_sum, ee_n)
             if has_ends:
                 ends, moving = model.trace_ends(batch)
                 dist = torch.linalg.vector_norm(located.endpoints.positions - ends, dim=-1)[moving]
@@ -145,7 +151,31 @@ def evaluate_heldout(
     if goal_n:
         out["tracegen"]["goal_px"] = float(goal_sum[0]) / goal_n
         out["tracegen"]["goal_start_px"] = float(goal_sum[1]) / goal_n
+    if ee_n:
+        out["tracegen"]["ee_ade_px"] = float(ee_sum[0]) / ee_n
+        out["tracegen"]["ee_fde_px"] = float(ee_sum[1]) / ee_n
+        out["tracegen"]["ee_fde_z_cm"] = float(ee_sum[2]) / ee_n
     return out
+
+
+def _ee_errors(
+    track: torch.Tensor, batch: dict[str, Any], total: torch.Tensor, count: int
+) -> tuple[torch.Tensor, int]:
+    """Add the samples' (2D mean over valid steps, 2D at the last valid step, |dz| cm there) errors of the
+    predicted end-effector track (B, L+1, 3) against the logged one."""
+    has = batch["has_ee"].bool()
+    if not bool(has.any()):
+        return total, count
+    truth = batch["ee_uvz"].float()
+    valid = batch["valid"].bool()
+    d2 = torch.linalg.vector_norm(track[..., :2].float().cpu() - truth[..., :2], dim=-1) * REFERENCE_PX
+    ade = (d2 * valid).sum(1) / valid.sum(1).clamp_min(1)
+    last = valid.long().cumsum(1).argmax(1)
+    rows = torch.arange(len(last))
+    fde = d2[rows, last]
+    dz = (track[rows, last, 2].float().cpu() - truth[rows, last, 2]).abs() * 100.0
+    errors = torch.stack([ade, fde, dz], dim=1)[has]
+    return total + errors.sum(0).double(), count + int(has.sum())
 
 
 __all__ = ["evaluate_heldout", "ground_truth_change_px", "prediction_change_px", "swap_observations"]
