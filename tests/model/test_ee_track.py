@@ -73,8 +73,6 @@ def test_predicted_traces_carry_the_end_effector_track(make_small_config, batch)
     traces = m.predict(rgb, batch["depth"][0, 0].numpy(), "push it", steps=2)
     ee = np.asarray(traces[0].meta.extra["ee_uvz"])
     assert ee.shape == (m.config.trace.num_steps, 3) and np.isfinite(ee).all()
-    start = m.locate(
-        {k: v[:1] if hasattr(v, "shape") else v[:1] for k, v in batch.items() if k not in ("uvz",)}
-    ).places.positions[0, 1]
+    start = m.locate({k: v[:1] for k, v in batch.items() if k != "uvz"}).places.positions[0, 1]
     np.testing.assert_allclose(ee[0, :2], start.numpy(), atol=1e-5)
     assert (ee[:, 2] > 0).all()
