@@ -15,10 +15,9 @@
 
 Validation uses its own layouts (``val_seed ..``), disjoint from training and evaluation.
 
-Presets: ``default`` (measured 22 min on the 2-core CPU shared with other jobs, load 5-8, with the
-simulation of an earlier run reused — 143 s more from scratch; training is ~80 % of it) and ``smoke``
-(seconds; what the test runs). 600 training steps: with the end-point head, 1500 steps gave 6/30 successes
-and 600 gave 10/30 (docs/control.md).
+Presets: ``default`` (200 training layouts per task; the whole loop from scratch in under 20 minutes on
+the 2-core CPU, docs/control.md) and ``smoke`` (seconds; what the test runs). 600 training steps: with the
+end-point head, 1500 steps gave 6/30 successes and 600 gave 10/30 (docs/control.md).
 """
 
 from __future__ import annotations
@@ -76,7 +75,7 @@ class DemoConfig:
     """
 
     tasks: tuple[str, ...] = ("block", "ball", "brush")
-    train_episodes: int = 100
+    train_episodes: int = 200
     eval_episodes: int = 10
     train_seed: int = 0
     eval_seed: int = 100_000

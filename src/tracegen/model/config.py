@@ -459,6 +459,10 @@ TINY_GOAL = True
 """``fusion.goal`` and ``fusion.goal_prior`` of the ``tiny`` preset: the goal net and the lead prior
 (``full`` against ``full-goal``, three seeds each: lead FDE 21.4-23.1 px against 26.9-29.2 on unseen layouts,
 docs/training.md, fifth round)."""
+TINY_EE_TRACK = True
+"""``fusion.ee_track`` of the ``tiny`` preset: the end-effector's own track, which the controller follows
+(the demo's block and ball 8/10 each against 3/10 and 7/10 following grid points; docs/training.md, sixth
+round). ``fusion.goal_depth`` stays off: its depth maps did not learn in the demo's budget."""
 
 
 def _fixed(decoder: DecoderConfig) -> dict:
@@ -475,11 +479,13 @@ def tiny() -> TraceGenConfig:
     128 px images -> 8 x 8 = 64 visual tokens, 24 text tokens; decoder 4 layers x 4 heads x 64 (width 256)
     with one token per query point carrying its whole 32-step trace (32 steps per frame, 1 x 1 patches ->
     400 trace tokens; the paper: 1600 tokens of 2 steps x 2 x 2 points), plus :data:`LEARNING_FIXES`,
-    :data:`TINY_TIME_SHIFT`, :data:`TINY_ENDPOINTS` and :data:`TINY_GOAL`.
+    :data:`TINY_TIME_SHIFT`, :data:`TINY_ENDPOINTS`, :data:`TINY_GOAL` and :data:`TINY_EE_TRACK`.
     """
     cfg = TraceGenConfig(
         **_fixed(DecoderConfig(steps_per_frame=0, patch_size=1)),
-        fusion=FusionConfig(endpoints=TINY_ENDPOINTS, goal=TINY_GOAL, goal_prior=TINY_GOAL),
+        fusion=FusionConfig(
+            endpoints=TINY_ENDPOINTS, goal=TINY_GOAL, goal_prior=TINY_GOAL, ee_track=TINY_EE_TRACK
+        ),
     )
     # At the demo's scale (hundreds of windows, minutes of CPU) the deterministic limit of the flow (all
     # training and sampling times at the noise end) measured far better than any milder shift

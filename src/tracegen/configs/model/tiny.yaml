@@ -86,6 +86,9 @@ fusion:
   endpoint_key_position: true
   goal: true
   goal_source: end_effector
+  goal_depth: false
+  ee_track: true
+  ee_track_supervision: 1.0
   goal_channels: 48
   goal_supervision: 1.0
   goal_teacher: true
