@@ -5,7 +5,8 @@ places (goal = where the lead ends, start = where it starts; ``TraceGen.keypoint
 then the trace errors (moving ADE / FDE, lead FDE) of samples drawn with three sets of places given to the
 decoder: the net's (what prediction does), the training trace's own (an oracle: how good the traces get with
 a perfect goal net) and the trace's places of another sample of the batch (swapped: if this changes nothing,
-the decoder ignores the places). Then the rigid reference — every true lead point moved by the true step
+the decoder ignores the places) — and, with an end-effector head (``fusion.ee_track``), the errors of its
+track against the logged one. Then the rigid reference — every true lead point moved by the true step
 from the start place to the goal place (how far a perfect gate and goal get with a rigid move) — and, with
 a lead prior (``fusion.goal_prior``), the mean gate on the lead points, on the other moving points and on the
 static ones.
@@ -59,6 +60,15 @@ def main() -> None:
             f"start {err[:, 1].median():.1f} px (median)",
             flush=True,
         )
+        if located.ee_track is not None and "has_ee" in batch:
+            from tracegen.bench.heldout import _ee_errors
+
+            total, count = _ee_errors(located.ee_track, batch, torch.zeros(3, dtype=torch.float64), 0)
+            if count:
+                ade, fde, dz = (total / count).tolist()
+                print(
+                    f"  end-effector track: ADE {ade:.1f} px, FDE {fde:.1f} px, depth at the end {dz:.1f} cm"
+                )
         given = {"net": None, "oracle": truth, "swapped": truth.roll(1, dims=0)}
         for name, places in given.items():
             if places is not None:
