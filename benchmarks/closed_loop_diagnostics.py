@@ -6,9 +6,10 @@ goes, whether the gripper opened, and the task's own success detail — beside t
 
 Columns (world frame, cm): ``end`` = distance in the table plane from the plan's last TCP target (or, with
 a gripper event, the TCP where the gripper opens) to the expert's goal point (block: region centre;
-ball: box centre; brush: the sweep's end point), ``start`` (brush) = distance from the lowest point of
-the plan's first dip to the expert's point behind the trash, ``opened`` = whether the plan opens the
-gripper, then the task's success detail.
+ball: box centre; brush: the sweep's end point), ``start`` (brush) = distance from where the plan's lowest
+stretch (within 1 cm of its lowest TCP height) begins to the expert's point behind the trash, ``low`` = the
+plan's lowest TCP height (world z), ``opened`` = whether the plan opens the gripper, then the task's
+success detail.
 """
 
 from __future__ import annotations
@@ -21,6 +22,9 @@ import sys
 import numpy as np
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+LOW_STRETCH_M = 0.01
+"""The plan's lowest stretch: TCP targets within this height of its lowest (a sweep along the table)."""
 
 
 def expert_points(task, layout: dict) -> dict[str, np.ndarray]:
@@ -51,8 +55,8 @@ def plan_points(plan, T_world_base: np.ndarray) -> dict[str, object]:
     else:
         end = pos[-1]
     z = pos[:, 2]
-    low = int(np.argmin(z[: max(2, len(z) // 2)]))
-    return {"end": end, "first_low": pos[low], "opened": bool(opens), "path": pos}
+    low = int(np.flatnonzero(z < z.min() + LOW_STRETCH_M)[0])  # where the lowest stretch begins
+    return {"end": end, "first_low": pos[low], "opened": bool(opens), "lowest_z": float(z.min()), "path": pos}
 
 
 def main() -> None:
@@ -100,6 +104,7 @@ def main() -> None:
                         )
                     row[f"{pname}_opened"] = pts["opened"]
                     row[f"{pname}_end_z_cm"] = 100 * float(pts["end"][2])
+                    row[f"{pname}_low_z_cm"] = 100 * pts["lowest_z"]
                     row[f"{pname}_detail"] = {
                         k: v for k, v in r.final.detail.items() if not isinstance(v, list)
                     }
@@ -109,7 +114,8 @@ def main() -> None:
                 cells.append(
                     f"{pname}: {'OK ' if row[f'{pname}_ok'] else 'no '} end {row[f'{pname}_end_cm']:5.1f} cm"
                     + (f" start {row[f'{pname}_start_cm']:5.1f}" if f"{pname}_start_cm" in row else "")
-                    + f" z {row[f'{pname}_end_z_cm']:5.1f} open {int(row[f'{pname}_opened'])}"
+                    + f" z {row[f'{pname}_end_z_cm']:5.1f} low {row[f'{pname}_low_z_cm']:5.1f}"
+                    + f" open {int(row[f'{pname}_opened'])}"
                     + f" {row[f'{pname}_detail']}"
                 )
             print(" | ".join(cells), flush=True)
@@ -118,7 +124,10 @@ def main() -> None:
         for pname in policies:
             ends = np.array([r[f"{pname}_end_cm"] for r in sel])
             ok = sum(bool(r[f"{pname}_ok"]) for r in sel)
-            line = f"{name:<6} {pname:<9} {ok}/{len(sel)}  end median {np.median(ends):.1f} cm"
+            low = np.median([r[f"{pname}_low_z_cm"] for r in sel])
+            line = (
+                f"{name:<6} {pname:<9} {ok}/{len(sel)}  end median {np.median(ends):.1f} cm, low {low:.1f} cm"
+            )
             if f"{pname}_start_cm" in sel[0]:
                 line += f", start median {np.median([r[f'{pname}_start_cm'] for r in sel]):.1f} cm"
             print(line)
