@@ -15,7 +15,8 @@ truth lives apart under ``sim/`` so a pipeline cannot use it by accident:
 - ``sim/model.xml``: the compiled scene as MJCF (reload with ``mujoco.MjModel.from_xml_path``).
 
 Beside the cameras, ``robot.npz`` holds what a real robot logs too (its proprioception, not scene ground
-truth): ``tcp_world`` (T, 3), the tool centre point in the world frame per frame (metres).
+truth): ``tcp_world`` (T, 3), the tool centre point in the world frame per frame (metres); not for the
+hand stand-in (:data:`NO_PROPRIOCEPTION`).
 
 The episode is written into a hidden temporary folder and renamed when complete, so an interrupted run
 leaves no partial episode and a resumed run can skip finished ones.
@@ -39,6 +40,9 @@ from tracegen.sim.state import SIM_DEPTH_UNIT_M, encode_sim_depth, flex_topology
 RGBD_FORMAT = "tracegen.rgbd"
 RGBD_VERSION = 1
 SIM_STATE_VERSION = 1
+NO_PROPRIOCEPTION = ("hand",)
+"""Embodiments whose episodes get no ``robot.npz``: a human video logs no end-effector (the hand stand-in
+plays one), so forged human data must not carry a track real human videos would not have."""
 
 
 def _names(model, kind, count: int) -> list[str]:
@@ -97,7 +101,8 @@ def write_episode(env, out_dir: str | Path, result, extra: dict[str, Any] | None
     m = env.model
     robot = env.robot
     qpos = np.stack(rec.qpos)
-    np.savez_compressed(tmp / "robot.npz", tcp_world=tcp_positions(m, qpos, env.robot_spec.tcp_site))
+    if env.robot_spec.name not in NO_PROPRIOCEPTION:
+        np.savez_compressed(tmp / "robot.npz", tcp_world=tcp_positions(m, qpos, env.robot_spec.tcp_site))
     np.savez_compressed(
         tmp / "sim" / "state.npz",
         version=np.array(SIM_STATE_VERSION),
