@@ -70,8 +70,9 @@ OFF = {
     "clip20": ("trace.increment_clip=5.0",),
     "regress": ("flow.time_shift=1.0",),
     "ends": ("fusion.endpoints=false",),
-    "goal": ("fusion.goal=false", "fusion.goal_prior=false"),
+    "goal": ("fusion.goal=false", "fusion.goal_prior=false", "fusion.ee_track=false"),
     "prior": ("fusion.goal_prior=false",),
+    "ee": ("fusion.ee_track=false",),
 }
 EXTRA = {
     "keypoints": ("fusion.keypoints=16",),

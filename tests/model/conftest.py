@@ -100,6 +100,7 @@ def small_config(text_dir: Path, **overrides: object) -> TraceGenConfig:
             "trace.grid_size=10",
             "fusion.endpoints=false",
             "fusion.goal_prior=false",
+            "fusion.ee_track=false",
             "fusion.goal=false",
             "autocast_bf16=false",
         ],

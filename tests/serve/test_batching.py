@@ -109,7 +109,13 @@ def test_a_batched_request_gets_what_predict_gives_it_alone(model, make_observat
         for a, b, c in zip(got.traces, ref, alone.traces, strict=True):
             assert np.array_equal(c.uvz, b.uvz)  # a batch of one is predict, bit for bit
             np.testing.assert_allclose(a.uvz, b.uvz, rtol=0, atol=BATCH_ATOL)
-            assert a.meta.extra == b.meta.extra and a.has_depth == b.has_depth == depth
+            assert c.meta.extra == b.meta.extra  # the end-effector track too, bit for bit
+            ea, eb = a.meta.extra.pop("ee_uvz", None), dict(b.meta.extra).pop("ee_uvz", None)
+            assert (ea is None) == (eb is None)
+            if ea is not None:  # batched convolutions may round differently
+                np.testing.assert_allclose(np.asarray(ea), np.asarray(eb), rtol=0, atol=BATCH_ATOL)
+            assert a.meta.extra == {k: v for k, v in b.meta.extra.items() if k != "ee_uvz"}
+            assert a.has_depth == b.has_depth == depth
     # different seeds really give different traces (the per-request noise is not shared)
     assert not np.allclose(batched[0].traces[0].uvz, batched[1].traces[0].uvz, atol=1e-3)
 

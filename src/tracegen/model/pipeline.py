@@ -315,13 +315,8 @@ class TraceGenPipeline:
         uvz = self.sample(batch, num_samples, steps, sampler_name, guidance, seed)[0].cpu().numpy()
         if has_depth:
             uvz[..., 2] = np.maximum(uvz[..., 2], model.config.min_predicted_depth)
-        ee_uvz = None
-        if model.ee_head is not None:
-            ee_uvz = model.locate(batch).ee_track[0].float().cpu().numpy()
-            if has_depth:
-                ee_uvz[:, 2] = np.maximum(ee_uvz[:, 2], model.config.min_predicted_depth)
-            else:
-                ee_uvz[:, 2] = 0.0
+        tracks = end_effector_tracks(model, batch)
+        ee_uvz = None if tracks is None else tracks[0]
         spec = model.config.trace
         traces = []
         for i in range(num_samples):
@@ -353,4 +348,19 @@ class TraceGenPipeline:
     __call__ = predict
 
 
-__all__ = ["TEXT_CACHE_SIZE", "TraceGenPipeline", "observation_batch"]
+def end_effector_tracks(model: Any, batch: Mapping[str, Any]) -> np.ndarray | None:
+    """The end-effector tracks a model with ``fusion.ee_track`` predicts for a batch of observations:
+    (B, L+1, 3) u/W, v/H, z (z at least ``min_predicted_depth``; 0 without depth), or None without the head.
+    What predicted traces carry as ``meta.extra["ee_uvz"]``."""
+    if getattr(model, "ee_head", None) is None:
+        return None
+    with torch.no_grad():
+        tracks = model.locate(batch).ee_track.float().cpu().numpy()
+    has_depth = np.asarray(batch["has_depth"], dtype=bool)
+    tracks[..., 2] = np.where(
+        has_depth[:, None], np.maximum(tracks[..., 2], model.config.min_predicted_depth), 0.0
+    )
+    return tracks
+
+
+__all__ = ["TEXT_CACHE_SIZE", "TraceGenPipeline", "end_effector_tracks", "observation_batch"]

@@ -44,6 +44,8 @@ def predict_batch(model: Any, requests: Sequence[PredictRequest]) -> list[Predic
     """Run requests that share one ``batch_key`` as one ``model.sample`` call (see the module docstring)."""
     import torch
 
+    from tracegen.model.pipeline import end_effector_tracks
+
     if not requests:
         return []
     keys = {r.batch_key for r in requests}
@@ -68,13 +70,15 @@ def predict_batch(model: Any, requests: Sequence[PredictRequest]) -> list[Predic
     with torch.no_grad():
         uvz = model.sample(batch, first.samples, steps, sampler, guidance, seed=[r.seed for r in requests])
     uvz = uvz.cpu().numpy()
+    tracks = end_effector_tracks(model, batch)
     elapsed = time.perf_counter() - start
     if has_depth:
         uvz[..., 2] = np.maximum(uvz[..., 2], model.config.min_predicted_depth)
     spec = model.config.trace
     out = []
-    for r, row in zip(requests, uvz, strict=True):
+    for index, (r, row) in enumerate(zip(requests, uvz, strict=True)):
         traces = []
+        ee = {} if tracks is None else {"ee_uvz": tracks[index].tolist()}
         for i in range(first.samples):
             meta = TraceMeta(
                 image_size=(w, h),
@@ -87,6 +91,7 @@ def predict_batch(model: Any, requests: Sequence[PredictRequest]) -> list[Predic
                     "guidance": guidance,
                     "seed": r.seed,
                     "sample_index": i,
+                    **ee,
                 },
             )
             valid = np.ones(spec.num_steps, bool)
