@@ -216,3 +216,14 @@ def test_robot_state_is_written_read_and_forged_into_the_end_effector_track(reco
         cam = np.linalg.inv(env.recording.T_world_cam[q]) @ np.append(tcp[q], 1.0)
         uv = np.asarray(row["K"]).reshape(3, 3) @ (cam[:3] / cam[2])
         np.testing.assert_allclose(ee[0], [uv[0] / row["width"], uv[1] / row["height"], cam[2]], atol=1e-4)
+
+
+def test_a_malformed_robot_state_is_one_clear_error(recorded_block, tmp_path):
+    import tracegen.forge.sources.rgbd as rgbd
+    from tracegen.forge.episode import EpisodeRef
+
+    env, result = recorded_block
+    folder = write_episode(env, tmp_path / "ep", result)
+    np.savez(folder / "robot.npz", tcp_world=np.zeros((3, 3)))  # three frames for a longer episode
+    with pytest.raises(InputError, match=r"robot.npz: tcp_world must be finite \(T, 3\)"):
+        rgbd.open_rgbd(EpisodeRef("rgbd", str(folder), "simtest", "ep"))

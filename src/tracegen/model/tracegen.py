@@ -400,12 +400,12 @@ class TraceGen(nn.Module):
     ) -> torch.Tensor:
         """(B, L+1, 3) absolute u/W, v/H, z of the end-effector: its start place (and depth there: the
         places' depths with ``fusion.goal_depth``, else the depth image's) plus the head's displacements."""
+        if self.ee_head is None:
+            raise ConfigError("TraceGen: the end-effector track needs fusion.ee_track")
         if z is None:
-            depth = self._rgbd_pixels(batch)[:, 3:4]
-            z = F.grid_sample(depth, places.float()[:, None] * 2.0 - 1.0, align_corners=False)[:, 0, 0]
+            z = self._depth_at(batch, places)
         start = torch.cat([places[:, 1].float(), z[:, 1:2].float()], dim=-1)  # (B, 3)
         scale = torch.tensor(self.config.trace.increment_scale, device=start.device, dtype=start.dtype)
-        assert self.ee_head is not None
         disp = self.ee_head(instruction, step) * scale  # (B, L, 3)
         return torch.cat([start[:, None], start[:, None] + disp], dim=1)
 
@@ -431,9 +431,13 @@ class TraceGen(nn.Module):
     ) -> torch.Tensor:
         """(B, 2) metres: the depth image at each place plus the goal net's depth map there (0 where the
         image has no depth)."""
-        depth = self._rgbd_pixels(batch)[:, 3:4]
-        z = F.grid_sample(depth, positions.float()[:, None] * 2.0 - 1.0, align_corners=False)[:, 0, 0]
+        z = self._depth_at(batch, positions)
         return torch.where(z > 0, z + read_map(maps, positions), torch.zeros_like(z))
+
+    def _depth_at(self, batch: Mapping[str, Any], places: torch.Tensor) -> torch.Tensor:
+        """(B, M) the depth image (metres, 0 = none) at places (B, M, 2) in image fractions."""
+        depth = self._rgbd_pixels(batch)[:, 3:4]
+        return F.grid_sample(depth, places.float()[:, None] * 2.0 - 1.0, align_corners=False)[:, 0, 0]
 
     def _place_step(
         self, batch: Mapping[str, Any], places: torch.Tensor, z: torch.Tensor | None = None
@@ -442,8 +446,7 @@ class TraceGen(nn.Module):
         normalised target units: du, dv and dz — between the places' depths ``z`` (B, 2) metres when
         given, else the depth image's between them (0 where either has none)."""
         if z is None:
-            depth = self._rgbd_pixels(batch)[:, 3:4]
-            z = F.grid_sample(depth, places.float()[:, None] * 2.0 - 1.0, align_corners=False)[:, 0, 0]
+            z = self._depth_at(batch, places)
         dz = torch.where((z > 0).all(dim=1), z[:, 0] - z[:, 1], torch.zeros_like(z[:, 0]))
         step = torch.cat([places[:, 0] - places[:, 1], dz[:, None]], dim=1).float()
         scale = torch.tensor(self.config.trace.increment_scale, device=step.device, dtype=step.dtype)
@@ -729,8 +732,7 @@ class TraceGen(nn.Module):
         ee, has_ee = self.end_effector_places(batch)
         if ee is None or not bool(has_ee.any()):
             return maps.sum() * 0.0
-        depth = self._rgbd_pixels(batch)[:, 3:4]
-        image_z = F.grid_sample(depth, ee[..., :2][:, None] * 2.0 - 1.0, align_corners=False)[:, 0, 0]
+        image_z = self._depth_at(batch, ee[..., :2])
         ok = has_ee[:, None] & (image_z > 0)  # (B, 2)
         predicted = read_map(maps, ee[..., :2])
         err = F.smooth_l1_loss(

@@ -43,8 +43,7 @@ def mirror_trace(uvz: torch.Tensor, visible: torch.Tensor, width: int) -> tuple[
     g = math.isqrt(n)
     if g * g != n:
         raise InputError(f"uvz: {n} points do not form a square query grid")
-    out = uvz.clone()
-    out[..., 0] = (width - 1.0) / width - uvz[..., 0]
+    out = mirror_points(uvz, width)
     order = torch.arange(n).reshape(g, g).flip(1).reshape(-1)
     return out[order], visible[order]
 
