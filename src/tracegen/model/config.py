@@ -462,7 +462,7 @@ docs/training.md, fifth round)."""
 TINY_EE_TRACK = True
 """``fusion.ee_track`` of the ``tiny`` preset: the end-effector's own track, which the controller follows
 (the demo's block and ball 8/10 each against 3/10 and 7/10 following grid points; docs/training.md, sixth
-round). ``fusion.goal_depth`` stays off: its depth maps did not learn in the demo's budget."""
+round). ``fusion.goal_depth`` stays off: with it the track's end was 15.6 cm off in depth."""
 
 
 def _fixed(decoder: DecoderConfig) -> dict:

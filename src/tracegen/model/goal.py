@@ -94,7 +94,7 @@ class GoalNet(nn.Module):
         self.context = nn.Sequential(*context)
         self.out = nn.Conv2d(channels, GOAL_PLACES, 1)
         # Depth maps read the heatmaps' features, detached: their regression loss must not reshape the
-        # features that find the places (measured: trained through them, the goal place went 2 -> 20 px).
+        # features that find the places (measured: trained through them, the goal place went 2.2 -> 19.5 px).
         self.depth_out = nn.Conv2d(channels, GOAL_PLACES, 1) if depth_maps else None
 
     def forward(self, pixels: torch.Tensor, instruction: torch.Tensor) -> Places:
