@@ -24,7 +24,7 @@ def test_untrained_head_goes_along_the_step_and_ends_at_it():
     torch.manual_seed(0)
     head = EndEffectorHead(text_dim=6, steps=5, hidden=16)
     step = torch.tensor([[2.0, -1.0, 0.5]])
-    out = head(torch.randn(1, 6), step)  # (1, 5, 3)
+    out = head(torch.randn(1, 6), step).displacement  # (1, 5, 3)
     torch.testing.assert_close(out[0, -1], step[0])
     along = out[0] @ step[0] / step[0].norm() ** 2  # share of the step at each output step
     assert bool((along[1:] >= along[:-1]).all())
@@ -76,3 +76,44 @@ def test_predicted_traces_carry_the_end_effector_track(make_small_config, batch)
     start = m.locate({k: v[:1] for k, v in batch.items() if k != "uvz"}).places.positions[0, 1]
     np.testing.assert_allclose(ee[0, :2], start.numpy(), atol=1e-5)
     assert (ee[:, 2] > 0).all()
+
+
+def test_with_heights_the_track_stands_on_the_table_the_depth_image_shows(make_small_config, batch):
+    """``fusion.ee_height``: a track logged at a constant 15 cm over a tilted camera's table is learned as
+    heights, and its depths are where each step's ray is 15 cm over the table (numpy ray casting)."""
+    torch.manual_seed(0)
+    cfg = _with_ee_head(make_small_config)
+    cfg = dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, ee_height=True))
+    m = TraceGen(cfg).train()
+    b, _, h, w = batch["image"].shape
+    K = np.array([[50.0, 0.0, w / 2], [0.0, 50.0, h / 2], [0.0, 0.0, 1.0]])
+    tilt, cam_height, ee_height = np.deg2rad(50.0), 0.7, 0.15
+    # Camera frame: x right, y down, z forward; the table's upward normal in it, camera cam_height over it.
+    up = np.array([0.0, -np.cos(tilt), -np.sin(tilt)])
+
+    def depth_on_ray(uv: np.ndarray, height: float) -> np.ndarray:
+        rays = np.linalg.solve(K, np.c_[uv * [w, h], np.ones(len(uv))].T).T  # z = 1
+        return (height - cam_height) / (rays @ up)
+
+    v, u = np.meshgrid((np.arange(h) + 0.5) / h, (np.arange(w) + 0.5) / w, indexing="ij")
+    table = depth_on_ray(np.c_[u.ravel(), v.ravel()], 0.0).reshape(h, w)
+    with_ee = _with_end_effector(batch)
+    with_ee["depth"] = torch.tensor(table, dtype=torch.float32).expand(b, 1, h, w).clone()
+    with_ee["has_depth"] = torch.ones(b, dtype=torch.bool)
+    with_ee["K"] = torch.tensor(K).expand(b, 3, 3).clone()
+    with_ee["has_K"] = torch.ones(b, dtype=torch.bool)
+    with_ee["image_wh"] = torch.tensor([[w, h]], dtype=torch.float64).expand(b, 2).clone()
+    ee = with_ee["ee_uvz"]
+    for i in range(b):
+        ee[i, :, 2] = torch.tensor(depth_on_ray(ee[i, :, :2].numpy().astype(np.float64), ee_height))
+    opt = torch.optim.Adam(m.ee_head.parameters(), lr=3e-3)
+    for _ in range(200):
+        _, _, _, located = m._conditions(with_ee)
+        loss = m.ee_track_loss(with_ee, located.ee_track, located.ee_heights, located.table)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert bool(located.table.ok.all())
+    np.testing.assert_allclose(located.ee_heights[0].detach().numpy(), ee_height, atol=0.01)
+    track = located.ee_track[0].detach().numpy().astype(np.float64)
+    np.testing.assert_allclose(track[:, 2], depth_on_ray(track[:, :2], ee_height), atol=0.01)

@@ -165,6 +165,11 @@ class FusionConfig:
         from the goal net's places and the instruction, trained on samples with the end-effector's track
         (weight ``ee_track_supervision``); predicted traces carry it as ``meta.extra["ee_uvz"]`` and the
         controller follows it (needs ``goal``).
+    ee_height: the end-effector head predicts the track's heights above the table instead of its depths:
+        the dominant plane of the query frame's depth image (:mod:`tracegen.model.table_plane`) turns each
+        step's height into a depth along its pixel's ray, so "carry at 14 cm, come down to the table" is
+        one number per step whatever the camera (needs ``ee_track``; samples without depth, intrinsics or
+        a plane fall back to depths).
     goal_channels: width of the goal net's convolutions.
     goal_supervision: weight of its heatmap loss (``keypoint_sigma`` cells); the net learns from it alone.
     goal_teacher: in training, the decoder reads the places the training trace itself gives (plus
@@ -200,6 +205,7 @@ class FusionConfig:
     goal_depth: bool = False
     ee_track: bool = False
     ee_track_supervision: float = 1.0
+    ee_height: bool = False
     goal_channels: int = 48
     goal_supervision: float = 1.0
     goal_teacher: bool = True
@@ -237,6 +243,8 @@ class FusionConfig:
             raise ConfigError("fusion.goal_depth: needs fusion.goal")
         if self.ee_track and not self.goal:
             raise ConfigError("fusion.ee_track: needs fusion.goal")
+        if self.ee_height and not self.ee_track:
+            raise ConfigError("fusion.ee_height: needs fusion.ee_track")
         if self.ee_track_supervision < 0:
             raise ConfigError("fusion.ee_track_supervision: must be >= 0")
 

@@ -6,33 +6,64 @@ end-effector (``ee_uvz``, docs/data-format.md), :class:`EndEffectorHead` learns 
 goal net's places give the step from start to end (in the trace's normalised units), and a small MLP of
 the pooled instruction and that step gives the schedule along it (a monotone profile per sample: how far
 along the step each output step is) plus a residual (the dip down to the table and the lift after it).
+With heights (``fusion.ee_height``) it also reads the start's height above the table and gives the
+track's height at every step, start included (the depth image at the start place sees the gripper's
+surface, not its centre point); the model turns heights into depths along each step's ray
+(:mod:`tracegen.model.table_plane`).
 The prediction travels with the predicted trace as ``meta.extra["ee_uvz"]``, which the controller follows
 when it is there (docs/control.md).
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 from torch import nn
 
+EE_HEIGHT_INPUT_M = 0.1
+"""The unit (metres) in which the head reads the start's height above the table."""
+
+
+class EndEffectorOutput(NamedTuple):
+    """displacement (B, L, 3) from the start at output steps 1..L, normalised target units; heights
+    (B, L+1) at steps 0..L, in normalised z units relative to the start place's height, or None without
+    heights."""
+
+    displacement: torch.Tensor
+    heights: torch.Tensor | None
+
 
 class EndEffectorHead(nn.Module):
-    """(pooled instruction (B, D), normalised step (B, 3)) -> (B, L, 3) the end-effector's displacement
-    from its start at output steps 1..L, in normalised target units: profile_l * step + residual_l."""
+    """(pooled instruction (B, D), normalised step (B, 3)[, start height (B,) metres]) ->
+    :class:`EndEffectorOutput`: displacement_l = profile_l * step + residual_l."""
 
-    def __init__(self, text_dim: int, steps: int, hidden: int) -> None:
+    def __init__(self, text_dim: int, steps: int, hidden: int, heights: bool = False) -> None:
         super().__init__()
         self.steps = steps
         self.net = nn.Sequential(
-            nn.Linear(text_dim + 3, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU()
+            nn.Linear(text_dim + 3 + int(heights), hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU()
         )
         self.profile = nn.Linear(hidden, steps)
         self.residual = nn.Linear(hidden, steps * 3)
         nn.init.zeros_(self.residual.weight)
         nn.init.zeros_(self.residual.bias)
+        self.heights = nn.Linear(hidden, steps + 1) if heights else None
+        if self.heights is not None:
+            nn.init.zeros_(self.heights.weight)
+            nn.init.zeros_(self.heights.bias)
 
-    def forward(self, instruction: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
-        h = self.net(torch.cat([instruction.float(), step.float()], dim=-1))
+    def forward(
+        self, instruction: torch.Tensor, step: torch.Tensor, start_height: torch.Tensor | None = None
+    ) -> EndEffectorOutput:
+        inputs = [instruction.float(), step.float()]
+        if self.heights is not None:
+            if start_height is None:
+                raise ValueError("EndEffectorHead: built with heights, needs start_height")
+            inputs.append(start_height.float()[:, None] / EE_HEIGHT_INPUT_M)
+        h = self.net(torch.cat(inputs, dim=-1))
         profile = self.profile(h).softmax(dim=-1).cumsum(dim=-1)  # (B, L), increasing to 1
         residual = self.residual(h).reshape(-1, self.steps, 3)
-        return profile[..., None] * step.float()[:, None, :] + residual
+        displacement = profile[..., None] * step.float()[:, None, :] + residual
+        heights = None if self.heights is None else self.heights(h)
+        return EndEffectorOutput(displacement, heights)

@@ -39,10 +39,13 @@ TEXT_CACHE_SIZE = 64
 """Instructions whose frozen text-encoder tokens a pipeline keeps (least recently used dropped first)."""
 
 
-def observation_batch(rgb: np.ndarray, depth: np.ndarray | None, instruction: str) -> dict[str, Any]:
+def observation_batch(
+    rgb: np.ndarray, depth: np.ndarray | None, instruction: str, K: np.ndarray | None = None
+) -> dict[str, Any]:
     """One RGB(-D) observation -> a batch of one (the model's batch dict; see ``docs/model.md``).
 
-    rgb: (H, W, 3) uint8 or float in [0, 1]; depth: (H, W) metres, 0 or NaN = missing, or None (2D).
+    rgb: (H, W, 3) uint8 or float in [0, 1]; depth: (H, W) metres, 0 or NaN = missing, or None (2D);
+    K: (3, 3) intrinsics in pixels of this image, or None (then ``has_K`` is False).
     """
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[-1] != 3:
@@ -71,6 +74,19 @@ def observation_batch(rgb: np.ndarray, depth: np.ndarray | None, instruction: st
         "depth": depth_t,
         "has_depth": torch.tensor([has_depth]),
         "instruction": [instruction],
+        **intrinsics_entries([K], (w, h)),
+    }
+
+
+def intrinsics_entries(Ks: Sequence[np.ndarray | None], image_wh: tuple[int, int]) -> dict[str, Any]:
+    """The batch's ``K`` (B, 3, 3), ``has_K`` (B,) and ``image_wh`` (B, 2) entries for images of one size
+    (pixels); an identity where an image has no intrinsics."""
+    eye = np.eye(3)
+    mats = [eye if k is None else np.asarray(k, dtype=np.float64).reshape(3, 3) for k in Ks]
+    return {
+        "K": torch.from_numpy(np.stack(mats)),
+        "has_K": torch.tensor([k is not None for k in Ks]),
+        "image_wh": torch.tensor([list(image_wh)] * len(Ks), dtype=torch.float64),
     }
 
 
@@ -305,7 +321,7 @@ class TraceGenPipeline:
         """One observation -> ``num_samples`` :class:`Trace` objects (the contract of
         :meth:`TraceGen.predict`)."""
         model = self.model
-        batch = observation_batch(rgb, depth, instruction)
+        batch = observation_batch(rgb, depth, instruction, K)
         has_depth = bool(batch["has_depth"][0])
         h, w = batch["image"].shape[-2:]
         f = model.config.flow
@@ -363,4 +379,10 @@ def end_effector_tracks(model: Any, batch: Mapping[str, Any]) -> np.ndarray | No
     return tracks
 
 
-__all__ = ["TEXT_CACHE_SIZE", "TraceGenPipeline", "end_effector_tracks", "observation_batch"]
+__all__ = [
+    "TEXT_CACHE_SIZE",
+    "TraceGenPipeline",
+    "end_effector_tracks",
+    "intrinsics_entries",
+    "observation_batch",
+]

@@ -25,6 +25,7 @@ from tracegen.model.batch import check_observation, check_traces
 from tracegen.model.config import TraceGenConfig
 from tracegen.model.decoder import TraceDecoder, pack, unpack
 from tracegen.model.ee_track import EndEffectorHead
+from tracegen.model.table_plane import Plane, depth_at_height, fit_table_plane, point_height
 from tracegen.model.encoders import ImageEncoder, TextEncoder, count_parameters, token_grid
 from tracegen.model.endpoints import ENDPOINT_CHANNELS, EndpointHead, Endpoints
 from tracegen.model.fusion import PrismaticFusion
@@ -51,6 +52,10 @@ class Located(NamedTuple):
     prior: torch.Tensor | None = None
     ee_track: torch.Tensor | None = None
     """(B, L+1, 3) the end-effector's predicted track, u/W, v/H, z (``fusion.ee_track``), or None."""
+    ee_heights: torch.Tensor | None = None
+    """(B, L+1) metres: that track's heights above the table (``fusion.ee_height``), or None."""
+    table: Plane | None = None
+    """The table plane of each query frame (``fusion.ee_height``; see its ``ok``), or None."""
 
 
 class Conditions(NamedTuple):
@@ -74,6 +79,8 @@ LOCAL_PIXEL_CHANNELS = 5
 """RGB, depth (metres) and its validity sampled under each query point (part of the local condition)."""
 EE_HEAD_HIDDEN = 128
 """Width of the end-effector head's MLP (``fusion.ee_track``)."""
+TABLE_FIT_SIDE = 128
+"""The depth image is subsampled to at most this many pixels a side before the table plane is fitted."""
 
 
 def config_digest(config: TraceGenConfig | Mapping[str, Any]) -> str:
@@ -170,7 +177,9 @@ class TraceGen(nn.Module):
             else None
         )
         self.ee_head = (
-            EndEffectorHead(self.text.dim, config.trace.horizon, EE_HEAD_HIDDEN) if fc.ee_track else None
+            EndEffectorHead(self.text.dim, config.trace.horizon, EE_HEAD_HIDDEN, heights=fc.ee_height)
+            if fc.ee_track
+            else None
         )
         self.local_proj: nn.Module | None = None
         if local_dim:
@@ -343,7 +352,8 @@ class TraceGen(nn.Module):
                 positions, kp_tokens, kp_logits = self.keypoints(source)
                 keypoints = Keypoints(positions.float(), kp_logits.float())
                 cond = torch.cat([cond[:, :n_image], kp_tokens.to(cond.dtype), cond[:, n_image:]], dim=1)
-            local, endpoints, places, prior, ee_track = None, None, None, None, None
+            local, endpoints, places, prior = None, None, None, None
+            ee_track, ee_heights, table = None, None, None
             if self.local_proj is not None:
                 valid = mask.float()[..., None]
                 instruction = (text_tokens.float() * valid).sum(1) / valid.sum(1).clamp_min(1.0)
@@ -359,9 +369,11 @@ class TraceGen(nn.Module):
                     if self.lead_prior is not None:
                         prior = self.lead_prior(local, step)
                     if self.ee_head is not None:
-                        ee_track = self._ee_track(batch, instruction, step, read, read_z)
+                        if self.config.fusion.ee_height:
+                            table = self.table_plane(batch)
+                        ee_track, ee_heights = self._ee_track(batch, instruction, step, read, read_z, table)
         full_mask = torch.cat([mask.new_ones(b, self.num_visual_tokens), mask], dim=1)
-        located = Located(keypoints, endpoints, places, prior, ee_track)
+        located = Located(keypoints, endpoints, places, prior, ee_track, ee_heights, table)
         return cond.float(), full_mask, None if local is None else local.float(), located
 
     def _places_read(
@@ -397,34 +409,88 @@ class TraceGen(nn.Module):
         step: torch.Tensor,
         places: torch.Tensor,
         z: torch.Tensor | None,
-    ) -> torch.Tensor:
+        table: Plane | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """(B, L+1, 3) absolute u/W, v/H, z of the end-effector: its start place (and depth there: the
-        places' depths with ``fusion.goal_depth``, else the depth image's) plus the head's displacements."""
+        places' depths with ``fusion.goal_depth``, else the depth image's) plus the head's displacements;
+        and with a ``table`` its heights (B, L+1) metres, which give z along each step's ray where the
+        table was found (the head's z elsewhere), else None."""
         if self.ee_head is None:
             raise ConfigError("TraceGen: the end-effector track needs fusion.ee_track")
         if z is None:
             z = self._depth_at(batch, places)
-        start = torch.cat([places[:, 1].float(), z[:, 1:2].float()], dim=-1)  # (B, 3)
-        scale = torch.tensor(self.config.trace.increment_scale, device=start.device, dtype=start.dtype)
-        disp = self.ee_head(instruction, step) * scale  # (B, L, 3)
-        return torch.cat([start[:, None], start[:, None] + disp], dim=1)
+        start_uv, start_z = places[:, 1].float(), z[:, 1].float()
+        scale = torch.tensor(self.config.trace.increment_scale, device=start_uv.device, dtype=torch.float32)
+        start_height = None
+        if table is not None:
+            K, wh = self._intrinsics(batch)
+            start_height = point_height(table, start_uv[:, None], start_z[:, None], K, wh)[:, 0]
+        out = self.ee_head(instruction, step, start_height)
+        disp = out.displacement * scale  # (B, L, 3)
+        uv = torch.cat([start_uv[:, None], start_uv[:, None] + disp[..., :2]], dim=1)  # (B, L+1, 2)
+        depth = torch.cat([start_z[:, None], start_z[:, None] + disp[..., 2]], dim=1)  # (B, L+1)
+        heights = None
+        if table is not None and start_height is not None and out.heights is not None:
+            heights = start_height[:, None] + out.heights * scale[2]
+            on_table = depth_at_height(table, uv, heights, K, wh)
+            usable = table.ok & (start_z > 0)
+            depth = torch.where(usable[:, None], on_table, depth)
+        return torch.cat([uv, depth[..., None]], dim=-1), heights
 
-    def ee_track_loss(self, batch: Mapping[str, Any], track: torch.Tensor) -> torch.Tensor:
+    def table_plane(self, batch: Mapping[str, Any]) -> Plane:
+        """The table plane of each query frame's depth image (:func:`fit_table_plane` on the depth at
+        most ``TABLE_FIT_SIDE`` pixels a side); ``ok`` is False without depth or intrinsics."""
+        depth = self._rgbd_pixels(batch)[:, 3:4]
+        side = max(depth.shape[-2:])
+        if side > TABLE_FIT_SIDE:
+            size = [max(1, round(n * TABLE_FIT_SIDE / side)) for n in depth.shape[-2:]]
+            depth = F.interpolate(depth, size=size, mode="nearest")
+        K, wh = self._intrinsics(batch)
+        plane = fit_table_plane(depth, K, wh)
+        has_k = batch["has_K"].to(self.device).bool() if "has_K" in batch else torch.zeros_like(plane.ok)
+        return plane._replace(ok=plane.ok & has_k & batch["has_depth"].to(self.device).bool())
+
+    def _intrinsics(self, batch: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, 3, 3) intrinsics and (B, 2) the image size (pixels) they belong to; the identity and the
+        image's own size where the batch has none (``has_K`` then says so)."""
+        b, _, h, w = batch["image"].shape
+        if "K" in batch and "image_wh" in batch:
+            return (
+                batch["K"].to(self.device, torch.float32),
+                batch["image_wh"].to(self.device, torch.float32),
+            )
+        eye = torch.eye(3, device=self.device).expand(b, 3, 3)
+        return eye, torch.tensor([[w, h]], device=self.device, dtype=torch.float32).expand(b, 2)
+
+    def ee_track_loss(
+        self,
+        batch: Mapping[str, Any],
+        track: torch.Tensor,
+        heights: torch.Tensor | None = None,
+        table: Plane | None = None,
+    ) -> torch.Tensor:
         """Mean squared error, in normalised target units, of the predicted end-effector displacements
         (track (B, L+1, 3)) from the sample's own (``ee_uvz``; z only with depth); mean over samples
-        with a track (0 without any)."""
+        with a track (0 without any). With ``heights`` (B, L+1) and the ``table`` they stand on, z is
+        replaced, where the table was found, by the error of the heights at every step (the true track's
+        heights above the same plane)."""
         ee, has_ee = self.end_effector_places(batch)
         if ee is None or not bool(has_ee.any()):
             return track.sum() * 0.0
         truth = batch["ee_uvz"].to(self.device, torch.float32)
         scale = torch.tensor(self.config.trace.increment_scale, device=track.device, dtype=torch.float32)
         err = ((track[:, 1:] - track[:, :1]) - (truth[:, 1:] - truth[:, :1])) / scale
+        sq = err.pow(2).mean(dim=1)  # (B, 3)
+        if heights is not None and table is not None:
+            K, wh = self._intrinsics(batch)
+            true_heights = point_height(table, truth[..., :2], truth[..., 2], K, wh)
+            height_sq = ((heights - true_heights) / scale[2]).pow(2).mean(dim=1)
+            sq = torch.cat([sq[:, :2], torch.where(table.ok, height_sq, sq[:, 2])[:, None]], dim=1)
         axes = torch.ones(3, device=track.device)
         no_z = torch.tensor([1.0, 1.0, 0.0], device=track.device)
         weight = torch.where(batch["has_depth"].to(self.device)[:, None], axes, no_z)
         weight = weight * has_ee[:, None].float()  # (B, 3)
-        sq = err.pow(2).mean(dim=1) * weight  # (B, 3)
-        return sq.sum() / weight.sum().clamp_min(1.0)
+        return (sq * weight).sum() / weight.sum().clamp_min(1.0)
 
     def _place_depths(
         self, batch: Mapping[str, Any], positions: torch.Tensor, maps: torch.Tensor
@@ -641,7 +707,7 @@ class TraceGen(nn.Module):
             loss = loss + fc.goal_supervision * goal_loss
         ee_loss = torch.zeros((), device=self.device)
         if located.ee_track is not None:
-            ee_loss = self.ee_track_loss(batch, located.ee_track)
+            ee_loss = self.ee_track_loss(batch, located.ee_track, located.ee_heights, located.table)
             loss = loss + fc.ee_track_supervision * ee_loss
         with torch.no_grad():
             loss_uv = flow.masked_mse(pred[..., :2], target[..., :2], mask[..., :2])

@@ -44,7 +44,7 @@ def predict_batch(model: Any, requests: Sequence[PredictRequest]) -> list[Predic
     """Run requests that share one ``batch_key`` as one ``model.sample`` call (see the module docstring)."""
     import torch
 
-    from tracegen.model.pipeline import end_effector_tracks
+    from tracegen.model.pipeline import end_effector_tracks, intrinsics_entries
 
     if not requests:
         return []
@@ -65,6 +65,7 @@ def predict_batch(model: Any, requests: Sequence[PredictRequest]) -> list[Predic
         "depth": depth,
         "has_depth": torch.tensor([has_depth] * len(requests)),
         "instruction": [r.instruction for r in requests],
+        **intrinsics_entries([r.K for r in requests], (w, h)),
     }
     start = time.perf_counter()
     with torch.no_grad():
