@@ -54,7 +54,7 @@ def main() -> None:
         batch = collate([dataset[i] for i in range(min(args.samples, len(dataset)))])
         located = model.locate(batch)
         truth, has = model.keypoint_places(batch, "lead")
-        err = torch.linalg.vector_norm(located.places.positions - truth, dim=-1)[has] * REFERENCE_PX
+        err = torch.linalg.vector_norm(located.places.positions[:, :2] - truth, dim=-1)[has] * REFERENCE_PX
         print(
             f"{path.name}: {int(has.sum())} samples; goal {err[:, 0].median():.1f} px, "
             f"start {err[:, 1].median():.1f} px (median)",

@@ -75,14 +75,14 @@ def main() -> None:
             places = model.goal_net(model._rgbd_pixels(batch), pooled(batch))
             truth, has = model.keypoint_places(batch, "lead")
         model.train()
-        err = torch.linalg.vector_norm(places.positions - truth, dim=-1)[has] * REFERENCE_PX
+        err = torch.linalg.vector_norm(places.positions[:, :2] - truth, dim=-1)[has] * REFERENCE_PX
         out = [float(err[:, 0].median()), float(err[:, 1].median())]
         has_ee = batch["has_ee"]
         if bool(has_ee.any()):
             last = batch["valid"].long().cumsum(1).argmax(1)
             ee = batch["ee_uvz"][torch.arange(len(last)), last, :2]
             ee = torch.stack([ee, batch["ee_uvz"][:, 0, :2]], dim=1)
-            e = torch.linalg.vector_norm(places.positions - ee, dim=-1)[has_ee] * REFERENCE_PX
+            e = torch.linalg.vector_norm(places.positions[:, :2] - ee, dim=-1)[has_ee] * REFERENCE_PX
             out += [float(e[:, 0].median()), float(e[:, 1].median())]
         else:
             out += [float("nan")] * 2

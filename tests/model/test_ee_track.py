@@ -78,34 +78,48 @@ def test_predicted_traces_carry_the_end_effector_track(make_small_config, batch)
     assert (ee[:, 2] > 0).all()
 
 
+TILT, CAMERA_HEIGHT = np.deg2rad(50.0), 0.7
+"""The table scene of the height tests: a camera 0.7 m over the table, tilted 50 degrees down."""
+
+
+def _on_a_table(batch, heights):
+    """The batch seen by that camera over a table (depth image, intrinsics) with the end-effector track
+    of :func:`_with_end_effector` at ``heights`` (L+1,) metres over the table: its depths come from
+    casting each step's ray in numpy. Returns (batch, depth_on_ray(uv (M, 2), height (M,)) -> z (M,))."""
+    b, _, h, w = batch["image"].shape
+    K = np.array([[50.0, 0.0, w / 2], [0.0, 50.0, h / 2], [0.0, 0.0, 1.0]])
+    up = np.array([0.0, -np.cos(TILT), -np.sin(TILT)])  # the table's normal in the camera frame
+
+    def depth_on_ray(uv: np.ndarray, height) -> np.ndarray:
+        rays = np.linalg.solve(K, np.c_[uv * [w, h], np.ones(len(uv))].T).T  # z = 1
+        return (np.asarray(height) - CAMERA_HEIGHT) / (rays @ up)
+
+    v, u = np.meshgrid((np.arange(h) + 0.5) / h, (np.arange(w) + 0.5) / w, indexing="ij")
+    table = depth_on_ray(np.c_[u.ravel(), v.ravel()], 0.0).reshape(h, w)
+    out = _with_end_effector(batch)
+    out["depth"] = torch.tensor(table, dtype=torch.float32).expand(b, 1, h, w).clone()
+    out["has_depth"] = torch.ones(b, dtype=torch.bool)
+    out["K"] = torch.tensor(K).expand(b, 3, 3).clone()
+    out["has_K"] = torch.ones(b, dtype=torch.bool)
+    out["image_wh"] = torch.tensor([[w, h]], dtype=torch.float64).expand(b, 2).clone()
+    ee = out["ee_uvz"]
+    for i in range(b):
+        ee[i, :, 2] = torch.tensor(depth_on_ray(ee[i, :, :2].numpy().astype(np.float64), heights))
+    return out, depth_on_ray
+
+
+def _height_config(make_small_config, via: bool = False):
+    cfg = _with_ee_head(make_small_config)
+    return dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, ee_height=True, ee_via=via))
+
+
 def test_with_heights_the_track_stands_on_the_table_the_depth_image_shows(make_small_config, batch):
     """``fusion.ee_height``: a track logged at a constant 15 cm over a tilted camera's table is learned as
     heights, and its depths are where each step's ray is 15 cm over the table (numpy ray casting)."""
     torch.manual_seed(0)
-    cfg = _with_ee_head(make_small_config)
-    cfg = dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, ee_height=True))
-    m = TraceGen(cfg).train()
-    b, _, h, w = batch["image"].shape
-    K = np.array([[50.0, 0.0, w / 2], [0.0, 50.0, h / 2], [0.0, 0.0, 1.0]])
-    tilt, cam_height, ee_height = np.deg2rad(50.0), 0.7, 0.15
-    # Camera frame: x right, y down, z forward; the table's upward normal in it, camera cam_height over it.
-    up = np.array([0.0, -np.cos(tilt), -np.sin(tilt)])
-
-    def depth_on_ray(uv: np.ndarray, height: float) -> np.ndarray:
-        rays = np.linalg.solve(K, np.c_[uv * [w, h], np.ones(len(uv))].T).T  # z = 1
-        return (height - cam_height) / (rays @ up)
-
-    v, u = np.meshgrid((np.arange(h) + 0.5) / h, (np.arange(w) + 0.5) / w, indexing="ij")
-    table = depth_on_ray(np.c_[u.ravel(), v.ravel()], 0.0).reshape(h, w)
-    with_ee = _with_end_effector(batch)
-    with_ee["depth"] = torch.tensor(table, dtype=torch.float32).expand(b, 1, h, w).clone()
-    with_ee["has_depth"] = torch.ones(b, dtype=torch.bool)
-    with_ee["K"] = torch.tensor(K).expand(b, 3, 3).clone()
-    with_ee["has_K"] = torch.ones(b, dtype=torch.bool)
-    with_ee["image_wh"] = torch.tensor([[w, h]], dtype=torch.float64).expand(b, 2).clone()
-    ee = with_ee["ee_uvz"]
-    for i in range(b):
-        ee[i, :, 2] = torch.tensor(depth_on_ray(ee[i, :, :2].numpy().astype(np.float64), ee_height))
+    m = TraceGen(_height_config(make_small_config)).train()
+    ee_height = 0.15
+    with_ee, depth_on_ray = _on_a_table(batch, np.full(batch["uvz"].shape[2], ee_height))
     opt = torch.optim.Adam(m.ee_head.parameters(), lr=3e-3)
     for _ in range(200):
         _, _, _, located = m._conditions(with_ee)
@@ -117,3 +131,34 @@ def test_with_heights_the_track_stands_on_the_table_the_depth_image_shows(make_s
     np.testing.assert_allclose(located.ee_heights[0].detach().numpy(), ee_height, atol=0.01)
     track = located.ee_track[0].detach().numpy().astype(np.float64)
     np.testing.assert_allclose(track[:, 2], depth_on_ray(track[:, :2], ee_height), atol=0.01)
+
+
+def test_the_via_place_is_where_the_track_first_comes_down(make_small_config, batch):
+    """``fusion.ee_via``: the first step within 1 cm of the track's lowest height over the table; the
+    goal net gets a third map trained on it, and the head reads it."""
+    steps = batch["uvz"].shape[2]
+    heights = np.full(steps, 0.3)
+    down = steps // 3
+    heights[down:] = 0.05
+    heights[down - 1] = 0.055  # within 1 cm of the lowest: where it comes down
+    heights[-2:] = 0.2  # the lift
+    with_ee, _ = _on_a_table(batch, heights)
+    m = TraceGen(_height_config(make_small_config, via=True)).train()
+    table = m.table_plane(with_ee)
+    via, has = m.via_places(with_ee, table)
+    assert has.tolist() == [True, False, True]
+    valid = with_ee["valid"][0].numpy()
+    first = int(np.flatnonzero((heights <= heights[valid].min() + 0.01) & valid)[0])
+    assert first == down - 1 or not valid[down - 1]
+    torch.testing.assert_close(via[0], with_ee["ee_uvz"][0, first, :2], atol=1e-6, rtol=0)
+    assert m.goal_net.out.out_channels == 3
+    loss = m.loss(with_ee)
+    loss["loss"].backward()
+    assert m.ee_head.via_profile.weight.grad.abs().sum() > 0
+    assert m.goal_net.out.weight.grad[2].abs().sum() > 0  # the via map learns
+
+
+def test_ee_via_needs_heights(make_small_config):
+    fusion = _with_ee_head(make_small_config).fusion
+    with pytest.raises(ConfigError, match="ee_via"):
+        dataclasses.replace(fusion, ee_via=True)

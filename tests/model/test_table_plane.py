@@ -22,8 +22,8 @@ def _camera(height: float, tilt_deg: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _render(height: float, tilt_deg: float, box: bool = False) -> np.ndarray:
-    """(H, W) depth (optical axis, m) of the table, optionally with a 12 cm tall box (a strip
-    along the view, 24 cm wide) covering over a third of the image, by intersecting each pixel's ray with the surfaces in numpy."""
+    """(H, W) depth (optical axis, m) of the table, optionally with a 12 cm tall box (a strip along the
+    view, 24 cm wide) covering over a third of the image: each pixel's ray cast on the surfaces in numpy."""
     R, c = _camera(height, tilt_deg)
     u, v = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
     rays_cam = np.linalg.solve(K, np.stack([u, v, np.ones_like(u)], -1).reshape(-1, 3).T).T  # z = 1

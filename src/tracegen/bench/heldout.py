@@ -108,7 +108,10 @@ def evaluate_heldout(
             located = model.locate(batch) if (supervised or has_ends or has_goal) else None
             if has_goal:
                 places, has = model.keypoint_places(batch, "lead")
-                dist = torch.linalg.vector_norm(located.places.positions - places, dim=-1)[has] * REFERENCE_PX
+                dist = (
+                    torch.linalg.vector_norm(located.places.positions[:, :2] - places, dim=-1)[has]
+                    * REFERENCE_PX
+                )
                 goal_sum += dist.sum(0).double().cpu()
                 goal_n += int(has.sum())
             if located is not None and located.ee_track is not None and "has_ee" in batch:

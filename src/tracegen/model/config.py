@@ -170,6 +170,9 @@ class FusionConfig:
         step's height into a depth along its pixel's ray, so "carry at 14 cm, come down to the table" is
         one number per step whatever the camera (needs ``ee_track``; samples without depth, intrinsics or
         a plane fall back to depths).
+    ee_via: the goal net has a third map, where the end-effector first comes down (the first step of its
+        logged track within ``VIA_HEIGHT_M`` of its lowest height over the table), and the head's path
+        goes start -> via -> end (needs ``ee_height``).
     goal_channels: width of the goal net's convolutions.
     goal_supervision: weight of its heatmap loss (``keypoint_sigma`` cells); the net learns from it alone.
     goal_teacher: in training, the decoder reads the places the training trace itself gives (plus
@@ -206,6 +209,7 @@ class FusionConfig:
     ee_track: bool = False
     ee_track_supervision: float = 1.0
     ee_height: bool = False
+    ee_via: bool = False
     goal_channels: int = 48
     goal_supervision: float = 1.0
     goal_teacher: bool = True
@@ -245,6 +249,8 @@ class FusionConfig:
             raise ConfigError("fusion.ee_track: needs fusion.goal")
         if self.ee_height and not self.ee_track:
             raise ConfigError("fusion.ee_height: needs fusion.ee_track")
+        if self.ee_via and not self.ee_height:
+            raise ConfigError("fusion.ee_via: needs fusion.ee_height")
         if self.ee_track_supervision < 0:
             raise ConfigError("fusion.ee_track_supervision: must be >= 0")
 

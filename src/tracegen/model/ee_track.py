@@ -9,7 +9,9 @@ along the step each output step is) plus a residual (the dip down to the table a
 With heights (``fusion.ee_height``) it also reads the start's height above the table and gives the
 track's height at every step, start included (the depth image at the start place sees the gripper's
 surface, not its centre point); the model turns heights into depths along each step's ray
-(:mod:`tracegen.model.table_plane`).
+(:mod:`tracegen.model.table_plane`). With a via place (``fusion.ee_via``: where the end-effector first
+comes down, a third map of the goal net) the path is two legs, start -> via -> end, each on its own
+monotone schedule: a sweep that must come down behind the trash before it pushes.
 The prediction travels with the predicted trace as ``meta.extra["ee_uvz"]``, which the controller follows
 when it is there (docs/control.md).
 """
@@ -35,16 +37,20 @@ class EndEffectorOutput(NamedTuple):
 
 
 class EndEffectorHead(nn.Module):
-    """(pooled instruction (B, D), normalised step (B, 3)[, start height (B,) metres]) ->
-    :class:`EndEffectorOutput`: displacement_l = profile_l * step + residual_l."""
+    """(pooled instruction (B, D), normalised step (B, 3)[, start height (B,) metres][, normalised step
+    to the via place (B, 3)]) -> :class:`EndEffectorOutput`: displacement_l = profile_l * step + residual_l,
+    or with the via place a_l * via_step + b_l * (step - via_step) + residual_l (a, b monotone to 1)."""
 
-    def __init__(self, text_dim: int, steps: int, hidden: int, heights: bool = False) -> None:
+    def __init__(
+        self, text_dim: int, steps: int, hidden: int, heights: bool = False, via: bool = False
+    ) -> None:
         super().__init__()
         self.steps = steps
-        self.net = nn.Sequential(
-            nn.Linear(text_dim + 3 + int(heights), hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU()
-        )
+        self.via = via
+        inputs = text_dim + 3 + int(heights) + 3 * int(via)
+        self.net = nn.Sequential(nn.Linear(inputs, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU())
         self.profile = nn.Linear(hidden, steps)
+        self.via_profile = nn.Linear(hidden, steps) if via else None
         self.residual = nn.Linear(hidden, steps * 3)
         nn.init.zeros_(self.residual.weight)
         nn.init.zeros_(self.residual.bias)
@@ -54,16 +60,30 @@ class EndEffectorHead(nn.Module):
             nn.init.zeros_(self.heights.bias)
 
     def forward(
-        self, instruction: torch.Tensor, step: torch.Tensor, start_height: torch.Tensor | None = None
+        self,
+        instruction: torch.Tensor,
+        step: torch.Tensor,
+        start_height: torch.Tensor | None = None,
+        via_step: torch.Tensor | None = None,
     ) -> EndEffectorOutput:
         inputs = [instruction.float(), step.float()]
         if self.heights is not None:
             if start_height is None:
                 raise ValueError("EndEffectorHead: built with heights, needs start_height")
             inputs.append(start_height.float()[:, None] / EE_HEIGHT_INPUT_M)
+        if self.via_profile is not None:
+            if via_step is None:
+                raise ValueError("EndEffectorHead: built with a via place, needs via_step")
+            inputs.append(via_step.float())
         h = self.net(torch.cat(inputs, dim=-1))
         profile = self.profile(h).softmax(dim=-1).cumsum(dim=-1)  # (B, L), increasing to 1
         residual = self.residual(h).reshape(-1, self.steps, 3)
-        displacement = profile[..., None] * step.float()[:, None, :] + residual
+        if self.via_profile is None or via_step is None:
+            displacement = profile[..., None] * step.float()[:, None, :] + residual
+        else:
+            first = self.via_profile(h).softmax(dim=-1).cumsum(dim=-1)  # the leg to the via place
+            to_via = via_step.float()[:, None, :]
+            displacement = first[..., None] * to_via + profile[..., None] * (step.float()[:, None] - to_via)
+            displacement = displacement + residual
         heights = None if self.heights is None else self.heights(h)
         return EndEffectorOutput(displacement, heights)

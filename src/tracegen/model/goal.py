@@ -22,7 +22,10 @@ from torch import nn
 from tracegen.model.keypoints import cell_centres
 
 GOAL_PLACES = 2
-"""Maps of the goal head: 0 = where the lead ends (the goal), 1 = where it starts."""
+"""Places the decoder reads: 0 = where the lead ends (the goal), 1 = where it starts."""
+
+VIA_PLACE = 2
+"""Index of the optional third map (``fusion.ee_via``): where the end-effector first comes down."""
 
 GOAL_DILATIONS = (1, 2, 4, 8)
 """Dilations of the context convolutions at the map's resolution (a receptive field of ~30 cells)."""
@@ -38,7 +41,8 @@ GOAL_WINDOW_CELLS = 2
 
 
 class Places(NamedTuple):
-    """positions (B, 2, 2) in image fractions (u/W, v/H) of the goal and the start; logits (B, 2, grid²);
+    """positions (B, P, 2) in image fractions (u/W, v/H) of the goal, the start (and with a third map the
+    via place, :data:`VIA_PLACE`); logits (B, P, grid²);
     with depth maps, depth_maps (B, 2, grid, grid): per cell, how far (metres, along the optical axis) the
     place would lie in front of (negative) or behind the depth image there — the end-effector ends in the
     air, in front of the table it is over."""
@@ -74,10 +78,13 @@ class GoalNet(nn.Module):
     """(RGB-D pixels (B, 5, H, W), pooled instruction (B, text_dim)) -> :class:`Places`.
 
     Pixels are RGB in [0, 1], depth in metres (0 = none) and its validity; they are resized to
-    ``4 * grid`` a side first, so the maps are ``grid`` x ``grid`` whatever the input size.
+    ``4 * grid`` a side first, so the maps are ``grid`` x ``grid`` whatever the input size. ``places``:
+    maps (:data:`GOAL_PLACES`, or one more for the via place).
     """
 
-    def __init__(self, grid: int, channels: int, text_dim: int, depth_maps: bool = False) -> None:
+    def __init__(
+        self, grid: int, channels: int, text_dim: int, depth_maps: bool = False, places: int = GOAL_PLACES
+    ) -> None:
         super().__init__()
         self.grid = grid
         self.depth_maps = depth_maps
@@ -92,7 +99,7 @@ class GoalNet(nn.Module):
         for d in GOAL_DILATIONS:
             context += [nn.Conv2d(channels, channels, 3, padding=d, dilation=d), nn.GELU()]
         self.context = nn.Sequential(*context)
-        self.out = nn.Conv2d(channels, GOAL_PLACES, 1)
+        self.out = nn.Conv2d(channels, places, 1)
         # Depth maps read the heatmaps' features, detached: their regression loss must not reshape the
         # features that find the places (measured: trained through them, the goal place went 2.2 -> 19.5 px).
         self.depth_out = nn.Conv2d(channels, GOAL_PLACES, 1) if depth_maps else None
@@ -104,7 +111,7 @@ class GoalNet(nn.Module):
         scale, shift = self.film(instruction.to(h.dtype)).chunk(2, dim=-1)
         h = h * (1.0 + scale[..., None, None]) + shift[..., None, None]
         features = self.context(h)
-        logits = self.out(features).float().flatten(2)  # (B, 2, grid²)
+        logits = self.out(features).float().flatten(2)  # (B, P, grid²)
         with torch.no_grad():
             positions = windowed_soft_argmax(logits, self.grid, GOAL_WINDOW_CELLS)
         depth_maps = None if self.depth_out is None else self.depth_out(features.detach()).float()

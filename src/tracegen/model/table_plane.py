@@ -117,7 +117,11 @@ def point_height(plane: Plane, uv: torch.Tensor, z: torch.Tensor, K: torch.Tenso
 
 
 def depth_at_height(
-    plane: Plane, uv: torch.Tensor, height: torch.Tensor, K: torch.Tensor, image_wh: torch.Tensor,
+    plane: Plane,
+    uv: torch.Tensor,
+    height: torch.Tensor,
+    K: torch.Tensor,
+    image_wh: torch.Tensor,
     min_slope: float = 0.05,
 ) -> torch.Tensor:
     """Depths (B, M) metres along the rays of image fractions uv (B, M, 2) at which the ray is ``height``

@@ -25,11 +25,18 @@ from tracegen.model.batch import check_observation, check_traces
 from tracegen.model.config import TraceGenConfig
 from tracegen.model.decoder import TraceDecoder, pack, unpack
 from tracegen.model.ee_track import EndEffectorHead
-from tracegen.model.table_plane import Plane, depth_at_height, fit_table_plane, point_height
 from tracegen.model.encoders import ImageEncoder, TextEncoder, count_parameters, token_grid
 from tracegen.model.endpoints import ENDPOINT_CHANNELS, EndpointHead, Endpoints
 from tracegen.model.fusion import PrismaticFusion
-from tracegen.model.goal import GOAL_DEPTH_SCALE_M, GOAL_PLACES, GoalNet, LeadPrior, Places, read_map
+from tracegen.model.goal import (
+    GOAL_DEPTH_SCALE_M,
+    GOAL_PLACES,
+    VIA_PLACE,
+    GoalNet,
+    LeadPrior,
+    Places,
+    read_map,
+)
 from tracegen.model.keypoints import (
     KEYPOINT_OFFSET_CHANNELS,
     Keypoints,
@@ -39,6 +46,7 @@ from tracegen.model.keypoints import (
 )
 from tracegen.model.normalization import hold_after_end, moving_points, raw_targets
 from tracegen.model.preprocessing import grid_fractions, sample_grid_depth
+from tracegen.model.table_plane import Plane, depth_at_height, fit_table_plane, point_height
 from tracegen.trace import Trace, normalize_increments
 
 
@@ -79,6 +87,8 @@ LOCAL_PIXEL_CHANNELS = 5
 """RGB, depth (metres) and its validity sampled under each query point (part of the local condition)."""
 EE_HEAD_HIDDEN = 128
 """Width of the end-effector head's MLP (``fusion.ee_track``)."""
+VIA_HEIGHT_M = 0.01
+"""The via place is the first step of the end-effector's track within this height of its lowest."""
 TABLE_FIT_SIDE = 128
 """The depth image is subsampled to at most this many pixels a side before the table plane is fitted."""
 
@@ -167,7 +177,13 @@ class TraceGen(nn.Module):
                 key_position=fc.endpoint_key_position,
             )
         self.goal_net = (
-            GoalNet(fc.keypoint_grid, fc.goal_channels, self.text.dim, depth_maps=fc.goal_depth)
+            GoalNet(
+                fc.keypoint_grid,
+                fc.goal_channels,
+                self.text.dim,
+                depth_maps=fc.goal_depth,
+                places=GOAL_PLACES + int(fc.ee_via),
+            )
             if fc.goal
             else None
         )
@@ -177,7 +193,9 @@ class TraceGen(nn.Module):
             else None
         )
         self.ee_head = (
-            EndEffectorHead(self.text.dim, config.trace.horizon, EE_HEAD_HIDDEN, heights=fc.ee_height)
+            EndEffectorHead(
+                self.text.dim, config.trace.horizon, EE_HEAD_HIDDEN, heights=fc.ee_height, via=fc.ee_via
+            )
             if fc.ee_track
             else None
         )
@@ -358,9 +376,14 @@ class TraceGen(nn.Module):
                 valid = mask.float()[..., None]
                 instruction = (text_tokens.float() * valid).sum(1) / valid.sum(1).clamp_min(1.0)
                 read = None
+                via = None
                 if self.goal_net is not None:
                     places = self.goal_net(self._rgbd_pixels(batch), instruction)
                     read, read_z = self._places_read(batch, places, generator)
+                    if self.config.fusion.ee_height and self.ee_head is not None:
+                        table = self.table_plane(batch)
+                    if self.config.fusion.ee_via and table is not None:
+                        via = self._via_read(batch, places, table, generator)
                 local, endpoints = self._local_condition(
                     batch, visual, None if keypoints is None else keypoints.positions, instruction, read
                 )
@@ -369,9 +392,9 @@ class TraceGen(nn.Module):
                     if self.lead_prior is not None:
                         prior = self.lead_prior(local, step)
                     if self.ee_head is not None:
-                        if self.config.fusion.ee_height:
-                            table = self.table_plane(batch)
-                        ee_track, ee_heights = self._ee_track(batch, instruction, step, read, read_z, table)
+                        ee_track, ee_heights = self._ee_track(
+                            batch, instruction, step, read, read_z, table, via
+                        )
         full_mask = torch.cat([mask.new_ones(b, self.num_visual_tokens), mask], dim=1)
         located = Located(keypoints, endpoints, places, prior, ee_track, ee_heights, table)
         return cond.float(), full_mask, None if local is None else local.float(), located
@@ -384,7 +407,7 @@ class TraceGen(nn.Module):
         those of the training trace plus noise (the net's where a trace has no moving point; the
         end-effector's own depths where the sample has its track). Detached either way."""
         fc = self.config.fusion
-        positions = places.positions.detach()
+        positions = places.positions[:, :GOAL_PLACES].detach()
         z = None
         if places.depth_maps is not None:
             z = self._place_depths(batch, positions, places.depth_maps).detach()
@@ -410,11 +433,13 @@ class TraceGen(nn.Module):
         places: torch.Tensor,
         z: torch.Tensor | None,
         table: Plane | None = None,
+        via: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """(B, L+1, 3) absolute u/W, v/H, z of the end-effector: its start place (and depth there: the
         places' depths with ``fusion.goal_depth``, else the depth image's) plus the head's displacements;
         and with a ``table`` its heights (B, L+1) metres, which give z along each step's ray where the
-        table was found (the head's z elsewhere), else None."""
+        table was found (the head's z elsewhere), else None. ``via`` (B, 2): the via place, image
+        fractions (``fusion.ee_via``)."""
         if self.ee_head is None:
             raise ConfigError("TraceGen: the end-effector track needs fusion.ee_track")
         if z is None:
@@ -425,7 +450,11 @@ class TraceGen(nn.Module):
         if table is not None:
             K, wh = self._intrinsics(batch)
             start_height = point_height(table, start_uv[:, None], start_z[:, None], K, wh)[:, 0]
-        out = self.ee_head(instruction, step, start_height)
+        via_step = None
+        if via is not None:
+            to_via = (via.float() - start_uv) / scale[:2]
+            via_step = torch.cat([to_via, torch.zeros_like(to_via[:, :1])], dim=-1)
+        out = self.ee_head(instruction, step, start_height, via_step)
         disp = out.displacement * scale  # (B, L, 3)
         uv = torch.cat([start_uv[:, None], start_uv[:, None] + disp[..., :2]], dim=1)  # (B, L+1, 2)
         depth = torch.cat([start_z[:, None], start_z[:, None] + disp[..., 2]], dim=1)  # (B, L+1)
@@ -436,6 +465,43 @@ class TraceGen(nn.Module):
             usable = table.ok & (start_z > 0)
             depth = torch.where(usable[:, None], on_table, depth)
         return torch.cat([uv, depth[..., None]], dim=-1), heights
+
+    def _via_read(
+        self,
+        batch: Mapping[str, Any],
+        places: Places,
+        table: Plane,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
+        """(B, 2) the via place the end-effector head reads: the goal net's, or in training with
+        ``fusion.goal_teacher`` the sample's own (:meth:`via_places`) plus noise. Detached."""
+        fc = self.config.fusion
+        via = places.positions[:, VIA_PLACE].detach()
+        if not (self.training and fc.goal_teacher and "ee_uvz" in batch):
+            return via
+        with torch.no_grad():
+            target, has = self.via_places(batch, table)
+            noise = torch.randn(target.shape, device=target.device, generator=generator) * fc.goal_noise
+            return torch.where(has[:, None], target + noise, via).detach()
+
+    def via_places(self, batch: Mapping[str, Any], table: Plane) -> tuple[torch.Tensor, torch.Tensor]:
+        """Where the end-effector first comes down: (B, 2) u/W, v/H of the first valid step of its logged
+        track within ``VIA_HEIGHT_M`` of its lowest height over the ``table``, and (B,) bool, which samples
+        have it (a track, depth and a table)."""
+        ee, has_ee = self.end_effector_places(batch)
+        b = len(batch["valid"])
+        if ee is None:
+            return torch.zeros(b, 2, device=self.device), has_ee
+        truth = batch["ee_uvz"].to(self.device, torch.float32)
+        K, wh = self._intrinsics(batch)
+        heights = point_height(table, truth[..., :2], truth[..., 2], K, wh)  # (B, L+1)
+        valid = batch["valid"].to(self.device)
+        heights = torch.where(valid, heights, torch.full_like(heights, float("inf")))
+        low = heights <= heights.amin(dim=1, keepdim=True) + VIA_HEIGHT_M
+        first = low.float().argmax(dim=1)  # the first True
+        via = truth[torch.arange(b, device=self.device), first, :2]
+        has = has_ee & table.ok & batch["has_depth"].to(self.device).bool()
+        return via, has
 
     def table_plane(self, batch: Mapping[str, Any]) -> Plane:
         """The table plane of each query frame's depth image (:func:`fit_table_plane` on the depth at
@@ -703,7 +769,7 @@ class TraceGen(nn.Module):
             loss = loss + fc.endpoint_supervision * endpoint_loss
         goal_loss = torch.zeros((), device=self.device)
         if located.places is not None:
-            goal_loss = self.goal_loss(batch, located.places)
+            goal_loss = self.goal_loss(batch, located.places, located.table)
             loss = loss + fc.goal_supervision * goal_loss
         ee_loss = torch.zeros((), device=self.device)
         if located.ee_track is not None:
@@ -780,13 +846,19 @@ class TraceGen(nn.Module):
             err = 100.0 * (keypoints.positions[:, :2] - places).pow(2).sum(-1).sum(-1)
         return torch.where(has, err, torch.zeros_like(err)).sum() / has.sum().clamp_min(1)
 
-    def goal_loss(self, batch: Mapping[str, Any], places: Places) -> torch.Tensor:
+    def goal_loss(self, batch: Mapping[str, Any], places: Places, table: Plane | None = None) -> torch.Tensor:
         """Heatmap divergence (``fusion.keypoint_sigma`` cells) of the goal net's two maps from where the
         lead ends and starts (:meth:`keypoint_places` with the lead), summed over the two maps; mean over
-        samples whose trace moves."""
+        samples whose trace moves. With a via map and the ``table``, plus its divergence from
+        :meth:`via_places`, mean over samples that have one."""
+        sigma = self.config.fusion.keypoint_sigma
         target, has = self.keypoint_places(batch, "lead")
-        err = heatmap_divergence(places.logits, target, self.config.fusion.keypoint_sigma).sum(-1)
+        err = heatmap_divergence(places.logits[:, :GOAL_PLACES], target, sigma).sum(-1)
         loss = torch.where(has, err, torch.zeros_like(err)).sum() / has.sum().clamp_min(1)
+        if places.logits.shape[1] > VIA_PLACE and table is not None:
+            via, has_via = self.via_places(batch, table)
+            err = heatmap_divergence(places.logits[:, VIA_PLACE : VIA_PLACE + 1], via[:, None], sigma)[:, 0]
+            loss = loss + torch.where(has_via, err, torch.zeros_like(err)).sum() / has_via.sum().clamp_min(1)
         if places.depth_maps is not None:
             loss = loss + self.goal_depth_loss(batch, places.depth_maps)
         return loss
