@@ -173,6 +173,10 @@ class FusionConfig:
     ee_via: the goal net has a third map, where the end-effector first comes down (the first step of its
         logged track within ``VIA_HEIGHT_M`` of its lowest height over the table), and the head's path
         goes start -> via -> end (needs ``ee_height``).
+    motion_gate: a :class:`tracegen.model.motion_gate.MotionGate` multiplies each point's predicted
+        displacement by the probability (from its local condition) that it moves, trained with a binary
+        cross-entropy (weight ``motion_gate_supervision``) on the training trace's moving points (needs
+        ``flow.prediction="sample"`` and a local condition).
     goal_channels: width of the goal net's convolutions.
     goal_supervision: weight of its heatmap loss (``keypoint_sigma`` cells); the net learns from it alone.
     goal_teacher: in training, the decoder reads the places the training trace itself gives (plus
@@ -210,6 +214,8 @@ class FusionConfig:
     ee_track_supervision: float = 1.0
     ee_height: bool = False
     ee_via: bool = False
+    motion_gate: bool = False
+    motion_gate_supervision: float = 0.1
     goal_channels: int = 48
     goal_supervision: float = 1.0
     goal_teacher: bool = True
@@ -251,6 +257,8 @@ class FusionConfig:
             raise ConfigError("fusion.ee_height: needs fusion.ee_track")
         if self.ee_via and not self.ee_height:
             raise ConfigError("fusion.ee_via: needs fusion.ee_height")
+        if self.motion_gate_supervision < 0:
+            raise ConfigError("fusion.motion_gate_supervision: must be >= 0")
         if self.ee_track_supervision < 0:
             raise ConfigError("fusion.ee_track_supervision: must be >= 0")
 
@@ -422,6 +430,12 @@ class TraceGenConfig:
             raise ConfigError("fusion.goal needs decoder.local_condition_dim > 0 (the offsets go there)")
         if self.fusion.goal_prior and self.flow.prediction != "sample":
             raise ConfigError("fusion.goal_prior needs flow.prediction='sample' (it adds to the clean trace)")
+        if self.fusion.motion_gate and (
+            self.flow.prediction != "sample" or not self.decoder.local_condition_dim
+        ):
+            raise ConfigError(
+                "fusion.motion_gate needs flow.prediction='sample' and decoder.local_condition_dim > 0"
+            )
 
     @property
     def num_trace_tokens(self) -> int:

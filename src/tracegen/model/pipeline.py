@@ -191,7 +191,7 @@ class TraceGenPipeline:
         as the decoder's output (B K [x2], F, C, G, G) or None), repeated for the K samples of each
         observation, then (``guided``) the null-condition branch appended (its prior zero)."""
         model = self.model
-        cond, cmask, local, prior = model.conditions(batch, self._frozen_text(batch, frozen))
+        cond, cmask, local, prior, gain = model.conditions(batch, self._frozen_text(batch, frozen))
         k = num_samples
         cond, cmask = cond.repeat_interleave(k, 0), cmask.repeat_interleave(k, 0)
         if local is not None:
@@ -200,6 +200,12 @@ class TraceGenPipeline:
         if prior is not None:  # added to the decoder's clean-trace output, in its packed layout
             g, s = model.config.trace.grid_size, model.decoder.steps_per_frame
             offset = pack(prior.float(), g, s).repeat_interleave(k, 0)
+        scale = None
+        if gain is not None:  # multiplies that output (after the prior), in the same layout
+            g, s = model.config.trace.grid_size, model.decoder.steps_per_frame
+            horizon = model.config.trace.horizon
+            full = gain.float()[:, :, None, None].expand(-1, -1, horizon, 3)
+            scale = pack(full, g, s).repeat_interleave(k, 0)
         if guided:
             cond = torch.cat([cond, model.null_condition[None].expand_as(cond).float()])
             cmask = torch.cat([cmask, torch.ones_like(cmask)])
@@ -207,10 +213,12 @@ class TraceGenPipeline:
                 local = torch.cat([local, torch.zeros_like(local)])
             if offset is not None:
                 offset = torch.cat([offset, torch.zeros_like(offset)])
+            if scale is not None:
+                scale = torch.cat([scale, torch.ones_like(scale)])
         if self.decoder_dtype is not None:
             cond = cond.to(self.decoder_dtype)
             local = None if local is None else local.to(self.decoder_dtype)
-        return Conditions(cond, cmask, local, offset)
+        return Conditions(cond, cmask, local, offset, scale)
 
     def initial_noise(self, b: int, k: int, seed: int | Sequence[int] | None) -> torch.Tensor:
         """x1 (B K, F, C, G, G): one int seeds the whole batch; B ints seed each observation's K rows."""
@@ -234,9 +242,11 @@ class TraceGenPipeline:
         local: torch.Tensor | None,
         scale: float,
         offset: torch.Tensor | None = None,
+        gain: torch.Tensor | None = None,
     ):
         """v(x, t) for the sampler: one decoder call per evaluation (both CFG branches batched);
-        ``offset`` (the lead prior, packed) is added to the network's clean-trace output."""
+        ``offset`` (the lead prior, packed) is added to the network's clean-trace output, which ``gain``
+        (the motion gate, packed) then multiplies."""
         model = self.model
         f = model.config.flow
         guided = scale != 1.0
@@ -251,6 +261,8 @@ class TraceGenPipeline:
             out = decoder(xin, t, cond, cmask, local).float()
             if offset is not None:
                 out = out + offset
+            if gain is not None:
+                out = out * gain
             if f.prediction == "sample":
                 out = flow.velocity_from_sample(x, out, t, f.min_sample_time)
             return out
@@ -300,9 +312,9 @@ class TraceGenPipeline:
             raise InputError(f"steps: expected >= 1, got {steps}")
         sampler = self.get_sampler(solver)
         b = check_observation(batch)
-        cond, cmask, local, offset = self.encode(batch, num_samples, scale != 1.0, frozen)
+        cond, cmask, local, offset, gain = self.encode(batch, num_samples, scale != 1.0, frozen)
         x1 = self.initial_noise(b, num_samples, seed)
-        x0 = sampler(self.velocity_fn(cond, cmask, local, scale, offset), x1, steps, f.time_shift)
+        x0 = sampler(self.velocity_fn(cond, cmask, local, scale, offset, gain), x1, steps, f.time_shift)
         return self.decode(x0, batch, num_samples)
 
     @torch.no_grad()

@@ -44,6 +44,7 @@ from tracegen.model.keypoints import (
     SpatialKeypoints,
     heatmap_divergence,
 )
+from tracegen.model.motion_gate import MotionGate
 from tracegen.model.normalization import hold_after_end, moving_points, raw_targets
 from tracegen.model.preprocessing import grid_fractions, sample_grid_depth
 from tracegen.model.table_plane import Plane, depth_at_height, fit_table_plane, point_height
@@ -64,17 +65,21 @@ class Located(NamedTuple):
     """(B, L+1) metres: that track's heights above the table (``fusion.ee_height``), or None."""
     table: Plane | None = None
     """The table plane of each query frame (``fusion.ee_height``; see its ``ok``), or None."""
+    motion_logits: torch.Tensor | None = None
+    """(B, N) logits that each query point moves (``fusion.motion_gate``), or None."""
 
 
 class Conditions(NamedTuple):
     """What the decoder is conditioned on: tokens (B, S, width), their mask (B, S) bool (False = text
-    padding), the local condition (B, N, D) or None, and the lead prior (B, N, L, 3) added to the
-    predicted clean trace (normalised units; ``fusion.goal_prior``) or None."""
+    padding), the local condition (B, N, D) or None, the lead prior (B, N, L, 3) added to the
+    predicted clean trace (normalised units; ``fusion.goal_prior``) or None, and the motion gate (B, N)
+    in [0, 1] that then multiplies it (``fusion.motion_gate``) or None."""
 
     cond: torch.Tensor
     mask: torch.Tensor
     local: torch.Tensor | None
     prior: torch.Tensor | None = None
+    gain: torch.Tensor | None = None
 
 
 CONFIG_NAME = "config.json"
@@ -187,6 +192,7 @@ class TraceGen(nn.Module):
             if fc.goal
             else None
         )
+        self.motion_gate = MotionGate(local_dim, fc.goal_channels) if fc.motion_gate else None
         self.lead_prior = (
             LeadPrior(local_dim, config.trace.horizon, fc.goal_channels, z_gain=float(fc.goal_depth))
             if fc.goal_prior
@@ -324,7 +330,8 @@ class TraceGen(nn.Module):
         projected to D.
         """
         cond, mask, local, located = self._conditions(batch, frozen)
-        return Conditions(cond, mask, local, located.prior)
+        gain = None if located.motion_logits is None else torch.sigmoid(located.motion_logits)
+        return Conditions(cond, mask, local, located.prior, gain)
 
     def _conditions(
         self,
@@ -396,7 +403,10 @@ class TraceGen(nn.Module):
                             batch, instruction, step, read, read_z, table, via
                         )
         full_mask = torch.cat([mask.new_ones(b, self.num_visual_tokens), mask], dim=1)
-        located = Located(keypoints, endpoints, places, prior, ee_track, ee_heights, table)
+        motion_logits = None
+        if self.motion_gate is not None and local is not None:
+            motion_logits = self.motion_gate(local)
+        located = Located(keypoints, endpoints, places, prior, ee_track, ee_heights, table, motion_logits)
         return cond.float(), full_mask, None if local is None else local.float(), located
 
     def _places_read(
@@ -756,6 +766,10 @@ class TraceGen(nn.Module):
         pred = unpack(v.float(), s)
         if prior is not None:
             pred = pred + prior
+        if located.motion_logits is not None:
+            gain = torch.sigmoid(located.motion_logits)
+            gain = torch.where(dropped[:, None], torch.ones_like(gain), gain)
+            pred = pred * gain[..., None, None]
         target = x0 if self.config.flow.prediction == "sample" else flow.velocity_target(x0, noise)
         loss = flow.masked_mse(pred, target, mask, weight)
         fc = self.config.fusion
@@ -771,6 +785,10 @@ class TraceGen(nn.Module):
         if located.places is not None:
             goal_loss = self.goal_loss(batch, located.places, located.table)
             loss = loss + fc.goal_supervision * goal_loss
+        gate_loss = torch.zeros((), device=self.device)
+        if located.motion_logits is not None and fc.motion_gate_supervision > 0:
+            gate_loss = self.motion_gate_loss(batch, located.motion_logits)
+            loss = loss + fc.motion_gate_supervision * gate_loss
         ee_loss = torch.zeros((), device=self.device)
         if located.ee_track is not None:
             ee_loss = self.ee_track_loss(batch, located.ee_track, located.ee_heights, located.table)
@@ -789,7 +807,14 @@ class TraceGen(nn.Module):
             "loss_endpoints": endpoint_loss.detach(),
             "loss_goal": goal_loss.detach(),
             "loss_ee_track": ee_loss.detach(),
+            "loss_motion_gate": gate_loss.detach(),
         }
+
+    def motion_gate_loss(self, batch: Mapping[str, Any], logits: torch.Tensor) -> torch.Tensor:
+        """Binary cross-entropy of the motion gate's logits (B, N) against whether each point of the
+        training trace moves (``flow.moving_threshold``); mean over points."""
+        _, moving = self.trace_ends(batch)
+        return F.binary_cross_entropy_with_logits(logits.float(), moving.float())
 
     def keypoint_places(
         self, batch: Mapping[str, Any], target: str | None = None
