@@ -6,10 +6,10 @@ then the trace errors (moving ADE / FDE, lead FDE) of samples drawn with three s
 decoder: the net's (what prediction does), the training trace's own (an oracle: how good the traces get with
 a perfect goal net) and the trace's places of another sample of the batch (swapped: if this changes nothing,
 the decoder ignores the places) — and, with an end-effector head (``fusion.ee_track``), the errors of its
-track against the logged one. Then the rigid reference — every true lead point moved by the true step
-from the start place to the goal place (how far a perfect gate and goal get with a rigid move) — and, with
-a lead prior (``fusion.goal_prior``), the mean gate on the lead points, on the other moving points and on the
-static ones.
+track against the logged one (and of the via place, ``fusion.ee_via``). Then the rigid reference — every
+true lead point moved by the true step from the start place to the goal place (how far a perfect gate and
+goal get with a rigid move) — and, with a lead prior (``fusion.goal_prior``), the mean gate on the lead
+points, on the other moving points and on the static ones.
 
     .venv/bin/python benchmarks/goal_diagnostics.py --checkpoint RUN/final --data DATA/train DATA/heldout
 """
@@ -60,6 +60,11 @@ def main() -> None:
             f"start {err[:, 1].median():.1f} px (median)",
             flush=True,
         )
+        if located.places.positions.shape[1] > 2 and located.table is not None and "has_ee" in batch:
+            via, has_via = model.via_places(batch, located.table)
+            via_err = torch.linalg.vector_norm(located.places.positions[:, 2] - via, dim=-1)[has_via]
+            if len(via_err):
+                print(f"  via place: {(via_err * REFERENCE_PX).median():.1f} px (median)", flush=True)
         if located.ee_track is not None and "has_ee" in batch:
             from tracegen.bench.heldout import _ee_errors
 
@@ -72,7 +77,9 @@ def main() -> None:
         given = {"net": None, "oracle": truth, "swapped": truth.roll(1, dims=0)}
         for name, places in given.items():
             if places is not None:
-                fixed = Places(places.clone(), located.places.logits, located.places.depth_maps)
+                # the given goal and start; the net's own via place, if it has one
+                given_positions = torch.cat([places, located.places.positions[:, 2:]], dim=1)
+                fixed = Places(given_positions, located.places.logits, located.places.depth_maps)
                 model.goal_net.forward = lambda pixels, instruction, fixed=fixed: fixed
             try:
                 with torch.no_grad():

@@ -31,7 +31,9 @@ the end-effector and what it holds), ``deep`` (four-layer dilated pixel nets for
 ``endlead`` (the end-point head trained on the lead and the static points only), ``nokeypos`` (the head's cell
 keys without the cell's position code: appearance only), ``follow`` (``lead`` + the
 end-point head scoring "moves with the lead": query point + keypoint 0 - 1), ``noteacher`` (the decoder
-reads the goal net's places in training too, not the training trace's own).
+reads the goal net's places in training too, not the training trace's own), ``height`` (the end-effector
+head predicts heights over the table plane fitted in the depth image, ``fusion.ee_height``), ``via`` (that
+plus the via place, ``fusion.ee_via``), ``gate`` (the motion gate, ``fusion.motion_gate``).
 
     .venv/bin/python benchmarks/learning_ablation.py --train DATA/train --heldout DATA/heldout \
         --steps 1500 --variants paper,full,full-norm,full-local,full-tokens,full-disp,full-weight
@@ -109,6 +111,9 @@ EXTRA = {
     "endlead": ("fusion.endpoint_target=lead",),
     "nokeypos": ("fusion.endpoint_key_position=false",),
     "noteacher": ("fusion.goal_teacher=false",),
+    "height": ("fusion.ee_height=true",),
+    "via": ("fusion.ee_height=true", "fusion.ee_via=true"),
+    "gate": ("fusion.motion_gate=true",),
     "follow": (
         "fusion.keypoints=2",
         "fusion.keypoint_source=pixels",
