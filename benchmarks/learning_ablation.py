@@ -17,7 +17,9 @@ there"), ``clip20`` (clip 5 instead of 20), ``regress`` (the generative schedule
 ``ends`` (the end-point head: per query point a distribution over image cells of where it ends, supervised by
 the traces at weight 0.05, its expected end in the point's local condition), ``goal`` (the goal net,
 ``model/goal.py``: heatmaps of where the lead ends and starts, read as offsets, and the lead prior that moves
-the points it gates by the start-to-goal step), ``prior`` (the lead prior alone off: offsets only).
+the points it gates by the start-to-goal step), ``prior`` (the lead prior alone off: offsets only), ``ee``
+(the end-effector head), ``height`` (its heights over the table plane, and the via place), ``via`` (the via
+place alone), ``gate`` (the motion gate).
 Y in ``keypoints`` (16 spatial soft-argmax keypoints on the fused
 tokens: condition tokens and offsets from every query point), ``pkeypoints`` (the same on a shallow conv of
 the RGB-D pixels), ``shift5`` / ``shift10`` (training and sampling times shifted by 5 / 10 instead),
@@ -31,9 +33,7 @@ the end-effector and what it holds), ``deep`` (four-layer dilated pixel nets for
 ``endlead`` (the end-point head trained on the lead and the static points only), ``nokeypos`` (the head's cell
 keys without the cell's position code: appearance only), ``follow`` (``lead`` + the
 end-point head scoring "moves with the lead": query point + keypoint 0 - 1), ``noteacher`` (the decoder
-reads the goal net's places in training too, not the training trace's own), ``height`` (the end-effector
-head predicts heights over the table plane fitted in the depth image, ``fusion.ee_height``), ``via`` (that
-plus the via place, ``fusion.ee_via``), ``gate`` (the motion gate, ``fusion.motion_gate``).
+reads the goal net's places in training too, not the training trace's own).
 
     .venv/bin/python benchmarks/learning_ablation.py --train DATA/train --heldout DATA/heldout \
         --steps 1500 --variants paper,full,full-norm,full-local,full-tokens,full-disp,full-weight
@@ -72,9 +72,18 @@ OFF = {
     "clip20": ("trace.increment_clip=5.0",),
     "regress": ("flow.time_shift=1.0",),
     "ends": ("fusion.endpoints=false",),
-    "goal": ("fusion.goal=false", "fusion.goal_prior=false", "fusion.ee_track=false"),
+    "goal": (
+        "fusion.goal=false",
+        "fusion.goal_prior=false",
+        "fusion.ee_track=false",
+        "fusion.ee_height=false",
+        "fusion.ee_via=false",
+    ),
     "prior": ("fusion.goal_prior=false",),
-    "ee": ("fusion.ee_track=false",),
+    "ee": ("fusion.ee_track=false", "fusion.ee_height=false", "fusion.ee_via=false"),
+    "height": ("fusion.ee_height=false", "fusion.ee_via=false"),
+    "via": ("fusion.ee_via=false",),
+    "gate": ("fusion.motion_gate=false",),
 }
 EXTRA = {
     "keypoints": ("fusion.keypoints=16",),
@@ -111,9 +120,6 @@ EXTRA = {
     "endlead": ("fusion.endpoint_target=lead",),
     "nokeypos": ("fusion.endpoint_key_position=false",),
     "noteacher": ("fusion.goal_teacher=false",),
-    "height": ("fusion.ee_height=true",),
-    "via": ("fusion.ee_height=true", "fusion.ee_via=true"),
-    "gate": ("fusion.motion_gate=true",),
     "follow": (
         "fusion.keypoints=2",
         "fusion.keypoint_source=pixels",

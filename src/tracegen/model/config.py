@@ -491,6 +491,13 @@ TINY_EE_TRACK = True
 """``fusion.ee_track`` of the ``tiny`` preset: the end-effector's own track, which the controller follows
 (the demo's block and ball 8/10 each against 3/10 and 7/10 following grid points; docs/training.md, sixth
 round). ``fusion.goal_depth`` stays off: with it the track's end was 15.6 cm off in depth."""
+TINY_EE_HEIGHT = True
+"""``fusion.ee_height`` and ``fusion.ee_via`` of the ``tiny`` preset: the end-effector's track as heights
+over the table plane, through the place where it first comes down (the demo's brush 0/10 -> 8/10, block and
+ball 10/10; docs/training.md, seventh round)."""
+TINY_MOTION_GATE = True
+"""``fusion.motion_gate`` of the ``tiny`` preset: static-point drift 1.28 -> 0.91 px on the demo's validation
+layouts (docs/training.md, seventh round)."""
 
 
 def _fixed(decoder: DecoderConfig) -> dict:
@@ -507,12 +514,19 @@ def tiny() -> TraceGenConfig:
     128 px images -> 8 x 8 = 64 visual tokens, 24 text tokens; decoder 4 layers x 4 heads x 64 (width 256)
     with one token per query point carrying its whole 32-step trace (32 steps per frame, 1 x 1 patches ->
     400 trace tokens; the paper: 1600 tokens of 2 steps x 2 x 2 points), plus :data:`LEARNING_FIXES`,
-    :data:`TINY_TIME_SHIFT`, :data:`TINY_ENDPOINTS`, :data:`TINY_GOAL` and :data:`TINY_EE_TRACK`.
+    :data:`TINY_TIME_SHIFT`, :data:`TINY_ENDPOINTS`, :data:`TINY_GOAL`, :data:`TINY_EE_TRACK`,
+    :data:`TINY_EE_HEIGHT` and :data:`TINY_MOTION_GATE`.
     """
     cfg = TraceGenConfig(
         **_fixed(DecoderConfig(steps_per_frame=0, patch_size=1)),
         fusion=FusionConfig(
-            endpoints=TINY_ENDPOINTS, goal=TINY_GOAL, goal_prior=TINY_GOAL, ee_track=TINY_EE_TRACK
+            endpoints=TINY_ENDPOINTS,
+            goal=TINY_GOAL,
+            goal_prior=TINY_GOAL,
+            ee_track=TINY_EE_TRACK,
+            ee_height=TINY_EE_HEIGHT,
+            ee_via=TINY_EE_HEIGHT,
+            motion_gate=TINY_MOTION_GATE,
         ),
     )
     # At the demo's scale (hundreds of windows, minutes of CPU) the deterministic limit of the flow (all

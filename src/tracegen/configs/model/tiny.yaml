@@ -89,6 +89,10 @@ fusion:
   goal_depth: false
   ee_track: true
   ee_track_supervision: 1.0
+  ee_height: true
+  ee_via: true
+  motion_gate: true
+  motion_gate_supervision: 0.1
   goal_channels: 48
   goal_supervision: 1.0
   goal_teacher: true
