@@ -235,3 +235,20 @@ def test_goal_depth_maps_learn_where_in_depth_the_end_effector_is_and_set_the_pr
     scale = torch.tensor(m.config.trace.increment_scale)
     torch.testing.assert_close(step[0] * scale, torch.tensor([0.4, -0.2, -0.1]), atol=1e-5, rtol=0)
     assert m.lead_prior.z_gain.item() == 1.0  # the depth step is meaningful: the prior starts using it
+
+
+def test_the_lead_prior_can_follow_a_given_path_instead_of_the_straight_step():
+    """``fusion.prior_path="ee_track"``: each gated point moves by its gate times the given path, whatever
+    the step; without a path, along the step on the learned schedule."""
+    torch.manual_seed(0)
+    prior = LeadPrior(local_dim=4, steps=5, hidden=8)
+    local = torch.randn(1, 3, 4)
+    step = torch.tensor([[1.0, 2.0, 0.0]])
+    path = torch.tensor(
+        [[[0.0, 1.0, -1.0], [1.0, 2.0, -2.0], [3.0, 1.0, 0.5], [2.0, 0.0, 1.0], [1.0, 2.0, 0.0]]]
+    )
+    out = prior(local, step, path)  # (1, 3, 5, 3)
+    gate = torch.sigmoid(prior.gate(local))[0, :, 0]  # (3,)
+    torch.testing.assert_close(out[0], gate[:, None, None] * path[0][None])
+    straight = prior(local, step)
+    torch.testing.assert_close(straight[0, :, -1], gate[:, None] * step[0])  # ends at the step

@@ -187,6 +187,10 @@ class FusionConfig:
     goal_prior: a :class:`tracegen.model.goal.LeadPrior` adds to the predicted clean trace a learned
         share (per point, from its local condition) of the step from the start place to the goal place,
         on a learned schedule over the steps (needs ``goal`` and ``flow.prediction="sample"``).
+    prior_path: what the lead prior moves its gated points along: ``"step"`` (the straight step from the
+        start place to the goal place, on its learned schedule) or ``"ee_track"`` (the end-effector head's
+        predicted displacement from its start, detached: the dip, the via place and the lift; needs
+        ``ee_track``).
     """
 
     width: int = 256
@@ -221,6 +225,7 @@ class FusionConfig:
     goal_teacher: bool = True
     goal_noise: float = 0.03
     goal_prior: bool = False
+    prior_path: Literal["step", "ee_track"] = "step"
 
     def __post_init__(self) -> None:
         if self.width < 1 or self.keypoints < 0 or self.keypoint_frequencies < 0:
@@ -249,6 +254,10 @@ class FusionConfig:
             raise ConfigError("fusion.goal_source: must be 'end_effector' or 'lead'")
         if self.goal_prior and not self.goal:
             raise ConfigError("fusion.goal_prior: needs fusion.goal")
+        if self.prior_path not in ("step", "ee_track"):
+            raise ConfigError("fusion.prior_path: must be 'step' or 'ee_track'")
+        if self.prior_path == "ee_track" and not self.ee_track:
+            raise ConfigError("fusion.prior_path='ee_track': needs fusion.ee_track")
         if self.goal_depth and not self.goal:
             raise ConfigError("fusion.goal_depth: needs fusion.goal")
         if self.ee_track and not self.goal:

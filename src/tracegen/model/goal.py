@@ -144,9 +144,15 @@ class LeadPrior(nn.Module):
         """(L,) the share of the displacement reached at each output step: increasing, last = 1."""
         return self.profile_logits.float().softmax(dim=0).cumsum(dim=0)
 
-    def forward(self, local: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
-        """local (B, N, D), step (B, 3) normalised goal - start -> prior (B, N, L, 3)."""
+    def forward(
+        self, local: torch.Tensor, step: torch.Tensor, path: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """local (B, N, D), step (B, 3) normalised goal - start -> prior (B, N, L, 3). With ``path``
+        (B, L, 3), the end-effector's own predicted displacement from its start (normalised), the gated
+        points follow it instead of the straight, scheduled step (``fusion.prior_path="ee_track"``)."""
         gate = torch.sigmoid(self.gate(local.float()))  # (B, N, 1)
+        if path is not None:
+            return gate[..., None] * path.float()[:, None]
         gain = torch.stack([torch.ones_like(self.z_gain), torch.ones_like(self.z_gain), self.z_gain])
         d = step.float() * gain.float()  # (B, 3)
         return gate[..., None] * self.profile()[None, None, :, None] * d[:, None, None, :]

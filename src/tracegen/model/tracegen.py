@@ -396,12 +396,16 @@ class TraceGen(nn.Module):
                 )
                 if read is not None and (self.lead_prior is not None or self.ee_head is not None):
                     step = self._place_step(batch, read, read_z)
-                    if self.lead_prior is not None:
-                        prior = self.lead_prior(local, step)
                     if self.ee_head is not None:
                         ee_track, ee_heights = self._ee_track(
                             batch, instruction, step, read, read_z, table, via
                         )
+                    if self.lead_prior is not None:
+                        path = None
+                        if self.config.fusion.prior_path == "ee_track" and ee_track is not None:
+                            scale = torch.tensor(self.config.trace.increment_scale, device=self.device)
+                            path = ((ee_track[:, 1:] - ee_track[:, :1]) / scale).detach()
+                        prior = self.lead_prior(local, step, path)
         full_mask = torch.cat([mask.new_ones(b, self.num_visual_tokens), mask], dim=1)
         motion_logits = None
         if self.motion_gate is not None and local is not None:
