@@ -23,6 +23,35 @@ REFERENCE_PX = 256.0
 METRICS = ("ade_px_moving", "fde_px_moving", "fde_px_lead")
 
 
+def lift(uvz, K, image_wh):
+    """(B, M, 3) u/W, v/H, z -> (B, M, 3) camera points (metres)."""
+    import torch
+
+    pixels = uvz[..., :2].double() * image_wh.double()[:, None]
+    rays = torch.linalg.solve(
+        K.double()[:, None], torch.cat([pixels, torch.ones_like(pixels[..., :1])], -1)[..., None]
+    )
+    return rays[..., 0] * uvz[..., 2:3].double()
+
+
+def track_errors_3d(track, batch):
+    """Per sample with a track, depth and K: 3D errors (cm) of the predicted end-effector track's start and
+    end (last valid step), and of its end placed as the logged start plus the predicted displacement (what
+    a controller that starts from the robot's own pose reaches)."""
+    import torch
+
+    has = batch["has_ee"].bool() & batch["has_depth"].bool() & batch["has_K"].bool()
+    K, wh = batch["K"], batch["image_wh"]
+    pred, truth = lift(track.float().cpu(), K, wh), lift(batch["ee_uvz"].float(), K, wh)
+    rows = torch.arange(len(has))
+    last = batch["valid"].long().cumsum(1).argmax(1)
+    start = torch.linalg.vector_norm(pred[:, 0] - truth[:, 0], dim=-1)
+    end = torch.linalg.vector_norm(pred[rows, last] - truth[rows, last], dim=-1)
+    moved = truth[:, 0] + pred[rows, last] - pred[:, 0]
+    moved_err = torch.linalg.vector_norm(moved - truth[rows, last], dim=-1)
+    return start[has] * 100.0, end[has] * 100.0, moved_err[has] * 100.0
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -73,6 +102,14 @@ def main() -> None:
                 ade, fde, dz = (total / count).tolist()
                 print(
                     f"  end-effector track: ADE {ade:.1f} px, FDE {fde:.1f} px, depth at the end {dz:.1f} cm"
+                )
+            start_cm, end_cm, moved_cm = track_errors_3d(located.ee_track, batch)
+            if len(start_cm):
+                print(
+                    f"  end-effector track in 3D (cm, median): start {start_cm.median():.1f}, end "
+                    f"{end_cm.median():.1f}; end as the true start + the predicted displacement "
+                    f"{moved_cm.median():.1f}",
+                    flush=True,
                 )
         given = {"net": None, "oracle": truth, "swapped": truth.roll(1, dims=0)}
         for name, places in given.items():

@@ -140,7 +140,7 @@ def example_batch(model: TraceGen, b: int) -> dict:
 
 
 def decoder_inputs(model: TraceGen, data: dict):
-    cond, mask, local, _ = model.conditions(data)
+    cond, mask, local = model.conditions(data)[:3]
     b, g = cond.shape[0], model.config.trace.grid_size
     x = torch.randn(b, model.decoder.num_frames, model.decoder.channels, g, g)
     return x, torch.full((b,), 0.5), cond, mask, local

@@ -36,7 +36,7 @@ def clean_trace_errors(model, batch, times: list[float], seed: int) -> dict[str,
 
     x0, mask = model.targets(batch)
     weight = model.loss_weights(batch)
-    cond, cmask, local, prior = model.conditions(batch)
+    cond, cmask, local, prior = model.conditions(batch)[:4]
     g, s = model.config.trace.grid_size, model.decoder.steps_per_frame
     noise = torch.randn(x0.shape, generator=torch.Generator().manual_seed(seed))
     out = {"zero": flow.masked_mse(torch.zeros_like(x0), x0, mask, weight).item()}

@@ -100,8 +100,11 @@ def small_config(text_dir: Path, **overrides: object) -> TraceGenConfig:
             "trace.grid_size=10",
             "fusion.endpoints=false",
             "fusion.goal_prior=false",
+            "fusion.ee_via=false",
+            "fusion.ee_height=false",
             "fusion.ee_track=false",
             "fusion.goal=false",
+            "fusion.motion_gate=false",
             "autocast_bf16=false",
         ],
     )

@@ -162,3 +162,21 @@ def test_ee_via_needs_heights(make_small_config):
     fusion = _with_ee_head(make_small_config).fusion
     with pytest.raises(ConfigError, match="ee_via"):
         dataclasses.replace(fusion, ee_via=True)
+
+
+def test_height_legs_reach_the_via_height_with_the_path_and_end_at_the_end_height():
+    """``fusion.ee_height_legs``: with no per-step residual, the height is 0 (the start's) at step 0, the via
+    place's height where the path has reached the via place, and the end's at the last step."""
+    torch.manual_seed(0)
+    head = EndEffectorHead(text_dim=6, steps=8, hidden=16, heights=True, via=True, height_legs=True)
+    with torch.no_grad():
+        head.leg_heights.bias.copy_(torch.tensor([-5.0, 2.0]))  # down to the via place, then up
+        head.via_profile.weight.zero_()
+        head.via_profile.bias.copy_(torch.tensor([9.0] + [-9.0] * 7))  # the first leg done at step 1
+        head.profile.weight.zero_()
+        head.profile.bias.copy_(torch.tensor([-9.0] * 7 + [9.0]))  # the second leg at the last step
+    out = head(torch.randn(2, 6), torch.randn(2, 3), torch.tensor([0.3, 0.25]), torch.randn(2, 3))
+    heights = out.heights.detach()
+    torch.testing.assert_close(heights[:, 0], torch.zeros(2))
+    torch.testing.assert_close(heights[:, 1:-1], torch.full((2, 7), -5.0), atol=1e-3, rtol=0)
+    torch.testing.assert_close(heights[:, -1], torch.full((2,), 2.0), atol=1e-3, rtol=0)

@@ -57,7 +57,7 @@ def test_local_condition_holds_offsets_from_each_query_point_to_each_keypoint(ma
     torch.manual_seed(0)
     m = TraceGen(cfg).eval()
     assert m.num_cond_tokens == m.fusion.num_visual_tokens + 3 + m.text.num_tokens
-    cond, mask, _, _ = m.conditions(batch)
+    cond, mask = m.conditions(batch)[:2]
     assert cond.shape[1] == m.num_cond_tokens and mask[:, : m.num_visual_tokens].all()
     m.local_proj = torch.nn.Identity()  # expose the raw per-point channels
     keypoints = torch.tensor([[0.5, 0.5], [0.1, 0.9], [0.9, 0.2]]).expand(3, -1, -1)
@@ -188,7 +188,7 @@ def test_locate_returns_the_keypoints_of_an_observation(make_small_config, small
     found = TraceGen(cfg).eval().locate(batch).keypoints
     assert found.positions.shape == (3, 2, 2) and found.logits.shape[:2] == (3, 2)
     assert ((found.positions >= 0) & (found.positions <= 1)).all()
-    assert small_model.locate(batch) == (None, None, None, None, None)  # nothing to locate configured
+    assert all(x is None for x in small_model.locate(batch))  # nothing to locate configured
 
 
 def test_lead_keypoints_follow_the_points_that_travel_farthest(make_small_config, batch):

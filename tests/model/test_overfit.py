@@ -29,8 +29,11 @@ def trained():
             "flow.time_shift=1.0",
             # without the end-point head: this module tests the flow (losses, solvers), not the head, and
             # the head's 32 x 32 maps would dominate these tiny 32 px images (benchmarks/model_overfit.py
-            # measures the full preset); nor the goal net and its lead prior (their own tests)
-            "fusion.endpoints=false", "fusion.goal_prior=false", "fusion.ee_track=false", "fusion.goal=false",
+            # measures the full preset); nor the goal net, its lead prior, the end-effector head and the
+            # motion gate (their own tests)
+            "fusion.endpoints=false", "fusion.goal_prior=false", "fusion.ee_via=false",
+            "fusion.ee_height=false", "fusion.ee_track=false", "fusion.goal=false",
+            "fusion.motion_gate=false",
         ],
     )  # fmt: skip
     spec = SyntheticSpec(height=32, width=32, speed=0.04, block=0.5, min_valid=20)

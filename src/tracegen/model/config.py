@@ -170,6 +170,10 @@ class FusionConfig:
         step's height into a depth along its pixel's ray, so "carry at 14 cm, come down to the table" is
         one number per step whatever the camera (needs ``ee_track``; samples without depth, intrinsics or
         a plane fall back to depths).
+    ee_height_legs: the heights change on the path's own monotone schedules toward two predicted heights
+        (at the via place and at the end; with ``ee_via``, else the end's alone), plus a per-step residual,
+        instead of per-step heights alone: the dip then comes when the path reaches the via place (needs
+        ``ee_height``).
     ee_via: the goal net has a third map, where the end-effector first comes down (the first step of its
         logged track within ``VIA_HEIGHT_M`` of its lowest height over the table), and the head's path
         goes start -> via -> end (needs ``ee_height``).
@@ -217,6 +221,7 @@ class FusionConfig:
     ee_track: bool = False
     ee_track_supervision: float = 1.0
     ee_height: bool = False
+    ee_height_legs: bool = False
     ee_via: bool = False
     motion_gate: bool = False
     motion_gate_supervision: float = 0.1
@@ -264,6 +269,8 @@ class FusionConfig:
             raise ConfigError("fusion.ee_track: needs fusion.goal")
         if self.ee_height and not self.ee_track:
             raise ConfigError("fusion.ee_height: needs fusion.ee_track")
+        if self.ee_height_legs and not self.ee_height:
+            raise ConfigError("fusion.ee_height_legs: needs fusion.ee_height")
         if self.ee_via and not self.ee_height:
             raise ConfigError("fusion.ee_via: needs fusion.ee_height")
         if self.motion_gate_supervision < 0:

@@ -9,7 +9,9 @@ along the step each output step is) plus a residual (the dip down to the table a
 With heights (``fusion.ee_height``) it also reads the start's height above the table and gives the
 track's height at every step, start included (the depth image at the start place sees the gripper's
 surface, not its centre point); the model turns heights into depths along each step's ray
-(:mod:`tracegen.model.table_plane`). With a via place (``fusion.ee_via``: where the end-effector first
+(:mod:`tracegen.model.table_plane`); with ``fusion.ee_height_legs`` the heights change on the path's own
+schedules toward two predicted heights (at the via place, at the end) plus a per-step residual. With a via
+place (``fusion.ee_via``: where the end-effector first
 comes down, a third map of the goal net) the path is two legs, start -> via -> end, each on its own
 monotone schedule: a sweep that must come down behind the trash before it pushes.
 The prediction travels with the predicted trace as ``meta.extra["ee_uvz"]``, which the controller follows
@@ -42,11 +44,18 @@ class EndEffectorHead(nn.Module):
     or with the via place a_l * via_step + b_l * (step - via_step) + residual_l (a, b monotone to 1)."""
 
     def __init__(
-        self, text_dim: int, steps: int, hidden: int, heights: bool = False, via: bool = False
+        self,
+        text_dim: int,
+        steps: int,
+        hidden: int,
+        heights: bool = False,
+        via: bool = False,
+        height_legs: bool = False,
     ) -> None:
         super().__init__()
         self.steps = steps
         self.via = via
+        self.height_legs = height_legs
         inputs = text_dim + 3 + int(heights) + 3 * int(via)
         self.net = nn.Sequential(nn.Linear(inputs, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU())
         self.profile = nn.Linear(hidden, steps)
@@ -55,9 +64,12 @@ class EndEffectorHead(nn.Module):
         nn.init.zeros_(self.residual.weight)
         nn.init.zeros_(self.residual.bias)
         self.heights = nn.Linear(hidden, steps + 1) if heights else None
-        if self.heights is not None:
-            nn.init.zeros_(self.heights.weight)
-            nn.init.zeros_(self.heights.bias)
+        # With legs: the heights at the via place and at the end, reached on the path's own schedules.
+        self.leg_heights = nn.Linear(hidden, 2) if heights and height_legs else None
+        for layer in (self.heights, self.leg_heights):
+            if layer is not None:
+                nn.init.zeros_(layer.weight)
+                nn.init.zeros_(layer.bias)
 
     def forward(
         self,
@@ -78,6 +90,7 @@ class EndEffectorHead(nn.Module):
         h = self.net(torch.cat(inputs, dim=-1))
         profile = self.profile(h).softmax(dim=-1).cumsum(dim=-1)  # (B, L), increasing to 1
         residual = self.residual(h).reshape(-1, self.steps, 3)
+        first = None
         if self.via_profile is None or via_step is None:
             displacement = profile[..., None] * step.float()[:, None, :] + residual
         else:
@@ -86,4 +99,15 @@ class EndEffectorHead(nn.Module):
             displacement = first[..., None] * to_via + profile[..., None] * (step.float()[:, None] - to_via)
             displacement = displacement + residual
         heights = None if self.heights is None else self.heights(h)
+        if heights is not None and self.leg_heights is not None:
+            # the height changes on the path's schedules (0 at step 0): a dip whose timing is the
+            # path's arrival at the via place, not a per-step average over when samples arrive
+            legs = self.leg_heights(h)  # (B, 2) at the via place and at the end, relative to the start
+            zero = torch.zeros_like(profile[:, :1])
+            second = torch.cat([zero, profile], dim=1)  # (B, L+1)
+            if first is None:
+                heights = heights + second * legs[:, 1:2]
+            else:
+                first = torch.cat([zero, first], dim=1)
+                heights = heights + first * legs[:, :1] + second * (legs[:, 1:2] - legs[:, :1])
         return EndEffectorOutput(displacement, heights)

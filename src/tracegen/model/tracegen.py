@@ -200,7 +200,12 @@ class TraceGen(nn.Module):
         )
         self.ee_head = (
             EndEffectorHead(
-                self.text.dim, config.trace.horizon, EE_HEAD_HIDDEN, heights=fc.ee_height, via=fc.ee_via
+                self.text.dim,
+                config.trace.horizon,
+                EE_HEAD_HIDDEN,
+                heights=fc.ee_height,
+                via=fc.ee_via,
+                height_legs=fc.ee_height_legs,
             )
             if fc.ee_track
             else None
