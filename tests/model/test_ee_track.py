@@ -180,3 +180,20 @@ def test_height_legs_reach_the_via_height_with_the_path_and_end_at_the_end_heigh
     torch.testing.assert_close(heights[:, 0], torch.zeros(2))
     torch.testing.assert_close(heights[:, 1:-1], torch.full((2, 7), -5.0), atol=1e-3, rtol=0)
     torch.testing.assert_close(heights[:, -1], torch.full((2,), 2.0), atol=1e-3, rtol=0)
+
+
+def test_the_path_chamfer_sees_the_shape_not_the_timing():
+    from tracegen.model.tracegen import path_chamfer
+
+    t = torch.linspace(0, 1, 9)
+    dip = torch.stack([t, (t - 0.5).abs()], -1)[None]  # down to the table and up again
+    valid = torch.ones(1, 9, dtype=torch.bool)
+    late = torch.stack([t**2, (t**2 - 0.5).abs()], -1)[None]  # the same path, reached later
+    shallow = torch.stack([t, torch.full_like(t, 0.3)], -1)[None]  # what a per-step average gives
+    assert float(path_chamfer(dip, dip, valid)) == 0.0
+    assert float(path_chamfer(late, dip, valid)) < 0.2 * float(path_chamfer(shallow, dip, valid))
+    assert float((late - dip).pow(2).sum(-1).mean()) > float(path_chamfer(shallow, dip, valid))  # per-step
+    # the true path's padding (invalid steps) is not part of it
+    padded = torch.cat([dip, torch.full((1, 3, 2), 5.0)], dim=1)
+    mask = torch.cat([valid, torch.zeros(1, 3, dtype=torch.bool)], dim=1)
+    assert float(path_chamfer(torch.cat([dip, dip[:, -3:]], 1), padded, mask)) < 1e-6

@@ -174,6 +174,9 @@ class FusionConfig:
         (at the via place and at the end; with ``ee_via``, else the end's alone), plus a per-step residual,
         instead of per-step heights alone: the dip then comes when the path reaches the via place (needs
         ``ee_height``).
+    ee_path_loss: weight of the end-effector track's chamfer distance to the logged one (the path's shape
+        whatever its timing: a per-step error alone is lowest for a dip averaged over when samples reach
+        it, too shallow and in the wrong place) beside the per-step error.
     ee_via: the goal net has a third map, where the end-effector first comes down (the first step of its
         logged track within ``VIA_HEIGHT_M`` of its lowest height over the table), and the head's path
         goes start -> via -> end (needs ``ee_height``).
@@ -222,6 +225,7 @@ class FusionConfig:
     ee_track_supervision: float = 1.0
     ee_height: bool = False
     ee_height_legs: bool = False
+    ee_path_loss: float = 0.0
     ee_via: bool = False
     motion_gate: bool = False
     motion_gate_supervision: float = 0.1
@@ -269,6 +273,8 @@ class FusionConfig:
             raise ConfigError("fusion.ee_track: needs fusion.goal")
         if self.ee_height and not self.ee_track:
             raise ConfigError("fusion.ee_height: needs fusion.ee_track")
+        if self.ee_path_loss < 0:
+            raise ConfigError("fusion.ee_path_loss: must be >= 0")
         if self.ee_height_legs and not self.ee_height:
             raise ConfigError("fusion.ee_height_legs: needs fusion.ee_height")
         if self.ee_via and not self.ee_height:

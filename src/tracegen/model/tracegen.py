@@ -51,6 +51,17 @@ from tracegen.model.table_plane import Plane, depth_at_height, fit_table_plane, 
 from tracegen.trace import Trace, normalize_increments
 
 
+def path_chamfer(pred: torch.Tensor, truth: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """(B,) symmetric chamfer distance between a predicted path (B, L+1, C), every step, and a true one
+    (B, L+1, C) over its valid steps (B, L+1) bool: the mean squared distance from each predicted step to
+    the nearest true step plus that from each true step to the nearest predicted one."""
+    cost = (pred[:, :, None] - truth[:, None]).pow(2).sum(-1)  # (B, L+1 pred, L+1 true)
+    to_truth = torch.where(valid[:, None], cost, torch.full_like(cost, float("inf"))).amin(dim=2).mean(1)
+    to_pred = cost.amin(dim=1)  # (B, L+1 true)
+    count = valid.float().sum(1).clamp_min(1.0)
+    return to_truth + torch.where(valid, to_pred, torch.zeros_like(to_pred)).sum(1) / count
+
+
 class Located(NamedTuple):
     """What a model locates in an observation: its keypoints and each query point's expected end (None
     where the model has no such head)."""
@@ -558,7 +569,8 @@ class TraceGen(nn.Module):
         (track (B, L+1, 3)) from the sample's own (``ee_uvz``; z only with depth); mean over samples
         with a track (0 without any). With ``heights`` (B, L+1) and the ``table`` they stand on, z is
         replaced, where the table was found, by the error of the heights at every step (the true track's
-        heights above the same plane)."""
+        heights above the same plane). With ``fusion.ee_path_loss`` > 0, plus that weight times the
+        path's chamfer distance (:func:`path_chamfer`, same units): the path's shape whatever its timing."""
         ee, has_ee = self.end_effector_places(batch)
         if ee is None or not bool(has_ee.any()):
             return track.sum() * 0.0
@@ -566,16 +578,31 @@ class TraceGen(nn.Module):
         scale = torch.tensor(self.config.trace.increment_scale, device=track.device, dtype=torch.float32)
         err = ((track[:, 1:] - track[:, :1]) - (truth[:, 1:] - truth[:, :1])) / scale
         sq = err.pow(2).mean(dim=1)  # (B, 3)
+        pred_path, true_path = track / scale, truth / scale
         if heights is not None and table is not None:
             K, wh = self._intrinsics(batch)
             true_heights = point_height(table, truth[..., :2], truth[..., 2], K, wh)
             height_sq = ((heights - true_heights) / scale[2]).pow(2).mean(dim=1)
             sq = torch.cat([sq[:, :2], torch.where(table.ok, height_sq, sq[:, 2])[:, None]], dim=1)
+            ok = table.ok[:, None]
+            pred_path = torch.cat(
+                [pred_path[..., :2], torch.where(ok, heights / scale[2], pred_path[..., 2])[..., None]], -1
+            )
+            true_path = torch.cat(
+                [true_path[..., :2], torch.where(ok, true_heights / scale[2], true_path[..., 2])[..., None]],
+                -1,
+            )
         axes = torch.ones(3, device=track.device)
         no_z = torch.tensor([1.0, 1.0, 0.0], device=track.device)
         weight = torch.where(batch["has_depth"].to(self.device)[:, None], axes, no_z)
         weight = weight * has_ee[:, None].float()  # (B, 3)
-        return (sq * weight).sum() / weight.sum().clamp_min(1.0)
+        loss = (sq * weight).sum() / weight.sum().clamp_min(1.0)
+        if self.config.fusion.ee_path_loss > 0:
+            valid = batch["valid"].to(self.device)
+            chamfer = path_chamfer(pred_path * weight[:, None], true_path * weight[:, None], valid)
+            has = has_ee.float()
+            loss = loss + self.config.fusion.ee_path_loss * (chamfer * has).sum() / has.sum().clamp_min(1.0)
+        return loss
 
     def _place_depths(
         self, batch: Mapping[str, Any], positions: torch.Tensor, maps: torch.Tensor
