@@ -514,9 +514,16 @@ TINY_EE_TRACK = True
 (the demo's block and ball 8/10 each against 3/10 and 7/10 following grid points; docs/training.md, sixth
 round). ``fusion.goal_depth`` stays off: with it the track's end was 15.6 cm off in depth."""
 TINY_EE_HEIGHT = True
-"""``fusion.ee_height`` and ``fusion.ee_via`` of the ``tiny`` preset: the end-effector's track as heights
-over the table plane, through the place where it first comes down (the demo's brush 0/10 -> 8/10, block and
-ball 10/10; docs/training.md, seventh round)."""
+"""``fusion.ee_height``, ``fusion.ee_via`` and ``fusion.ee_height_legs`` of the ``tiny`` preset: the
+end-effector's track as heights over the table plane, through the place where it first comes down, the
+heights on the path's own schedules (the demo's brush 0/10 -> 8/10, block and ball 10/10; docs/training.md,
+seventh round)."""
+TINY_EE_PATH_LOSS = 1.0
+"""``fusion.ee_path_loss`` of the ``tiny`` preset: the block's predicted lowest point 4-7 cm too high ->
+within 3 cm on the demo's validation layouts (docs/training.md, seventh round)."""
+TINY_PRIOR_PATH = "ee_track"
+"""``fusion.prior_path`` of the ``tiny`` preset: the lead prior's points follow the end-effector's predicted
+path (moving-point ADE 11.08 -> 9.63 px on the demo's validation layouts; docs/training.md, seventh round)."""
 TINY_MOTION_GATE = True
 """``fusion.motion_gate`` of the ``tiny`` preset: static-point drift 1.28 -> 0.91 px on the demo's validation
 layouts (docs/training.md, seventh round)."""
@@ -537,7 +544,7 @@ def tiny() -> TraceGenConfig:
     with one token per query point carrying its whole 32-step trace (32 steps per frame, 1 x 1 patches ->
     400 trace tokens; the paper: 1600 tokens of 2 steps x 2 x 2 points), plus :data:`LEARNING_FIXES`,
     :data:`TINY_TIME_SHIFT`, :data:`TINY_ENDPOINTS`, :data:`TINY_GOAL`, :data:`TINY_EE_TRACK`,
-    :data:`TINY_EE_HEIGHT` and :data:`TINY_MOTION_GATE`.
+    :data:`TINY_EE_HEIGHT`, :data:`TINY_EE_PATH_LOSS`, :data:`TINY_PRIOR_PATH` and :data:`TINY_MOTION_GATE`.
     """
     cfg = TraceGenConfig(
         **_fixed(DecoderConfig(steps_per_frame=0, patch_size=1)),
@@ -548,6 +555,9 @@ def tiny() -> TraceGenConfig:
             ee_track=TINY_EE_TRACK,
             ee_height=TINY_EE_HEIGHT,
             ee_via=TINY_EE_HEIGHT,
+            ee_height_legs=TINY_EE_HEIGHT,
+            ee_path_loss=TINY_EE_PATH_LOSS,
+            prior_path=TINY_PRIOR_PATH,
             motion_gate=TINY_MOTION_GATE,
         ),
     )

@@ -90,6 +90,8 @@ fusion:
   ee_track: true
   ee_track_supervision: 1.0
   ee_height: true
+  ee_height_legs: true
+  ee_path_loss: 1.0
   ee_via: true
   motion_gate: true
   motion_gate_supervision: 0.1
@@ -98,6 +100,7 @@ fusion:
   goal_teacher: true
   goal_noise: 0.03
   goal_prior: true
+  prior_path: ee_track
 decoder:
   num_layers: 4
   num_heads: 4
