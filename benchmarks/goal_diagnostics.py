@@ -6,7 +6,8 @@ then the trace errors (moving ADE / FDE, lead FDE) of samples drawn with three s
 decoder: the net's (what prediction does), the training trace's own (an oracle: how good the traces get with
 a perfect goal net) and the trace's places of another sample of the batch (swapped: if this changes nothing,
 the decoder ignores the places) — and, with an end-effector head (``fusion.ee_track``), the errors of its
-track against the logged one (and of the via place, ``fusion.ee_via``). Then the rigid reference — every
+track against the logged one (and of the via place, ``fusion.ee_via``; with heights, ``fusion.ee_height``,
+how far its lowest point lies above the logged one's, per task). Then the rigid reference — every
 true lead point moved by the true step from the start place to the goal place (how far a perfect gate and
 goal get with a rigid move) — and, with a lead prior (``fusion.goal_prior``), the mean gate on the lead
 points, on the other moving points and on the static ones.
@@ -50,6 +51,33 @@ def track_errors_3d(track, batch):
     moved = truth[:, 0] + pred[rows, last] - pred[:, 0]
     moved_err = torch.linalg.vector_norm(moved - truth[rows, last], dim=-1)
     return start[has] * 100.0, end[has] * 100.0, moved_err[has] * 100.0
+
+
+def lowest_height_errors(model, located, batch) -> str:
+    """Per task (the episode id's task name): how far (cm) the predicted track's lowest height over the
+    table lies above the logged track's lowest (median, min..max over samples with a track and a table)."""
+    import re
+
+    import torch
+
+    from tracegen.model.table_plane import point_height
+
+    K, wh = model._intrinsics(batch)
+    truth = batch["ee_uvz"].float()
+    true_heights = point_height(located.table, truth[..., :2], truth[..., 2], K, wh)
+    valid = batch["valid"].bool()
+    true_low = torch.where(valid, true_heights, torch.full_like(true_heights, float("inf"))).amin(1)
+    diff = (located.ee_heights.float().amin(1) - true_low) * 100.0
+    ok = batch["has_ee"].bool() & located.table.ok
+    by_task: dict[str, list[float]] = {}
+    for i, episode in enumerate(batch["episode_id"]):
+        if bool(ok[i]):
+            by_task.setdefault(re.split(r"[._]", episode)[-2], []).append(float(diff[i]))
+    parts = []
+    for task, values in sorted(by_task.items()):
+        v = torch.tensor(values)
+        parts.append(f"{task} {v.median():+.1f} ({v.min():+.1f}..{v.max():+.1f})")
+    return ", ".join(parts)
 
 
 def main() -> None:
@@ -102,6 +130,10 @@ def main() -> None:
                 ade, fde, dz = (total / count).tolist()
                 print(
                     f"  end-effector track: ADE {ade:.1f} px, FDE {fde:.1f} px, depth at the end {dz:.1f} cm"
+                )
+            if located.ee_heights is not None and located.table is not None:
+                print(
+                    f"  lowest height, predicted - logged (cm): {lowest_height_errors(model, located, batch)}"
                 )
             start_cm, end_cm, moved_cm = track_errors_3d(located.ee_track, batch)
             if len(start_cm):

@@ -19,7 +19,9 @@ the traces at weight 0.05, its expected end in the point's local condition), ``g
 ``model/goal.py``: heatmaps of where the lead ends and starts, read as offsets, and the lead prior that moves
 the points it gates by the start-to-goal step), ``prior`` (the lead prior alone off: offsets only), ``ee``
 (the end-effector head), ``height`` (its heights over the table plane, and the via place), ``via`` (the via
-place alone), ``gate`` (the motion gate).
+place alone), ``legs`` (heights on the path's schedules), ``pathloss`` (the track's chamfer loss),
+``eeprior`` (the lead prior along the straight step instead of the end-effector's path), ``gate`` (the
+motion gate).
 Y in ``keypoints`` (16 spatial soft-argmax keypoints on the fused
 tokens: condition tokens and offsets from every query point), ``pkeypoints`` (the same on a shallow conv of
 the RGB-D pixels), ``shift5`` / ``shift10`` (training and sampling times shifted by 5 / 10 instead),
@@ -77,11 +79,22 @@ OFF = {
         "fusion.goal_prior=false",
         "fusion.ee_track=false",
         "fusion.ee_height=false",
+        "fusion.ee_height_legs=false",
         "fusion.ee_via=false",
+        "fusion.prior_path=step",
     ),
     "prior": ("fusion.goal_prior=false",),
-    "ee": ("fusion.ee_track=false", "fusion.ee_height=false", "fusion.ee_via=false"),
-    "height": ("fusion.ee_height=false", "fusion.ee_via=false"),
+    "ee": (
+        "fusion.ee_track=false",
+        "fusion.ee_height=false",
+        "fusion.ee_height_legs=false",
+        "fusion.ee_via=false",
+        "fusion.prior_path=step",
+    ),
+    "height": ("fusion.ee_height=false", "fusion.ee_height_legs=false", "fusion.ee_via=false"),
+    "legs": ("fusion.ee_height_legs=false",),
+    "pathloss": ("fusion.ee_path_loss=0.0",),
+    "eeprior": ("fusion.prior_path=step",),
     "via": ("fusion.ee_via=false",),
     "gate": ("fusion.motion_gate=false",),
 }

@@ -31,7 +31,8 @@ def trained():
             # the head's 32 x 32 maps would dominate these tiny 32 px images (benchmarks/model_overfit.py
             # measures the full preset); nor the goal net, its lead prior, the end-effector head and the
             # motion gate (their own tests)
-            "fusion.endpoints=false", "fusion.goal_prior=false", "fusion.ee_via=false",
+            "fusion.endpoints=false", "fusion.goal_prior=false", "fusion.prior_path=step",
+            "fusion.ee_path_loss=0.0", "fusion.ee_via=false", "fusion.ee_height_legs=false",
             "fusion.ee_height=false", "fusion.ee_track=false", "fusion.goal=false",
             "fusion.motion_gate=false",
         ],

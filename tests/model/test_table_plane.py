@@ -81,3 +81,11 @@ def test_the_same_image_gives_the_same_plane():
     batch = _batch([_render(0.7, 50.0, box=True)])
     a, b = fit_table_plane(*batch), fit_table_plane(*batch)
     assert torch.equal(a.normal, b.normal) and torch.equal(a.offset, b.offset)
+
+
+def test_an_images_plane_does_not_depend_on_the_rest_of_its_batch():
+    alone = fit_table_plane(*_batch([_render(0.7, 50.0, box=True)]))
+    together = fit_table_plane(*_batch([_render(0.8, 40.0), _render(0.7, 50.0, box=True)]))
+    assert torch.equal(alone.normal[0], together.normal[1]) and torch.equal(
+        alone.offset[0], together.offset[1]
+    )

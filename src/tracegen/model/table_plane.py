@@ -69,8 +69,9 @@ def fit_table_plane(
     uv = torch.stack([u, v], dim=-1).reshape(1, h * w, 2).to(device).expand(b, -1, -1)
     z = depth.float().reshape(b, h * w)
     valid = z > 0
-    # Draw valid pixels: random keys, invalid ones last.
-    keys = torch.rand(b, h * w, generator=gen).to(device) + (~valid).float() * 2.0
+    # Draw valid pixels: random keys, invalid ones last. The same draws for every image of the batch, so an
+    # image's plane does not depend on what else is in its batch.
+    keys = torch.rand(1, h * w, generator=gen).to(device) + (~valid).float() * 2.0
     count = min(cfg.points, h * w)
     order = keys.argsort(dim=1)[:, :count]
     drawn_valid = valid.gather(1, order)  # (B, P)
@@ -79,7 +80,7 @@ def fit_table_plane(
     n_valid = drawn_valid.sum(dim=1)  # (B,)
 
     # Hypotheses through three of the valid drawn points.
-    picks = torch.rand(b, cfg.hypotheses, 3, generator=gen).to(device)
+    picks = torch.rand(1, cfg.hypotheses, 3, generator=gen).to(device).expand(b, -1, -1)
     index = (picks * n_valid.clamp_min(1)[:, None, None]).long().clamp_max(count - 1)
     p = points.gather(1, index.reshape(b, -1, 1).expand(-1, -1, 3)).reshape(b, cfg.hypotheses, 3, 3)
     normal = torch.linalg.cross(p[:, :, 1] - p[:, :, 0], p[:, :, 2] - p[:, :, 0])
