@@ -80,8 +80,8 @@ def episode_errors(
     from tracegen.forge.forger import EpisodeForger
     from tracegen.forge.sources import discover, open_episode
     from tracegen.forge.timing import StageTimer
+    from tracegen.robots.fr3 import fr3_tcp_pose
     from tracegen.sim.ground_truth import SimGroundTruth
-    from tracegen.sim.robots.fr3 import fr3_tcp_pose
 
     lift = {"compensate_camera": compensate, "min_valid_steps": 1}
     if jump_check is not None:

@@ -74,8 +74,9 @@ class TraceSpec:
 # --------------------------------------------------------------------------- query grid
 
 
-def query_grid(width: int, height: int, grid_size: int = 20) -> np.ndarray:
-    """The query grid in pixels, (G², 2): u = linspace(0, W-1, G), v = linspace(0, H-1, G), v outer."""
+def query_grid(width: int, height: int, grid_size: int = TraceSpec.grid_size) -> np.ndarray:
+    """The query grid in pixels, (G², 2): u = linspace(0, W-1, G), v = linspace(0, H-1, G), v outer
+    (G defaults to :class:`TraceSpec`'s)."""
     geometry.check_image_size(width, height)
     if grid_size < 1:
         raise InputError(f"grid_size: expected >= 1, got {grid_size}")
@@ -85,7 +86,7 @@ def query_grid(width: int, height: int, grid_size: int = 20) -> np.ndarray:
     return np.stack([uu.ravel(), vv.ravel()], axis=-1)
 
 
-def query_grid_fractions(width: int, height: int, grid_size: int = 20) -> np.ndarray:
+def query_grid_fractions(width: int, height: int, grid_size: int = TraceSpec.grid_size) -> np.ndarray:
     """The query grid as image fractions (u/W, v/H), (G², 2) float64."""
     return query_grid(width, height, grid_size) / np.array([width, height], dtype=np.float64)
 

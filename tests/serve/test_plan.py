@@ -14,8 +14,8 @@ def scene(distance_m=0.0):
     """A camera above-front of the FR3 looking at the table (optionally pushed ``distance_m`` away),
     a flat-ish depth map, K and the robot's home pose."""
     from tracegen import geometry
+    from tracegen.robots.fr3 import FR3_HOME_Q
     from tracegen.sim.camera import look_at_pose
-    from tracegen.sim.robots.fr3 import FR3_HOME_Q
 
     K = geometry.intrinsics_from_fov(SIZE, SIZE, np.deg2rad(55))
     eye = np.array([1.2 + distance_m, 0.0, 0.7])

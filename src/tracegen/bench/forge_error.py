@@ -36,8 +36,8 @@ def endpoint_error_cm(episode_dir: str | Path, forge_config: Any) -> np.ndarray 
     from tracegen.forge.forger import EpisodeForger
     from tracegen.forge.sources import discover, open_episode
     from tracegen.forge.timing import StageTimer
+    from tracegen.robots.fr3 import fr3_tcp_pose
     from tracegen.sim.ground_truth import SimGroundTruth
-    from tracegen.sim.robots.fr3 import fr3_tcp_pose
 
     ep_dir = Path(episode_dir)
     forger = EpisodeForger(forge_config)

@@ -85,6 +85,17 @@ def add_set(parser: argparse.ArgumentParser, example: str, what: str = "config o
     )
 
 
+def add_device(parser: argparse.ArgumentParser, what: str, default: str = "cpu") -> None:
+    """``--device NAME`` (``args.device``): where ``what`` runs; checked by
+    :func:`tracegen.devices.pick_device` in ``run`` (``--help`` needs no torch)."""
+    parser.add_argument(
+        "--device",
+        default=default,
+        metavar="NAME",
+        help=f"torch device for {what}: cpu, cuda, cuda:1, ... or auto (the GPU if any; default {default})",
+    )
+
+
 def require_out(args: argparse.Namespace) -> str:
     """``args.out``; an :class:`InputError` if neither ``-o/--out`` nor an alias of it was given (with
     aliases argparse cannot enforce ``required`` itself)."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from tracegen.commands.common import add_config, add_out, add_set, require_out
+from tracegen.commands.common import add_config, add_device, add_out, add_set, require_out
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -41,6 +41,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--depth-unit", help="depth PNG unit for folders that do not state it: mm, 0.1mm, m, ..."
     )
+    add_device(parser, "the learned parts (CoTracker3, monocular depth)")
     parser.add_argument("--fps", type=float, help="frame rate for sources that do not state it")
     parser.add_argument("--embodiment", help="embodiment recorded per sample (human, fr3, ...)")
     parser.add_argument("--camera", help="LeRobot video key to read (default: the first)")
@@ -84,6 +85,11 @@ def run(args: argparse.Namespace) -> int:
         overrides.append(f"depth_pose.backend={args.depth_backend}")
     if args.tracker:
         overrides.append(f"tracking.backend={args.tracker}")
+    if args.device != "cpu":
+        from tracegen.devices import pick_device
+
+        device = str(pick_device(args.device))  # a missing GPU fails before any output exists
+        overrides += [f"tracking.device={device}", f"depth_pose.monocular.device={device}"]
     if args.vlm_url:
         overrides += ["instructions.backend=vlm", f"instructions.base_url={args.vlm_url}"]
     if args.vlm_model:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from tracegen.commands.common import add_out
+from tracegen.commands.common import add_device, add_out
 
 SAMPLER_NAMES = ("euler", "heun", "midpoint", "dpm2m", "ab2")
 """The names of ``tracegen.model.samplers.SAMPLERS`` (kept here so that ``--help`` needs no torch)."""
@@ -26,7 +26,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sampler", choices=SAMPLER_NAMES, help="ODE solver (default: the checkpoint's)")
     parser.add_argument("--guidance", type=float, help="classifier-free guidance scale (1 = off)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--device", default="cpu", help="torch device to predict on (cpu, cuda, cuda:1, ...)")
+    add_device(parser, "the model")
     add_out(parser, "output folder", metavar="DIR")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing, non-empty --out")
 
@@ -34,17 +34,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from tracegen import rundir
     from tracegen.control.predict import check_sampling, load_observation, predict_traces, write_prediction
+    from tracegen.devices import pick_device
 
     check_sampling(args.samples, args.steps, args.guidance, args.seed)
+    device = pick_device(args.device)  # a missing GPU fails before any output exists
     inputs = [p for p in (args.rgb, args.depth, args.intrinsics, args.checkpoint) if p]
     # written to a temporary folder, then moved in: --overwrite replaces files only once all are ready
     rundir.prepare_output(args.out, overwrite=args.overwrite, inputs=inputs, clear=False, can_resume=False)
     observation = load_observation(args.rgb, args.instruction, args.depth, args.depth_unit, args.intrinsics)
     from tracegen.model import TraceGen
 
-    model = TraceGen.from_pretrained(args.checkpoint)  # on the CPU
-    if args.device != "cpu":
-        model = model.to(args.device)
+    model = TraceGen.from_pretrained(args.checkpoint, device=device)
     traces = predict_traces(
         model, observation, args.samples, args.steps, args.sampler, args.guidance, args.seed
     )

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 
-from tracegen.commands.common import add_set
+from tracegen.commands.common import add_device, add_set
 
 TOKEN_ENV = "TRACEGEN_TOKEN"
 
@@ -21,7 +21,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--port", type=int, default=d.port, help=f"port (default {d.port}; 0 = any free port)"
     )
-    parser.add_argument("--device", default=d.device, help="cpu or cuda (default cpu)")
+    add_device(parser, "the model", default=d.device)
     parser.add_argument(
         "--token",
         default=None,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 
-from tracegen.commands.common import add_config, add_out, add_set
+from tracegen.commands.common import add_config, add_device, add_out, add_set
 
 TASKS = ("block", "ball", "brush", "clothes", "sorting")
 
@@ -45,6 +45,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     e.add_argument(
         "--replan-every", type=int, default=0, help="re-plan every k frames (tracegen policy; 0: never)"
     )
+    add_device(e, "a --checkpoint's model")
     e.add_argument("--episodes", type=int, default=20)
     e.add_argument(
         "--no-render",
@@ -154,11 +155,18 @@ def _eval(args, config) -> int:
         raise InputError("--checkpoint/--server: pass one (a local checkpoint or a server)")
     if (args.checkpoint or args.server or args.replan_every) and args.policy != "tracegen":
         raise InputError("--checkpoint/--server/--replan-every: only for --policy tracegen")
+    if args.device != "cpu":
+        if not args.checkpoint:
+            raise InputError("--device: only for a local model (--policy tracegen --checkpoint DIR)")
+        from tracegen.devices import pick_device
+
+        pick_device(args.device)  # a missing GPU fails before any episode runs
     options = PolicyOptions(
         checkpoint=args.checkpoint,
         server=args.server,
         token=os.environ.get("TRACEGEN_TOKEN") or None,
         replan_every=args.replan_every,
+        device=args.device,
     )
     names = list(TASKS) if args.task == "all" else [t.strip() for t in args.task.split(",") if t.strip()]
     unknown = [n for n in names if n not in TASKS]

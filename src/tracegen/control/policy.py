@@ -86,10 +86,12 @@ class ModelPredictor:
         self._calls = 0
 
     @classmethod
-    def from_pretrained(cls, checkpoint: str, **kwargs: Any) -> ModelPredictor:
+    def from_pretrained(cls, checkpoint: str, device: str = "cpu", **kwargs: Any) -> ModelPredictor:
+        """The checkpoint folder loaded on ``device`` (``cpu``, ``cuda``, ``auto``, ...)."""
+        from tracegen.devices import pick_device
         from tracegen.model import TraceGen
 
-        return cls(TraceGen.from_pretrained(checkpoint), **kwargs)
+        return cls(TraceGen.from_pretrained(checkpoint, device=pick_device(device)), **kwargs)
 
     def reset(self, episode: Any) -> None:
         self._calls = 0
@@ -235,7 +237,8 @@ def ground_truth_policy(options: Any = None) -> TracePolicy:
 
 def tracegen_policy(options: Any) -> TracePolicy:
     """The registered ``tracegen`` policy from :class:`tracegen.sim.policy.PolicyOptions`: a checkpoint
-    folder (loaded here, once) or a ``tracegen serve`` URL (with its token), and ``replan_every``."""
+    folder (loaded here, once, on ``device``) or a ``tracegen serve`` URL (with its token), and
+    ``replan_every``."""
     checkpoint = getattr(options, "checkpoint", "")
     server = getattr(options, "server", "")
     if not checkpoint and not server:
@@ -247,5 +250,5 @@ def tracegen_policy(options: Any) -> TracePolicy:
 
         predictor: TracePredictor = RemotePredictor.from_url(server, options.token or None)
     else:
-        predictor = ModelPredictor.from_pretrained(checkpoint)
+        predictor = ModelPredictor.from_pretrained(checkpoint, getattr(options, "device", "cpu"))
     return TracePolicy(predictor, PolicyConfig(replan_every_frames=int(options.replan_every)))

@@ -163,6 +163,7 @@ class TrackingConfig:
     lk_min_eigen: OpenCV's minEigThreshold; lower keeps weakly textured points (status failures).
     cotracker_checkpoint: local CoTracker3 checkpoint (.pth) for the optional backend.
     cotracker_repo: local clone of facebookresearch/co-tracker for torch.hub (source="local").
+    device: the torch device of the CoTracker3 backend (LK runs on the CPU).
     occlusion: occlusion-aware LK (:class:`OcclusionConfig`).
     """
 
@@ -179,6 +180,7 @@ class TrackingConfig:
     lk_min_eigen: float = 1e-5
     cotracker_checkpoint: str = ""
     cotracker_repo: str = ""
+    device: str = "cpu"
     occlusion: OcclusionConfig = field(default_factory=OcclusionConfig)
     RANGES: ClassVar[Rules] = {"*": P, "max_queries_per_chunk": NN, "lk_levels": NN, "lk_min_eigen": NN}
 

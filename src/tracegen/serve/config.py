@@ -49,7 +49,8 @@ class ServeConfig:
 
     token: bearer token the clients must send (``Authorization: Bearer <token>``); required, with at
     least ``min_token_chars`` characters, whenever ``host`` is not a loopback address.
-    device: ``cpu`` or ``cuda`` (the model is loaded there once).  torch_threads: 0 keeps torch's default.
+    device: ``cpu``, ``cuda``, ``cuda:N`` or ``auto`` (the model is loaded there once).
+    torch_threads: 0 keeps torch's default.
     """
 
     host: str = "127.0.0.1"
@@ -64,8 +65,8 @@ class ServeConfig:
     def __post_init__(self) -> None:
         if not 0 <= self.port <= 65535:
             raise ConfigError(f"port: expected 0-65535, got {self.port}")
-        if self.device not in ("cpu", "cuda") and not self.device.startswith("cuda:"):
-            raise ConfigError(f"device: expected cpu or cuda, got {self.device!r}")
+        if self.device not in ("cpu", "cuda", "auto") and not self.device.startswith("cuda:"):
+            raise ConfigError(f"device: expected cpu, cuda, cuda:N or auto, got {self.device!r}")
         if self.batching.max_batch < 1:
             raise ConfigError(f"batching.max_batch: expected >= 1, got {self.batching.max_batch}")
         if self.batching.max_wait_s < 0:

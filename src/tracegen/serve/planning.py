@@ -53,7 +53,7 @@ class Planner:
                     raise WireError("q", f"expected {ik.num_joints} joint angles, got {request.q.size}")
                 state = RobotState(request.q, request.opening)
             else:
-                from tracegen.sim.robots.fr3 import FR3_HOME_Q
+                from tracegen.robots.fr3 import FR3_HOME_Q
 
                 home = np.asarray(FR3_HOME_Q, dtype=np.float64)
             plan = plan_from_trace(

@@ -45,10 +45,10 @@ def load_model(
     """
     import torch
 
+    from tracegen.devices import pick_device
     from tracegen.model import TraceGen
 
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise InputError(f"--device {device}: no CUDA device is available to torch")
+    device = str(pick_device(device))  # one clear error for a device this machine lacks
     if torch_threads > 0:
         torch.set_num_threads(torch_threads)
     return TraceGen.from_pretrained(checkpoint, overrides=list(overrides), device=device).eval()

@@ -105,13 +105,14 @@ class PolicyOptions:
     """Settings a policy factory may read (all optional; factories ignore what they do not use).
 
     checkpoint: a TraceGen checkpoint folder.  server: or a ``tracegen serve`` URL, with ``token``.
-    replan_every: re-plan every k frames (0: never).
+    replan_every: re-plan every k frames (0: never).  device: the torch device a local checkpoint runs on.
     """
 
     checkpoint: str = ""
     server: str = ""
     token: str | None = None
     replan_every: int = 0
+    device: str = "cpu"
 
 
 PolicyFactory = Callable[[PolicyOptions], Any]

@@ -16,7 +16,7 @@ def make_tracker(config: TrackingConfig) -> PointTracker:
     if config.backend == "cotracker3":
         from tracegen.forge.tracking.cotracker import CoTrackerTracker
 
-        return CoTrackerTracker(config)
+        return CoTrackerTracker(config, device=config.device)
     raise ConfigError(f"tracking.backend {config.backend!r}: expected lk or cotracker3")
 
 
