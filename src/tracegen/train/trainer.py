@@ -221,6 +221,23 @@ def fit_normalization(dataset: Any, model_config: Any, max_samples: int) -> Any:
     )
 
 
+@dataclass
+class _LogWindow:
+    """Loss and throughput since the last ``train`` log row: summed micro-batch losses, optimizer steps,
+    samples, and the wall / CPU clocks (restarted after validation and checkpoints, which it excludes)."""
+
+    loss: float = 0.0
+    batches: int = 0
+    steps: int = 0
+    samples: int = 0
+    grad_norm: torch.Tensor = field(default_factory=lambda: torch.zeros(()))
+    start: float = field(default_factory=time.perf_counter)
+    cpu_start: float = field(default_factory=time.process_time)
+
+    def restart_clock(self) -> None:
+        self.start, self.cpu_start = time.perf_counter(), time.process_time()
+
+
 class Trainer:
     """One training run; see the module docstring. Use :func:`train` unless you need the pieces."""
 
@@ -603,45 +620,17 @@ class Trainer:
         cfg = self.config
         end = cfg.steps if stop_at_step is None else min(stop_at_step, cfg.steps)
         if self.ctx.is_main:
-            self.run_dir.mkdir(parents=True, exist_ok=True)
-            atomic_write_text(self.run_dir / "train_config.json", json.dumps(to_dict(cfg), indent=2) + "\n")
-            report = {"train": self.bundle.report.to_json(), **self._data_sizes()}
-            if self.bundle.val_report is not None:
-                report["val"] = self.bundle.val_report.to_json()
-            mcfg = self.saved_model_config
-            if mcfg is not None and hasattr(mcfg, "flow") and hasattr(mcfg, "trace"):
-                report["target_normalization"] = {
-                    "mode": mcfg.flow.normalization,
-                    "target": mcfg.flow.target,
-                    "scale": list(mcfg.trace.increment_scale),
-                    "clip": mcfg.trace.increment_clip,
-                }
-            atomic_write_text(self.run_dir / "data_report.json", json.dumps(report, indent=2) + "\n")
+            self._write_run_reports()
         per_step = cfg.batch_size * cfg.grad_accum * self.ctx.world_size
-        sampler: MixtureSampler | None = None
-        if isinstance(self.bundle, DataBundle):
-            sampler = MixtureSampler(
-                len(self.bundle.train),
-                self.bundle.probabilities,
-                num_samples=max(len(self.bundle.train), per_step),
-                seed=cfg.seed,
-                rank=self.ctx.rank,
-                world_size=self.ctx.world_size,
-            )
+        sampler = self._mixture_sampler(per_step)
         loader = self._loader(self.bundle.train, sampler, cfg.batch_size, drop_last=True)
         self.model.train()
         self.optimizer.zero_grad(set_to_none=True)
-        progress = None
-        if cfg.progress and self.ctx.is_main:
-            from tqdm import tqdm
-
-            progress = tqdm(total=end, initial=self.state.step, desc="train", unit="step", dynamic_ncols=True)
-        window_loss, window_n, window_start, window_samples = 0.0, 0, time.perf_counter(), 0
-        window_cpu, window_steps = time.process_time(), 0
+        progress = self._progress_bar(end)
+        window = _LogWindow()
         total_start, total_samples = time.perf_counter(), 0
         last_loss: float | None = None
         last_val: dict[str, float] = {}
-        grad_norm = torch.zeros(())
         interrupted = False
         try:
             while self.state.step < end:
@@ -650,73 +639,28 @@ class Trainer:
                 for batch in self._train_batches(loader, sampler):
                     if self.state.step >= end:
                         break
-                    batch = to_device(batch, self.ctx.device)
-                    torch.manual_seed(draw_seed("step", cfg.seed, self.state.step, micro, self.ctx.rank))
                     sync = micro == cfg.grad_accum - 1
-                    no_sync = (
-                        self.wrapped.no_sync
-                        if (self.ctx.distributed and not sync)
-                        else contextlib.nullcontext
-                    )
-                    with no_sync():
-                        with autocast(self.ctx.device, cfg.precision):
-                            frozen = self._frozen(batch)
-                            out = self.wrapped(batch, frozen)
-                        loss = out["loss"]
-                        if not finite_on_every_rank(loss, self.ctx):  # every rank stops, none hangs
-                            raise InputError(
-                                f"step {self.state.step}: the loss is {float(loss)} on rank {self.ctx.rank} "
-                                "and not finite on at least one rank (diverged); lower optim.lr"
-                            )
-                        (loss.float() / cfg.grad_accum).backward()
-                    window_loss += float(loss.detach())
-                    window_n += 1
+                    window.loss += self._forward_backward(batch, micro, sync)
+                    window.batches += 1
                     micro += 1
                     if not sync:
                         continue
                     micro = 0
-                    params = list(self.trained.values())
-                    if cfg.optim.grad_clip > 0:
-                        grad_norm = torch.nn.utils.clip_grad_norm_(params, cfg.optim.grad_clip)
-                    self.optimizer.step()
-                    self.scheduler.step()
-                    self.optimizer.zero_grad(set_to_none=True)
-                    if self.ema is not None:
-                        self.ema.update()
-                    self.state.step += 1
-                    self.state.position += cfg.batch_size * cfg.grad_accum
-                    self.state.samples_seen += per_step
-                    window_samples += per_step
-                    window_steps += 1
+                    window.grad_norm = self._optimizer_step(per_step)
+                    window.samples += per_step
+                    window.steps += 1
                     total_samples += per_step
                     if progress is not None:
                         progress.update(1)
                     if self.state.step % cfg.log_every == 0 or self.state.step == end:
-                        stats = torch.tensor([window_loss, window_n], dtype=torch.float64)
-                        all_reduce_sum(stats, self.ctx)
-                        elapsed = time.perf_counter() - window_start
-                        last_loss = float(stats[0] / max(stats[1], 1))
-                        row = {
-                            "loss": last_loss,
-                            "lr": self.scheduler.get_last_lr()[0],
-                            "grad_norm": float(grad_norm),
-                            "samples_per_s": window_samples / max(elapsed, 1e-9),
-                            "cpu_s_per_step": (time.process_time() - window_cpu) / max(window_steps, 1),
-                            "epoch": self.state.epoch,
-                        }
-                        if self.cache is not None:
-                            row["cache_hit_rate"] = self.cache.stats.hit_rate
-                        self.log.log("train", self.state.step, row, echo=progress is None)
-                        if progress is not None:
-                            progress.set_postfix(loss=f"{last_loss:.4f}", lr=f"{row['lr']:.2e}")
-                        window_loss, window_n, window_samples, window_start = 0.0, 0, 0, time.perf_counter()
-                        window_cpu, window_steps = time.process_time(), 0
+                        last_loss = self._log_window(window, progress)
+                        window = _LogWindow(grad_norm=window.grad_norm)
                     if cfg.val.every and self.state.step % cfg.val.every == 0 and self.state.step < end:
                         last_val = self._validate_and_log()
-                        window_start, window_cpu = time.perf_counter(), time.process_time()
+                        window.restart_clock()
                     if cfg.save_every and self.state.step % cfg.save_every == 0 and self.state.step < end:
                         self._checkpoint()
-                        window_start, window_cpu = time.perf_counter(), time.process_time()
+                        window.restart_clock()
                 else:
                     self.state.epoch += 1
                     self.state.position = 0
@@ -727,19 +671,124 @@ class Trainer:
         finally:
             if progress is not None:
                 progress.close()
-        # leave a resumable checkpoint at the last completed step (also after Ctrl-C)
+        total_s = time.perf_counter() - total_start
+        return self._finish(interrupted, last_val, last_loss, total_samples / total_s if total_s > 0 else 0.0)
+
+    def _write_run_reports(self) -> None:
+        """``train_config.json`` and ``data_report.json`` (data sizes, rejections, target normalisation)."""
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(
+            self.run_dir / "train_config.json", json.dumps(to_dict(self.config), indent=2) + "\n"
+        )
+        report = {"train": self.bundle.report.to_json(), **self._data_sizes()}
+        if self.bundle.val_report is not None:
+            report["val"] = self.bundle.val_report.to_json()
+        mcfg = self.saved_model_config
+        if mcfg is not None and hasattr(mcfg, "flow") and hasattr(mcfg, "trace"):
+            report["target_normalization"] = {
+                "mode": mcfg.flow.normalization,
+                "target": mcfg.flow.target,
+                "scale": list(mcfg.trace.increment_scale),
+                "clip": mcfg.trace.increment_clip,
+            }
+        atomic_write_text(self.run_dir / "data_report.json", json.dumps(report, indent=2) + "\n")
+
+    def _mixture_sampler(self, per_step: int) -> MixtureSampler | None:
+        """The seeded, resumable mixture sampler of an in-memory bundle (streams order themselves)."""
+        if not isinstance(self.bundle, DataBundle):
+            return None
+        return MixtureSampler(
+            len(self.bundle.train),
+            self.bundle.probabilities,
+            num_samples=max(len(self.bundle.train), per_step),
+            seed=self.config.seed,
+            rank=self.ctx.rank,
+            world_size=self.ctx.world_size,
+        )
+
+    def _progress_bar(self, end: int) -> Any:
+        if not (self.config.progress and self.ctx.is_main):
+            return None
+        from tqdm import tqdm
+
+        return tqdm(total=end, initial=self.state.step, desc="train", unit="step", dynamic_ncols=True)
+
+    def _forward_backward(self, batch: dict[str, Any], micro: int, sync: bool) -> float:
+        """One micro-batch: seeded forward (frozen features, autocast), loss check on every rank,
+        backward of loss / grad_accum (gradients synchronised only on the last micro-batch). -> the loss."""
+        cfg = self.config
+        batch = to_device(batch, self.ctx.device)
+        torch.manual_seed(draw_seed("step", cfg.seed, self.state.step, micro, self.ctx.rank))
+        no_sync = self.wrapped.no_sync if (self.ctx.distributed and not sync) else contextlib.nullcontext
+        with no_sync():
+            with autocast(self.ctx.device, cfg.precision):
+                frozen = self._frozen(batch)
+                out = self.wrapped(batch, frozen)
+            loss = out["loss"]
+            if not finite_on_every_rank(loss, self.ctx):  # every rank stops, none hangs
+                raise InputError(
+                    f"step {self.state.step}: the loss is {float(loss)} on rank {self.ctx.rank} "
+                    "and not finite on at least one rank (diverged); lower optim.lr"
+                )
+            (loss.float() / cfg.grad_accum).backward()
+        return float(loss.detach())
+
+    def _optimizer_step(self, per_step: int) -> torch.Tensor:
+        """Clip, step the optimizer and the schedule, update the EMA and the resumable state.
+        -> the gradient norm before clipping (0 when clipping is off)."""
+        cfg = self.config
+        grad_norm = torch.zeros(())
+        if cfg.optim.grad_clip > 0:
+            grad_norm = torch.nn.utils.clip_grad_norm_(list(self.trained.values()), cfg.optim.grad_clip)
+        self.optimizer.step()
+        self.scheduler.step()
         self.optimizer.zero_grad(set_to_none=True)
-        if not interrupted and self.state.step >= cfg.steps:
+        if self.ema is not None:
+            self.ema.update()
+        self.state.step += 1
+        self.state.position += cfg.batch_size * cfg.grad_accum
+        self.state.samples_seen += per_step
+        return grad_norm
+
+    def _log_window(self, window: _LogWindow, progress: Any) -> float:
+        """One ``train`` log row of the window (loss averaged over every rank) -> the mean loss."""
+        stats = torch.tensor([window.loss, window.batches], dtype=torch.float64)
+        all_reduce_sum(stats, self.ctx)
+        elapsed = time.perf_counter() - window.start
+        mean_loss = float(stats[0] / max(stats[1], 1))
+        row = {
+            "loss": mean_loss,
+            "lr": self.scheduler.get_last_lr()[0],
+            "grad_norm": float(window.grad_norm),
+            "samples_per_s": window.samples / max(elapsed, 1e-9),
+            "cpu_s_per_step": (time.process_time() - window.cpu_start) / max(window.steps, 1),
+            "epoch": self.state.epoch,
+        }
+        if self.cache is not None:
+            row["cache_hit_rate"] = self.cache.stats.hit_rate
+        self.log.log("train", self.state.step, row, echo=progress is None)
+        if progress is not None:
+            progress.set_postfix(loss=f"{mean_loss:.4f}", lr=f"{row['lr']:.2e}")
+        return mean_loss
+
+    def _finish(
+        self, interrupted: bool, last_val: dict[str, float], last_loss: float | None, samples_per_s: float
+    ) -> TrainResult:
+        """A resumable checkpoint at the last completed step (also after Ctrl-C, which is re-raised);
+        at the end also the last validation and ``final/``."""
+        cfg = self.config
+        self.optimizer.zero_grad(set_to_none=True)
+        finished = not interrupted and self.state.step >= cfg.steps
+        if finished:
             last_val = self._validate_and_log() or last_val
         final_dir = self._checkpoint()
-        if not interrupted and self.state.step >= cfg.steps and self.ctx.is_main:
+        if finished and self.ctx.is_main:
             self.save(self.run_dir / "final", extra={"val_metrics": last_val})
         barrier(self.ctx)
         best = self.run_dir / "best"
         self.log.close()
         if interrupted:
             raise KeyboardInterrupt
-        total = time.perf_counter() - total_start
         return TrainResult(
             run_dir=self.run_dir,
             step=self.state.step,
@@ -749,7 +798,7 @@ class Trainer:
             last_val=last_val,
             history=self.history,
             train_loss=last_loss,
-            samples_per_s=total_samples / total if total > 0 and total_samples else None,
+            samples_per_s=samples_per_s or None,
         )
 
     def _validate_and_log(self) -> dict[str, float]:
