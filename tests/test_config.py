@@ -87,3 +87,30 @@ def test_shipped_yaml_configs_are_package_data(tmp_path, monkeypatch):
     run = Run(steps=7)
     (tmp_path / "model" / "tiny.yaml").write_text(yaml.safe_dump(cfg.to_dict(run)))
     assert cfg.resolve(Run, PRESETS, "model/tiny.yaml") == run
+
+
+@pytest.mark.parametrize(
+    ("module", "preset", "override", "field_path", "value"),
+    [
+        ("tracegen.model.config", "tiny", "decoder.num_layers=3", ("decoder", "num_layers"), 3),
+        ("tracegen.train.config", "tiny", "steps=17", ("steps",), 17),
+        ("tracegen.sim.config", "default", "render.width=48", ("render", "width"), 48),
+        ("tracegen.control.config", "default", "ik.max_iters=7", ("ik", "max_iters"), 7),
+        ("tracegen.sim.corpus.config", "tiny", "seed=5", ("seed",), 5),
+        ("tracegen.demo", "smoke", "eval_episodes=2", ("eval_episodes",), 2),
+        ("tracegen.forge.config", "tiny", "tracking.query_stride=3", ("tracking", "query_stride"), 3),
+        ("tracegen.bench.config", "smoke", "rollouts=3", ("rollouts",), 3),
+    ],
+)
+def test_every_part_resolves_its_presets_through_one_name(module, preset, override, field_path, value):
+    """``<part>.resolve_config(preset, ["key=value"])`` is the resolver of every part's config, and an
+    unknown preset is one ConfigError naming it."""
+    import importlib
+
+    resolve_config = importlib.import_module(module).resolve_config
+    got = resolve_config(preset, [override])
+    for name in field_path:
+        got = getattr(got, name)
+    assert got == value
+    with pytest.raises(ConfigError, match="no-such-preset"):
+        resolve_config("no-such-preset")

@@ -141,7 +141,7 @@ def _smoke() -> DemoConfig:
 DEMO_PRESETS: dict[str, Callable[[], DemoConfig]] = {"default": DemoConfig, "smoke": _smoke}
 
 
-def demo_config(name_or_path: str = "default", overrides: tuple[str, ...] | list[str] = ()) -> DemoConfig:
+def resolve_config(name_or_path: str = "default", overrides: tuple[str, ...] | list[str] = ()) -> DemoConfig:
     """A preset (``default``, ``smoke``) or YAML file, then ``key=value`` overrides."""
     return resolve(DemoConfig, DEMO_PRESETS, name_or_path, list(overrides))
 
@@ -233,12 +233,12 @@ def run_demo(
 
     # 2. forge
     start = time.perf_counter()
-    from tracegen.forge.config import resolve_config
+    from tracegen.forge.config import resolve_config as resolve_forge_config
     from tracegen.forge.pipeline import run_forge
     from tracegen.forge.sources import discover
 
     dataset_dir = out / "dataset"
-    forge_cfg = resolve_config(cfg.forge, list(cfg.forge_overrides))
+    forge_cfg = resolve_forge_config(cfg.forge, list(cfg.forge_overrides))
     refs = discover(episodes_dir, source="demo_sim")
     summary = run_forge(refs, dataset_dir, forge_cfg, workers=cfg.workers, progress=bars)
     for line in summary.lines():
@@ -589,4 +589,7 @@ def _jsonable(result: DemoResult) -> dict[str, Any]:
     return clean(result)
 
 
-__all__ = ["DEMO_PRESETS", "DemoConfig", "DemoResult", "demo_config", "run_demo"]
+demo_config = resolve_config
+"""The older name of :func:`resolve_config` (every part's preset resolver has that one name)."""
+
+__all__ = ["DEMO_PRESETS", "DemoConfig", "DemoResult", "demo_config", "resolve_config", "run_demo"]

@@ -207,6 +207,10 @@ def _tiny() -> ControlConfig:
 CONTROL_PRESETS: dict[str, Callable[[], ControlConfig]] = {"default": _default, "tiny": _tiny}
 
 
-def control_config(name_or_path: str | Path = "default", overrides: Sequence[str] = ()) -> ControlConfig:
+def resolve_config(name_or_path: str | Path = "default", overrides: Sequence[str] = ()) -> ControlConfig:
     """A preset by name (``default``, ``tiny``) or a YAML path, then ``key=value`` overrides."""
     return resolve(ControlConfig, CONTROL_PRESETS, name_or_path, list(overrides))
+
+
+control_config = resolve_config
+"""The older name of :func:`resolve_config` (every part's preset resolver has that one name)."""

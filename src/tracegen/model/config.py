@@ -634,6 +634,10 @@ PRESETS: dict[str, Callable[[], TraceGenConfig]] = {
 }
 
 
-def load_config(name_or_path: str | Path, overrides: Sequence[str] = ()) -> TraceGenConfig:
+def resolve_config(name_or_path: str | Path, overrides: Sequence[str] = ()) -> TraceGenConfig:
     """A preset name (``tiny``, ``paper``, ``paper-large``) or a YAML/JSON file, then ``a.b=v`` overrides."""
     return config_lib.resolve(TraceGenConfig, PRESETS, name_or_path, overrides)
+
+
+load_config = resolve_config
+"""The older name of :func:`resolve_config` (every part's preset resolver has that one name)."""

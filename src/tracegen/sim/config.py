@@ -114,6 +114,10 @@ def _paper() -> SimConfig:
 SIM_PRESETS: dict[str, Callable[[], SimConfig]] = {"tiny": _tiny, "default": _default, "paper": _paper}
 
 
-def sim_config(name_or_path: str = "default", overrides: tuple[str, ...] | list[str] = ()) -> SimConfig:
+def resolve_config(name_or_path: str = "default", overrides: tuple[str, ...] | list[str] = ()) -> SimConfig:
     """A preset by name or a YAML path, then ``key=value`` overrides (e.g. ``render.width=128``)."""
     return resolve(SimConfig, SIM_PRESETS, name_or_path, list(overrides))
+
+
+sim_config = resolve_config
+"""The older name of :func:`resolve_config` (every part's preset resolver has that one name)."""

@@ -271,8 +271,12 @@ def _warmup() -> TrainConfig:
 PRESETS = {"tiny": _tiny, "paper": _paper, "warmup": _warmup}
 
 
-def load_train_config(
+def resolve_config(
     name_or_path: str | Path = "tiny", overrides: tuple[str, ...] | list[str] = ()
 ) -> TrainConfig:
     """A training preset (``tiny``, ``paper``, ``warmup``) or a YAML file, then ``key=value`` overrides."""
     return config_lib.resolve(TrainConfig, PRESETS, name_or_path, list(overrides))
+
+
+load_train_config = resolve_config
+"""The older name of :func:`resolve_config` (every part's preset resolver has that one name)."""

@@ -92,7 +92,9 @@ def _paper() -> CorpusConfig:
 CORPUS_PRESETS: dict[str, Callable[[], CorpusConfig]] = {"tiny": _tiny, "default": _default, "paper": _paper}
 
 
-def corpus_config(name_or_path: str = "default", overrides: tuple[str, ...] | list[str] = ()) -> CorpusConfig:
+def resolve_config(
+    name_or_path: str = "default", overrides: tuple[str, ...] | list[str] = ()
+) -> CorpusConfig:
     """A preset by name or a YAML path, then ``key=value`` overrides."""
     return resolve(CorpusConfig, CORPUS_PRESETS, name_or_path, list(overrides))
 
@@ -110,3 +112,7 @@ def parse_weights(text: str) -> Weights:
     if not out:
         raise ConfigError(f"weights: nothing in {text!r}")
     return tuple(out)
+
+
+corpus_config = resolve_config
+"""The older name of :func:`resolve_config` (every part's preset resolver has that one name)."""
