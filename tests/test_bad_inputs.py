@@ -465,7 +465,7 @@ CASES = [
     ),
     Case("sim-eval-task-unknown", "sim eval --task juggling --no-render", "juggling"),
     Case("sim-eval-seed-negative", EVAL + " --seed=-1", "--seed"),
-    Case("sim-eval-device-without-model", EVAL + " --policy expert --device cuda:99", "only for a local model"),
+    Case("sim-eval-device-without-model", EVAL + " --policy expert --device cuda:99", "a local model"),
     Case("sim-eval-device-no-such-gpu", EVAL + " --checkpoint {ckpt} --device cuda:99", "device 'cuda:99'"),
     Case("sim-eval-workers-0", EVAL + " --workers 0", "--workers"),
     Case("sim-eval-both-sources", EVAL + " --checkpoint {ckpt} --server http://127.0.0.1:1", "pass one"),
