@@ -1,7 +1,14 @@
-"""Which torch device a command runs on: one rule for ``predict``, ``sim eval``, ``serve``, ``forge`` and
-training (``--device auto|cpu|cuda|cuda:N``)."""
+"""Which torch device a command runs on, and whether bf16 pays there.
+
+One rule for ``predict``, ``sim eval``, ``serve``, ``forge`` and training (``--device auto|cpu|cuda|cuda:N``),
+and :func:`bf16_is_fast`: bf16 autocast is several times faster than fp32 on CPUs with AMX or AVX512-BF16
+and on GPUs with bf16 units, but emulated elsewhere (measured on an AVX2-only AMD EPYC: a (3904 x 256) @
+(256 x 1024) matmul takes 3.4 s in bf16 against 0.056 s in fp32), so "auto" precisions use it only there.
+"""
 
 from __future__ import annotations
+
+import functools
 
 import torch
 
@@ -31,4 +38,21 @@ def pick_device(name: str, local_rank: int = 0) -> torch.device:
     return device
 
 
-__all__ = ["pick_device"]
+def bf16_is_fast(device: torch.device | str) -> bool:
+    """Whether ``device`` runs bf16 matmuls natively: a CUDA GPU with bf16 support, or a CPU with AMX
+    tiles or AVX512-BF16 (other CPUs emulate bf16, tens of times slower than fp32)."""
+    kind = torch.device(device).type
+    if kind == "cuda":
+        return bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported())
+    if kind == "cpu":
+        return _cpu_has_bf16_units()
+    return False
+
+
+@functools.cache
+def _cpu_has_bf16_units() -> bool:
+    probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
+    return any(bool(getattr(torch.cpu, name, lambda: False)()) for name in probes)
+
+
+__all__ = ["bf16_is_fast", "pick_device"]

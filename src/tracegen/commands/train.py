@@ -42,7 +42,11 @@ def add_common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch-size", type=int, help="samples per process per micro-batch")
     parser.add_argument("--grad-accum", type=int, help="micro-batches per optimiser step")
     parser.add_argument("--lr", type=float, help="peak learning rate")
-    parser.add_argument("--precision", choices=["bf16", "fp32"], help="bf16 autocast (default) or fp32")
+    parser.add_argument(
+        "--precision",
+        choices=["auto", "bf16", "fp32"],
+        help="auto (default: bf16 autocast where the device has native bf16, else fp32), bf16 or fp32",
+    )
     parser.add_argument("--seed", type=int)
     parser.add_argument("--feature-cache", metavar="DIR", help="on-disk cache of frozen-encoder features")
     parser.add_argument("--workers", type=int, help="data-loader worker processes")

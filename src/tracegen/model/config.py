@@ -404,7 +404,8 @@ class FlowConfig:
 class TraceGenConfig:
     """The whole model. ``rgb_secondary`` and ``depth`` may be None (fewer streams).
 
-    autocast_bf16: run encoders and decoder under bf16 autocast (CPU AMX and GPUs); losses stay float32.
+    autocast_bf16: run encoders and decoder under bf16 autocast where the device runs bf16 natively (CPU AMX
+        or AVX512-BF16, GPUs; elsewhere fp32, see :func:`tracegen.devices.bf16_is_fast`); losses stay float32.
     min_predicted_depth: ``predict`` keeps predicted z at least this many metres (a Trace needs z > 0).
     """
 

@@ -18,6 +18,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from tracegen import config as config_lib
+from tracegen.devices import bf16_is_fast
 from tracegen.errors import ConfigError, InputError
 from tracegen.io import atomic_path
 from tracegen.model import flow
@@ -238,7 +239,9 @@ class TraceGen(nn.Module):
         return self.null_condition.device
 
     def _autocast(self) -> contextlib.AbstractContextManager:
-        if not self.config.autocast_bf16:
+        """bf16 autocast when the config asks for it and the device runs bf16 natively
+        (:func:`tracegen.devices.bf16_is_fast`); fp32 otherwise."""
+        if not (self.config.autocast_bf16 and bf16_is_fast(self.device)):
             return contextlib.nullcontext()
         return torch.autocast(self.device.type, dtype=torch.bfloat16)
 

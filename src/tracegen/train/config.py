@@ -154,7 +154,8 @@ class TrainConfig:
     init_from: None / "scratch" (random init) or a checkpoint directory to start from (warm-up).
     steps: optimiser steps. batch_size: samples per process per micro-batch.
     grad_accum: micro-batches per optimiser step.
-    precision: "bf16" autocast (CPU and GPU) or "fp32".
+    precision: "auto" (bf16 autocast where the device runs bf16 natively: CPU AMX or AVX512-BF16, GPUs;
+        fp32 elsewhere, where emulated bf16 is tens of times slower), "bf16" (always) or "fp32".
     ema_decay: EMA of trainable weights (0 disables); the EMA weights are what ``model.safetensors`` holds.
     train_only: glob patterns of parameter names to train (empty: all of ``model.trainable_parameters()``).
     train_last_blocks: also train the last K blocks of the model's longest block list (with ``train_only``).
@@ -177,7 +178,7 @@ class TrainConfig:
     steps: int = 1000
     batch_size: int = 8
     grad_accum: int = 1
-    precision: Literal["bf16", "fp32"] = "bf16"
+    precision: Literal["auto", "bf16", "fp32"] = "auto"
     ema_decay: float = 0.999
     seed: int = 0
     train_only: tuple[str, ...] = ()

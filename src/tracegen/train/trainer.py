@@ -39,6 +39,7 @@ from tracegen.bench.baselines import BASELINES, TrainingSetBaselines
 from tracegen.bench.heldout import ground_truth_change_px, prediction_change_px, swap_observations
 from tracegen.bench.metrics import METRIC_KEYS, TraceErrorAccumulator
 from tracegen.config import to_dict
+from tracegen.devices import bf16_is_fast
 from tracegen.errors import ConfigError, InputError
 from tracegen.io import atomic_write_text
 from tracegen.train import checkpoint as ckpt
@@ -157,8 +158,17 @@ def to_device(batch: dict[str, Any], device: torch.device) -> dict[str, Any]:
     }
 
 
+def resolve_precision(precision: str, device: torch.device) -> str:
+    """``bf16`` or ``fp32``: ``auto`` is bf16 where the device runs it natively
+    (:func:`tracegen.devices.bf16_is_fast`), else fp32; the other two as given."""
+    if precision == "auto":
+        return "bf16" if bf16_is_fast(device) else "fp32"
+    return precision
+
+
 def autocast(device: torch.device, precision: str) -> contextlib.AbstractContextManager:
-    if precision == "bf16":
+    """bf16 autocast for ``bf16`` (and ``auto`` where bf16 is native), nothing for ``fp32``."""
+    if resolve_precision(precision, device) == "bf16":
         return torch.autocast(device.type, dtype=torch.bfloat16)
     return contextlib.nullcontext()
 
@@ -272,7 +282,8 @@ class Trainer:
         self.model = model
         self.config = resolve_image_size(config, model)
         self.saved_model_config = getattr(model, "config", None)
-        if config.precision == "fp32" and getattr(self.saved_model_config, "autocast_bf16", False):
+        self.precision = resolve_precision(config.precision, self.ctx.device)
+        if self.precision == "fp32" and getattr(self.saved_model_config, "autocast_bf16", False):
             # --precision fp32 means fp32 everywhere: also switch off the model's own bf16 autocast while
             # training (checkpoints keep the model's setting)
             model.config = dataclasses.replace(self.saved_model_config, autocast_bf16=False)
@@ -341,7 +352,12 @@ class Trainer:
         n_all = sum(p.numel() for p in model.parameters())
         self.log.info(
             f"model: {n_all / 1e6:.2f} M parameters, "
-            f"training {n_train / 1e6:.2f} M ({len(self.trained)} tensors)"
+            f"training {n_train / 1e6:.2f} M ({len(self.trained)} tensors); precision {self.precision}"
+            + (
+                " (auto: this device has no native bf16)"
+                if config.precision == "auto" and self.precision == "fp32"
+                else ""
+            )
         )
         self.history: list[dict[str, float]] = []
         self.baselines: TrainingSetBaselines | None = None
@@ -357,7 +373,7 @@ class Trainer:
         n = min(len(samples), self.config.batch_size)
         batch = to_device(collate([samples[i] for i in range(n)]), self.ctx.device)
         torch.manual_seed(draw_seed("ddp-check", self.config.seed, self.ctx.rank))
-        with autocast(self.ctx.device, self.config.precision):
+        with autocast(self.ctx.device, self.precision):
             loss = self.wrapped(batch, self._frozen(batch))["loss"]
         loss.float().backward()
 
@@ -537,7 +553,7 @@ class Trainer:
                     "guidance_scale": vcfg.guidance_scale,
                     "seed": seed,
                 }
-                with autocast(self.ctx.device, self.config.precision):
+                with autocast(self.ctx.device, self.precision):
                     frozen = self._frozen(batch)
                     out = self.model.loss(batch, frozen=frozen)
                     pred = self.model.sample(batch, frozen=frozen, **sampling)
@@ -721,7 +737,7 @@ class Trainer:
         torch.manual_seed(draw_seed("step", cfg.seed, self.state.step, micro, self.ctx.rank))
         no_sync = self.wrapped.no_sync if (self.ctx.distributed and not sync) else contextlib.nullcontext
         with no_sync():
-            with autocast(self.ctx.device, cfg.precision):
+            with autocast(self.ctx.device, self.precision):
                 frozen = self._frozen(batch)
                 out = self.wrapped(batch, frozen)
             loss = out["loss"]
