@@ -16,7 +16,7 @@ from tracegen.errors import BackendUnavailableError, InputError
 from tracegen.forge.config import tiny_config, with_overrides
 from tracegen.forge.forger import EpisodeForger
 from tracegen.forge.pipeline import run_forge
-from tracegen.forge.sources import discover
+from tracegen.forge.sources import discover, open_episode
 from tracegen.forge.writer import DatasetWriter, iter_samples, read_card, read_dataset_rows
 
 from .conftest import REAL
@@ -258,6 +258,38 @@ def test_events_split_chunks_and_label_instructions(tmp_path, rgbd_root):
         start, end = (0, 8) if extra["chunk"] == "reach" else (8, 16)
         assert start <= min(extra["frames"]) and max(extra["frames"]) < end  # windows stay inside their chunk
         assert row["instructions"][0] == ("Reach." if extra["chunk"] == "reach" else "Slide card.")
+
+
+def test_windows_inside_a_subtask_get_that_subtasks_instructions(tmp_path, rgbd_root):
+    """A multi-step episode (a sort) says one thing overall and another per subtask: the rows forged inside
+    a ``subtask:`` event carry that subtask's instructions, the rest the episode's."""
+    ep = tmp_path / "ep"
+    shutil.copytree(rgbd_root / "fixed", ep)
+    meta = json.loads((ep / "meta.json").read_text())
+    meta["instructions"] = ["sort the cards by colour"]
+    meta["events"] = [
+        {"label": "reach", "start": 0, "end": 8},  # the chunk (the subtask's span is trimmed away behind it)
+        {"label": "subtask:card", "start": 0, "end": 8, "instructions": ["slide the card to the right"]},
+        {"label": "slide", "start": 8, "end": 16},
+    ]
+    (ep / "meta.json").write_text(json.dumps(meta))
+    result = EpisodeForger(tiny_config()).forge(discover(ep)[0])  # tiny chunks by events
+    said: dict[bool, set[str]] = {}
+    for row in result.rows:
+        frames = json.loads(row["meta_json"])["extra"]["frames"]
+        said.setdefault(max(frames) < 8, set()).add(row["instructions"][0].rstrip(".").lower())
+    assert said.get(True) == {"slide the card to the right"}, said
+    assert said.get(False, {"sort the cards by colour"}) == {"sort the cards by colour"}, said
+
+
+def test_event_instructions_must_be_strings(tmp_path, rgbd_root):
+    ep = tmp_path / "ep"
+    shutil.copytree(rgbd_root / "fixed", ep)
+    meta = json.loads((ep / "meta.json").read_text())
+    meta["events"] = [{"label": "subtask:red", "start": 0, "end": 8, "instructions": [3]}]
+    (ep / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(InputError, match="instructions must be strings"):
+        open_episode(discover(ep)[0])
 
 
 @pytest.mark.slow

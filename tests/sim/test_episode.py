@@ -227,3 +227,25 @@ def test_a_malformed_robot_state_is_one_clear_error(recorded_block, tmp_path):
     np.savez(folder / "robot.npz", tcp_world=np.zeros((3, 3)))  # three frames for a longer episode
     with pytest.raises(InputError, match=r"robot.npz: tcp_world must be finite \(T, 3\)"):
         rgbd.open_rgbd(EpisodeRef("rgbd", str(folder), "simtest", "ep"))
+
+
+def test_a_subtasks_span_carries_its_instructions_into_meta_json():
+    """Events ``subtask:NAME`` (recorded per subtask of a multi-step task) say that subtask's instructions,
+    which TraceForge gives the windows inside; other events stay plain."""
+    from types import SimpleNamespace
+
+    from tracegen.sim.episode import _event_json
+
+    def said(layout, k, instructions):
+        return [f"{instructions[0]}: step {k} of {layout}"]
+
+    task = SimpleNamespace(subtask_names=("red", "blue"), subtask_instructions=said)
+    env = SimpleNamespace(task=task, layout="L", instructions=["sort"])
+    assert _event_json(env, "subtask:blue", 10, 20) == {
+        "label": "subtask:blue",
+        "start": 10,
+        "end": 20,
+        "instructions": ["sort: step 1 of L"],
+    }
+    assert _event_json(env, "approach", 0, 5) == {"label": "approach", "start": 0, "end": 5}
+    assert "instructions" not in _event_json(env, "subtask:green", 0, 5)  # not one of the task's subtasks

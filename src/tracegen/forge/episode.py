@@ -20,11 +20,14 @@ from tracegen.errors import InputError
 
 @dataclass(frozen=True)
 class Event:
-    """A labelled frame range ``[start, end)`` of an episode (e.g. ``reach`` 0-12)."""
+    """A labelled frame range ``[start, end)`` of an episode (e.g. ``reach`` 0-12), with what is said of
+    that span when it differs from the episode's instructions (a subtask's, e.g. "put the red block in
+    the left bin" within "sort the blocks by colour")."""
 
     label: str
     start: int
     end: int
+    instructions: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.start < 0 or self.end <= self.start:
@@ -121,6 +124,14 @@ class Episode:
             if max_frames is not None and count >= max_frames:
                 return
             yield frame
+
+    def instructions_for(self, start: int, end: int) -> list[str]:
+        """What is said of the frames ``[start, end)``: the instructions of the shortest event that holds
+        the whole span and has its own (a subtask's), else the episode's."""
+        spans = [e for e in self.events if e.instructions and e.start <= start and end <= e.end]
+        if spans:
+            return list(min(spans, key=lambda e: e.end - e.start).instructions)
+        return list(self.instructions)
 
     def describe(self) -> str:
         w, h = self.image_size

@@ -382,7 +382,8 @@ class EpisodeForger:
                     str(episode.metadata.get("task", "")),
                     ref.name,
                 ]
-                made = self.instructions.generate(thumbs, episode.instructions, labels, episode.embodiment)
+                said = episode.instructions_for(chunk.start, chunk.end)  # a subtask's own, if it has one
+                made = self.instructions.generate(thumbs, said, labels, episode.embodiment)
                 sources[made.source] += 1
                 if made.error:
                     result.instruction_errors.append(made.error)

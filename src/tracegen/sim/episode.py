@@ -161,7 +161,7 @@ def write_episode(env, out_dir: str | Path, result, extra: dict[str, Any] | None
         "num_frames": rec.num_frames,
         "depth_unit_m": unit,
         "instructions": list(env.instructions),
-        "events": [{"label": label, "start": int(s), "end": int(e)} for label, s, e in rec.events],
+        "events": [_event_json(env, label, s, e) for label, s, e in rec.events],
         "task": env.task.name,
         "embodiment": rs.name,
         "camera": env.camera.kind,
@@ -179,6 +179,17 @@ def write_episode(env, out_dir: str | Path, result, extra: dict[str, Any] | None
     }
     atomic_write_text(tmp / "meta.json", json.dumps(to_jsonable(meta), indent=1))
     os.replace(tmp, out)
+    return out
+
+
+def _event_json(env: Any, label: str, start: int, end: int) -> dict[str, Any]:
+    """One recorded event for ``meta.json``; a subtask's span (``subtask:NAME``) also carries that
+    subtask's instructions, which TraceForge gives the windows forged inside it."""
+    out: dict[str, Any] = {"label": label, "start": int(start), "end": int(end)}
+    name = label.removeprefix("subtask:")
+    if label.startswith("subtask:") and name in env.task.subtask_names:
+        k = list(env.task.subtask_names).index(name)
+        out["instructions"] = list(env.task.subtask_instructions(env.layout, k, env.instructions))
     return out
 
 

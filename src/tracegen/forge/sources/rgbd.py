@@ -176,7 +176,7 @@ def open_rgbd(ref: EpisodeRef) -> Episode:
                 ee_world=None if tcp_all is None else tcp_all[index],
             )
 
-    events = [Event(str(e.get("label", "")), int(e["start"]), int(e["end"])) for e in meta.get("events", [])]
+    events = [_event(e, folder) for e in meta.get("events", [])]
     is_sim = meta.get("source") == "sim" or (folder / "sim").is_dir()
     return Episode(
         episode_id=ref.episode_id,
@@ -200,3 +200,18 @@ def open_rgbd(ref: EpisodeRef) -> Episode:
         has_intrinsics=K_all is not None,
         has_poses=T_all is not None,
     )
+
+
+def _event(entry: Any, folder: Path) -> Event:
+    """One ``meta.json`` event: ``{"label", "start", "end"}`` and optionally ``"instructions"`` (strings)."""
+    if not isinstance(entry, dict) or "start" not in entry or "end" not in entry:
+        raise InputError(f"{folder / 'meta.json'}: events: expected {{'label', 'start', 'end'}} objects")
+    said = entry.get("instructions", [])
+    if isinstance(said, str):
+        said = [said]
+    if not isinstance(said, list) or not all(isinstance(t, str) for t in said):
+        raise InputError(
+            f"{folder / 'meta.json'}: event {entry.get('label', '')!r}: instructions must be strings"
+        )
+    texts = tuple(t.strip() for t in said if t.strip())
+    return Event(str(entry.get("label", "")), int(entry["start"]), int(entry["end"]), texts)
