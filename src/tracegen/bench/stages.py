@@ -139,7 +139,8 @@ class Stages:
     def sorting_demos(self) -> StageOutput:
         """FR3 expert demonstrations of the 4-step sort (seeds ``sorting_seed ..``)."""
         c = self.config
-        key = {"episodes": c.sorting_demos, "seed": c.sorting_seed, "sim": self.sim_key()}
+        # "subtask_words": episodes whose subtask events carry the subtask's instructions (2026-12-22)
+        key = {"episodes": c.sorting_demos, "seed": c.sorting_seed, "sim": self.sim_key(), "subtask_words": 1}
 
         def build(folder: Path) -> dict[str, Any]:
             from tracegen.sim.generate import generate
