@@ -58,13 +58,21 @@ def test_reports_hold_the_tables_and_an_html_page_that_fetches_nothing(tmp_path)
         "seconds": 1.0,
         "versions": {"tracegen": "0"},
         "config_digest": "abc",
-        "machine": {"cpus": 2, "load_average_start": 1.0, "load_average_end": 1.0},
+        "machine": {
+            "cpus": 2,
+            "load_average_start": 1.0,
+            "load_average_end": 1.0,
+            "cpu_model": "AMD EPYC",
+            "cpu_capability": "AVX2",
+            "bf16_native": False,
+        },
         "config": {"train_seeds": [0], "rollouts": 2, "eval_seed": 0},
     }
     md, page = write_reports(tmp_path, results)
     text = md.read_text()
     assert "| 5 demos, pretrained | block | 1/2 | 0.50 |" in text and "| 80% |" in text
     assert "plots/warmup_success.png" in text and (tmp_path / "plots" / "warmup_success.png").is_file()
+    assert "CPU: AMD EPYC (AVX2); models ran in fp32 (no native bf16" in text
     html = page.read_text()
     assert "data:image/png;base64," in html and "http" not in html.replace("<!doctype html>", "")
     assert "<script" not in html and "a note" in html

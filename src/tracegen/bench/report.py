@@ -155,6 +155,15 @@ def _data_url(png: bytes) -> str:
     return "data:image/png;base64," + base64.b64encode(png).decode("ascii")
 
 
+def _cpu_line(machine: dict[str, Any]) -> str:
+    """What the CPU was and which precision that meant (older results lack the fields)."""
+    if "bf16_native" not in machine:
+        return "CPU: not recorded."
+    precision = "bf16 autocast" if machine["bf16_native"] else "fp32 (no native bf16 on this CPU)"
+    name, level = machine.get("cpu_model") or "unknown", machine.get("cpu_capability", "?")
+    return f"CPU: {name} ({level}); models ran in {precision}."
+
+
 def write_reports(out: Path, results: dict[str, Any]) -> tuple[Path, Path]:
     """``report.md`` (plots as PNG files under ``plots/``) and ``report.html`` (everything inline)."""
     plots = out / "plots"
@@ -167,6 +176,8 @@ def write_reports(out: Path, results: dict[str, Any]) -> tuple[Path, Path]:
         f"`{results['config_digest']}`; {results['machine']['cpus']} CPU(s), load average "
         f"{results['machine']['load_average_start']:.1f} at the start and "
         f"{results['machine']['load_average_end']:.1f} at the end.",
+        "",
+        _cpu_line(results["machine"]),
         "",
         f"Training seeds: {len(results['config']['train_seeds'])} ({results['config']['train_seeds']}); "
         f"rollouts per task and condition (and seed): {results['config']['rollouts']}; evaluation seeds "

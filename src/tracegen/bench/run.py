@@ -60,6 +60,28 @@ def _versions() -> dict[str, str]:
     return out
 
 
+def _cpu() -> dict[str, Any]:
+    """The CPU's name, torch's kernel level for it and whether it runs bf16 natively (where it does not,
+    the models train and predict in fp32: emulated bf16 is tens of times slower)."""
+    import torch
+
+    from tracegen.devices import bf16_is_fast
+
+    name = platform.processor() or ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                name = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        "cpu_model": name,
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "bf16_native": bf16_is_fast("cpu"),
+    }
+
+
 def _load() -> float:
     return os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
 
@@ -131,6 +153,7 @@ def run_bench(
             "load_average_start": load_start,
             "load_average_end": _load(),
             "platform": platform.platform(),
+            **_cpu(),
         },
         "versions": _versions(),
         "argv": sys.argv[1:],
