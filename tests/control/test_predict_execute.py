@@ -74,7 +74,9 @@ class _FakeModel:
 def test_predict_writes_trace_pictures_and_a_disagreement_summary(inputs, monkeypatch, capsys):
     import tracegen.model
 
-    monkeypatch.setattr(tracegen.model.TraceGen, "from_pretrained", classmethod(lambda cls, d: _FakeModel()))
+    monkeypatch.setattr(
+        tracegen.model.TraceGen, "from_pretrained", classmethod(lambda cls, d, device="cpu": _FakeModel())
+    )
     out = inputs["dir"] / "out"
     args = ["predict", "--checkpoint", "x", "--rgb", str(inputs["rgb"]), "--instruction", "slide it right"]
     args += [
