@@ -159,8 +159,9 @@ def _quick() -> BenchConfig:
 
 def _full() -> BenchConfig:
     """The paper's counts where the machine allows: 4 tasks, 10 rollouts per task and condition, 5 and
-    15 demos, 400 pretraining and 100 warm-up steps per run (estimated 2-3 h here from the quick run's
-    per-stage costs under load; not measured in one piece yet)."""
+    15 demos, 400 pretraining and 100 warm-up steps per run (on a 2-core AVX2 CPU, in fp32: pretraining
+    26 min per source, a warm-up 6-7 min, a model rollout 8-22 s; the warm-up experiment alone took 67 min
+    with 5 demos, so all six experiments are about 3.5-4 h there; docs/bench.md)."""
     return BenchConfig()
 
 
