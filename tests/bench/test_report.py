@@ -78,3 +78,30 @@ def test_reports_hold_the_tables_and_an_html_page_that_fetches_nothing(tmp_path)
     assert "<script" not in html and "a note" in html
     header, cells = success_table(rows)
     assert header[-1] == "paper" and cells[1][-1] == ""
+
+
+def test_success_bars_draw_rows_at_0_and_100_percent(tmp_path):
+    """A row of 10/10 (the expert) and one of 0/10 draw without matplotlib refusing their error bars."""
+    rows = [
+        success_row("scripted expert", "block", [_record([True] * 10)]),
+        success_row("no motion", "block", [_record([False] * 10)]),
+    ]
+    exp = {
+        "name": "warmup",
+        "title": "t",
+        "measures": "success",
+        "rows": rows,
+        "overall": overall_rows(rows, {}),
+    }
+    exp |= {"tables": [], "runs": {}, "overlays": [], "notes": []}
+    results = {
+        "budget": "full",
+        "experiments": [exp],
+        "seconds": 1.0,
+        "versions": {"tracegen": "0"},
+        "config_digest": "abc",
+        "machine": {"cpus": 2, "load_average_start": 1.0, "load_average_end": 1.0},
+        "config": {"train_seeds": [0], "rollouts": 10, "eval_seed": 0},
+    }
+    md, _ = write_reports(tmp_path, results)
+    assert "| scripted expert | block | 10/10 |" in md.read_text()

@@ -112,6 +112,10 @@ def test_wilson_interval_known_values():
     assert lo == pytest.approx(0.7225, abs=1e-4) and hi == pytest.approx(1.0)
     lo, hi = wilson_interval(48, 50)
     assert lo == pytest.approx(0.8654, abs=1e-3) and hi == pytest.approx(0.9890, abs=1e-3)
+    for n in range(1, 41):  # every interval holds its rate exactly (error bars are never negative)
+        for k in (0, n):
+            lo, hi = wilson_interval(k, n)
+            assert lo <= k / n <= hi
 
 
 def test_cli_show_draws_a_saved_episode(recorded_block, tmp_path, capsys):

@@ -89,8 +89,9 @@ def success_bars_png(rows: list[dict[str, Any]], title: str) -> bytes | None:
             x = i - 0.4 + width * (j + 0.5)
             xs.append(x)
             ys.append(r["rate"])
-            err[0].append(r["rate"] - r["wilson95"][0])
-            err[1].append(r["wilson95"][1] - r["rate"])
+            # the interval's bounds can miss the rate by a rounding error (0/10: 1e-17 above 0)
+            err[0].append(max(0.0, r["rate"] - r["wilson95"][0]))
+            err[1].append(max(0.0, r["wilson95"][1] - r["rate"]))
             if r.get("paper") is not None:
                 paper_x.append(x)
                 paper_y.append(r["paper"])
