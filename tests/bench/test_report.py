@@ -67,12 +67,14 @@ def test_reports_hold_the_tables_and_an_html_page_that_fetches_nothing(tmp_path)
             "bf16_native": False,
         },
         "config": {"train_seeds": [0], "rollouts": 2, "eval_seed": 0},
+        "stages": [{"stage": "corpus", "reused": True, "seconds": 100.0}, {"stage": "x", "seconds": 30.0}],
     }
     md, page = write_reports(tmp_path, results)
     text = md.read_text()
     assert "| 5 demos, pretrained | block | 1/2 | 0.50 |" in text and "| 80% |" in text
     assert "plots/warmup_success.png" in text and (tmp_path / "plots" / "warmup_success.png").is_file()
     assert "CPU: AMD EPYC (AVX2); models ran in fp32 (no native bf16" in text
+    assert "Stages: 2, 130 s of their own time in all; 1 reused from earlier runs, 30 s run by" in text
     html = page.read_text()
     assert "data:image/png;base64," in html and "http" not in html.replace("<!doctype html>", "")
     assert "<script" not in html and "a note" in html

@@ -156,6 +156,17 @@ def _data_url(png: bytes) -> str:
     return "data:image/png;base64," + base64.b64encode(png).decode("ascii")
 
 
+def _stages_line(stages: list[dict[str, Any]]) -> str:
+    """The compute the results rest on: a resumed run reuses stages, so its own wall time says little."""
+    total = sum(float(st.get("seconds") or 0.0) for st in stages)
+    fresh = sum(float(st.get("seconds") or 0.0) for st in stages if not st.get("reused"))
+    reused = sum(1 for st in stages if st.get("reused"))
+    return (
+        f"Stages: {len(stages)}, {total:.0f} s of their own time in all; {reused} reused from earlier runs, "
+        f"{fresh:.0f} s run by this command."
+    )
+
+
 def _cpu_line(machine: dict[str, Any]) -> str:
     """What the CPU was and which precision that meant (older results lack the fields)."""
     if "bf16_native" not in machine:
@@ -177,6 +188,8 @@ def write_reports(out: Path, results: dict[str, Any]) -> tuple[Path, Path]:
         f"`{results['config_digest']}`; {results['machine']['cpus']} CPU(s), load average "
         f"{results['machine']['load_average_start']:.1f} at the start and "
         f"{results['machine']['load_average_end']:.1f} at the end.",
+        "",
+        _stages_line(results.get("stages", [])),
         "",
         _cpu_line(results["machine"]),
         "",
