@@ -36,39 +36,49 @@ def test_overall_rows_sum_over_tasks_per_condition():
     assert o["rate"] == pytest.approx(1 / 3)
 
 
-def test_reports_hold_the_tables_and_an_html_page_that_fetches_nothing(tmp_path):
-    rows = [
-        success_row("5 demos, pretrained", "block", [_record([True, False])], 0.8),
-        success_row("expert", "block", [_record([True, True])]),
-    ]
+def _experiment(rows, **fields):
+    """A success experiment of ``rows`` as ``run_bench`` records it (``fields`` replace entries)."""
     exp = {
         "name": "warmup",
-        "title": "Few-shot warm-up (paper Table 1)",
+        "title": "t",
         "measures": "success",
         "rows": rows,
         "overall": overall_rows(rows, {}),
-        "tables": [{"title": "Speed", "header": ["what", "rate"], "rows": [["predict", "10/min"]]}],
-        "runs": {},
-        "overlays": [],
-        "notes": ["a note"],
     }
+    return exp | {"tables": [], "runs": {}, "overlays": [], "notes": []} | fields
+
+
+def _results(exp, **fields):
+    """results.json of one experiment (``fields`` replace entries)."""
     results = {
         "budget": "smoke",
         "experiments": [exp],
         "seconds": 1.0,
         "versions": {"tracegen": "0"},
         "config_digest": "abc",
-        "machine": {
-            "cpus": 2,
-            "load_average_start": 1.0,
-            "load_average_end": 1.0,
-            "cpu_model": "AMD EPYC",
-            "cpu_capability": "AVX2",
-            "bf16_native": False,
-        },
+        "machine": {"cpus": 2, "load_average_start": 1.0, "load_average_end": 1.0},
         "config": {"train_seeds": [0], "rollouts": 2, "eval_seed": 0},
-        "stages": [{"stage": "corpus", "reused": True, "seconds": 100.0}, {"stage": "x", "seconds": 30.0}],
     }
+    return results | fields
+
+
+def test_reports_hold_the_tables_and_an_html_page_that_fetches_nothing(tmp_path):
+    rows = [
+        success_row("5 demos, pretrained", "block", [_record([True, False])], 0.8),
+        success_row("expert", "block", [_record([True, True])]),
+    ]
+    exp = _experiment(
+        rows,
+        title="Few-shot warm-up (paper Table 1)",
+        tables=[{"title": "Speed", "header": ["what", "rate"], "rows": [["predict", "10/min"]]}],
+        notes=["a note"],
+    )
+    machine = {"cpus": 2, "load_average_start": 1.0, "load_average_end": 1.0, "cpu_model": "AMD EPYC"}
+    results = _results(
+        exp,
+        machine=machine | {"cpu_capability": "AVX2", "bf16_native": False},
+        stages=[{"stage": "corpus", "reused": True, "seconds": 100.0}, {"stage": "x", "seconds": 30.0}],
+    )
     md, page = write_reports(tmp_path, results)
     text = md.read_text()
     assert "| 5 demos, pretrained | block | 1/2 | 0.50 |" in text and "| 80% |" in text
@@ -88,22 +98,6 @@ def test_success_bars_draw_rows_at_0_and_100_percent(tmp_path):
         success_row("scripted expert", "block", [_record([True] * 10)]),
         success_row("no motion", "block", [_record([False] * 10)]),
     ]
-    exp = {
-        "name": "warmup",
-        "title": "t",
-        "measures": "success",
-        "rows": rows,
-        "overall": overall_rows(rows, {}),
-    }
-    exp |= {"tables": [], "runs": {}, "overlays": [], "notes": []}
-    results = {
-        "budget": "full",
-        "experiments": [exp],
-        "seconds": 1.0,
-        "versions": {"tracegen": "0"},
-        "config_digest": "abc",
-        "machine": {"cpus": 2, "load_average_start": 1.0, "load_average_end": 1.0},
-        "config": {"train_seeds": [0], "rollouts": 10, "eval_seed": 0},
-    }
+    results = _results(_experiment(rows), budget="full")
     md, _ = write_reports(tmp_path, results)
     assert "| scripted expert | block | 10/10 |" in md.read_text()
