@@ -282,13 +282,17 @@ def test_windows_inside_a_subtask_get_that_subtasks_instructions(tmp_path, rgbd_
     assert said.get(False, {"sort the cards by colour"}) == {"sort the cards by colour"}, said
 
 
-def test_event_instructions_must_be_strings(tmp_path, rgbd_root):
+def test_malformed_events_are_one_clear_error(tmp_path, rgbd_root):
     ep = tmp_path / "ep"
     shutil.copytree(rgbd_root / "fixed", ep)
     meta = json.loads((ep / "meta.json").read_text())
     meta["events"] = [{"label": "subtask:red", "start": 0, "end": 8, "instructions": [3]}]
     (ep / "meta.json").write_text(json.dumps(meta))
     with pytest.raises(InputError, match="instructions must be strings"):
+        open_episode(discover(ep)[0])
+    meta["events"] = [{"label": "reach", "start": "soon", "end": 8}]
+    (ep / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(InputError, match="start and end must be frame numbers"):
         open_episode(discover(ep)[0])
 
 

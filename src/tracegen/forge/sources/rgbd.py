@@ -214,4 +214,10 @@ def _event(entry: Any, folder: Path) -> Event:
             f"{folder / 'meta.json'}: event {entry.get('label', '')!r}: instructions must be strings"
         )
     texts = tuple(t.strip() for t in said if t.strip())
-    return Event(str(entry.get("label", "")), int(entry["start"]), int(entry["end"]), texts)
+    try:
+        start, end = int(entry["start"]), int(entry["end"])
+    except (TypeError, ValueError):
+        raise InputError(
+            f"{folder / 'meta.json'}: event {entry.get('label', '')!r}: start and end must be frame numbers"
+        ) from None
+    return Event(str(entry.get("label", "")), start, end, texts)
