@@ -27,6 +27,7 @@ def main() -> None:
     parser.add_argument("--train", type=Path, required=True)
     parser.add_argument("--heldout", type=Path, nargs="*", default=[])
     parser.add_argument("--preset", default="tiny")
+    parser.add_argument("--init", default="", help="start from this checkpoint's goal net (else random)")
     parser.add_argument("--set", action="append", default=[], dest="overrides")
     parser.add_argument("--steps", type=int, default=600)
     parser.add_argument("--batch-size", type=int, default=16)
@@ -35,6 +36,7 @@ def main() -> None:
     parser.add_argument("--image-size", type=int, default=128)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--hflip", action="store_true", help="add a mirrored copy of every training sample")
     args = parser.parse_args()
     import torch
 
@@ -45,10 +47,14 @@ def main() -> None:
     from tracegen.train.config import DataConfig
     from tracegen.train.datasets import collate, open_datasets
 
-    config = load_config(args.preset, args.overrides)
+    if args.init:
+        model = TraceGen.from_pretrained(args.init)
+        config = model.config
+    else:
+        config = load_config(args.preset, args.overrides)
+        model = TraceGen(config)
     if not config.fusion.goal:
-        raise SystemExit("goal_net_fit: the preset has no goal net (fusion.goal=false)")
-    model = TraceGen(config)
+        raise SystemExit("goal_net_fit: the model has no goal net (fusion.goal=false)")
 
     def load(path: Path) -> dict:
         data = DataConfig(paths=(str(path),), val_fraction=0.0, image_size=args.image_size)
@@ -88,7 +94,29 @@ def main() -> None:
             out += [float("nan")] * 2
         return out
 
+    def mirrored(batch: dict) -> dict:
+        """Every sample flipped left-right, its traces, track and intrinsics with it
+        (:mod:`tracegen.train.augment`)."""
+        from tracegen.train import augment
+
+        out = dict(batch)
+        out["image"], out["depth"] = batch["image"].flip(-1), batch["depth"].flip(-1)
+        widths = [int(w) for w in batch["image_wh"][:, 0]]
+        pairs = [augment.mirror_trace(u, v, w) for u, v, w in zip(batch["uvz"], batch["visible"], widths)]
+        out["uvz"] = torch.stack([p[0] for p in pairs])
+        out["visible"] = torch.stack([p[1] for p in pairs])
+        out["ee_uvz"] = torch.stack([augment.mirror_points(e, w) for e, w in zip(batch["ee_uvz"], widths)])
+        out["K"] = torch.stack([augment.mirror_intrinsics(k, w) for k, w in zip(batch["K"], widths)])
+        out["instruction"] = [augment.swap_left_right(t) for t in batch["instruction"]]
+        return out
+
     train = load(args.train)
+    if args.hflip:
+        flipped = mirrored(train)
+        train = {
+            k: torch.cat([v, flipped[k]]) if isinstance(v, torch.Tensor) else list(v) + list(flipped[k])
+            for k, v in train.items()
+        }
     heldout = {p.name: load(p) for p in args.heldout}
     n = len(train["instruction"])
     probe = subset(train, torch.arange(min(n, 100)))
@@ -99,6 +127,23 @@ def main() -> None:
         f"overrides {args.overrides}",
         flush=True,
     )
+    def report(step: int, loss: float, per_step: float) -> None:
+        cells = [f"step {step:5d} loss {loss:.3f} ({1000 * per_step:.0f} ms/step)"]
+        for name, batch_h in {"train": probe, **heldout}.items():
+            g, s, eg, es = errors(batch_h)
+            cells.append(f"{name} goal {g:5.1f} start {s:5.1f} (ee {eg:5.1f} / {es:5.1f})")
+        print(" | ".join(cells), flush=True)
+
+    def by_task(name: str, batch_h: dict) -> None:
+        """Median goal error (px at 256) per task, the task read from the episode id (``<task>_<seed>``)."""
+        tasks = [str(e).rsplit(".", 1)[-1].rsplit("_", 1)[0] for e in batch_h["episode_id"]]
+        cells = []
+        for task in sorted(set(tasks)):
+            idx = torch.tensor([i for i, t in enumerate(tasks) if t == task])
+            cells.append(f"{task} {errors(subset(batch_h, idx))[0]:5.1f}")
+        print(f"  {name} goal per task: " + ", ".join(cells), flush=True)
+
+    report(0, float("nan"), 0.0)
     gen = torch.Generator().manual_seed(args.seed)
     start = time.perf_counter()
     for step in range(1, args.steps + 1):
@@ -110,12 +155,9 @@ def main() -> None:
         loss.backward()
         optim.step()
         if step % args.every == 0 or step == args.steps:
-            per_step = (time.perf_counter() - start) / step
-            cells = [f"step {step:5d} loss {float(loss):.3f} ({1000 * per_step:.0f} ms/step)"]
-            for name, batch_h in {"train": probe, **heldout}.items():
-                g, s, eg, es = errors(batch_h)
-                cells.append(f"{name} goal {g:5.1f} start {s:5.1f} (ee {eg:5.1f} / {es:5.1f})")
-            print(" | ".join(cells), flush=True)
+            report(step, float(loss.detach()), (time.perf_counter() - start) / step)
+    for name, batch_h in heldout.items():
+        by_task(name, batch_h)
 
 
 if __name__ == "__main__":

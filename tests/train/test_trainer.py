@@ -138,6 +138,29 @@ def test_freezing_keeps_other_weights(small_dataset: Path, tmp_path: Path):
         assert changed == (key.startswith("fusion.") or key.startswith("blocks.2.")), key
 
 
+def test_lr_scales_train_matching_parameters_at_their_factor(small_dataset: Path, tmp_path: Path):
+    """optim.lr_scales: AdamW's first step moves each weight by its group's lr (sign of the gradient), so
+    fusion weights at 10x move 10x as far as the others; the run's logged lr stays the base lr."""
+    optim = OptimConfig(lr=1e-3, weight_decay=0.0, grad_clip=1e6, lr_scales=(("fusion.*", 10.0),))
+    cfg = _config(small_dataset, steps=1, ema_decay=0.0, optim=optim, val=ValConfig(every=0))
+    _run(cfg, tmp_path / "pre")
+    cfg = dataclasses.replace(cfg, init_from=str(tmp_path / "pre" / "final"))
+    _run(dataclasses.replace(cfg, optim=dataclasses.replace(optim, lr_scales=())), tmp_path / "plain")
+    _run(cfg, tmp_path / "scaled")
+    init = load_file(str(tmp_path / "pre" / "final" / "model.safetensors"))
+    after = load_file(str(tmp_path / "scaled" / "final" / "model.safetensors"))
+    plain = load_file(str(tmp_path / "plain" / "final" / "model.safetensors"))
+
+    def step_size(weights, key):
+        delta = (weights[key] - init[key]).abs()
+        return float(delta[delta > 0].median())
+
+    assert step_size(after, "fusion.weight") == pytest.approx(10 * step_size(after, "blocks.0.weight"), rel=0.05)
+    assert step_size(plain, "fusion.weight") == pytest.approx(step_size(plain, "blocks.0.weight"), rel=0.05)
+    with pytest.raises(ConfigError, match="lr_scales"):
+        OptimConfig(lr_scales=(("fusion.*", 0.0),))
+
+
 def test_select_trainable_errors():
     with pytest.raises(ConfigError, match="no parameter left to train"):
         select_trainable(Standin(), ("nothing*",), 0, ())

@@ -99,14 +99,27 @@ class DataConfig:
 
 @dataclass(frozen=True)
 class OptimConfig:
-    """AdamW. Weight decay is not applied to biases, norms and embeddings-like 1-D tensors."""
+    """AdamW. Weight decay is not applied to biases, norms and embeddings-like 1-D tensors.
+
+    lr_scales: (glob, factor) pairs: parameters whose names match train at ``factor x lr`` (the first
+    matching glob counts), e.g. ``(("goal_net.*", 10.0),)`` in the warm-up preset.
+    """
 
     lr: float = 2e-4
     weight_decay: float = 0.05
     betas: tuple[float, float] = (0.9, 0.999)
     eps: float = 1e-8
     grad_clip: float = 1.0
+    lr_scales: tuple[tuple[str, float], ...] = ()
     RANGES: ClassVar[dict[str, str]] = {"*": "nonnegative", "lr": "positive", "betas": "fraction"}
+
+    def __post_init__(self) -> None:
+        for pair in self.lr_scales:
+            ok = len(pair) == 2 and isinstance(pair[0], str) and isinstance(pair[1], (int, float))
+            if not ok or not float(pair[1]) > 0:
+                raise ConfigError(
+                    f"optim.lr_scales: expected (glob, factor > 0) pairs, got {list(self.lr_scales)}"
+                )
 
 
 @dataclass(frozen=True)
@@ -251,16 +264,20 @@ def _paper() -> TrainConfig:
 
 
 def _warmup() -> TrainConfig:
-    """Few-shot warm-up: a short schedule, lower lr, light EMA, flips for variety, every sample trained on."""
+    """Few-shot warm-up: a short schedule, lower lr, light EMA, every sample trained on; horizontal flips
+    (mirrored layouts double the few demonstrations) and the goal net at 10x the lr (its heatmap loss alone
+    trains it: at 1e-4 it stayed 21 px off on unseen layouts after 100 steps; alone at 1e-3, 9-12 px,
+    ``benchmarks/goal_net_fit.py``, docs/training.md)."""
     return TrainConfig(
         model="tiny",
         steps=300,
         batch_size=8,
-        optim=OptimConfig(lr=1e-4, weight_decay=0.01),
+        optim=OptimConfig(lr=1e-4, weight_decay=0.01, lr_scales=(("goal_net.*", 10.0),)),
         schedule=ScheduleConfig(warmup_steps=20),
         ema_decay=0.99,
         data=DataConfig(
-            val_fraction=0.0, augment=AugmentConfig(brightness=0.2, contrast=0.2, saturation=0.2)
+            val_fraction=0.0,
+            augment=AugmentConfig(hflip_prob=0.5, brightness=0.2, contrast=0.2, saturation=0.2),
         ),
         val=ValConfig(every=100),
         save_every=100,

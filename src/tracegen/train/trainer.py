@@ -139,16 +139,34 @@ def select_trainable(
     return chosen
 
 
-def param_groups(trained: dict[str, nn.Parameter], weight_decay: float) -> list[dict[str, Any]]:
-    """Decay on matrices, none on biases / norms / tokens (tensors with < 2 dims or named *norm*/*token*)."""
-    decay, no_decay = [], []
+def param_groups(
+    trained: dict[str, nn.Parameter],
+    weight_decay: float,
+    lr: float | None = None,
+    lr_scales: tuple[tuple[str, float], ...] = (),
+) -> list[dict[str, Any]]:
+    """Decay on matrices, none on biases / norms / tokens (tensors with < 2 dims or named *norm*/*token*).
+
+    ``lr_scales``: (glob, factor) pairs; a parameter whose name matches a glob (the first that does)
+    trains at ``factor x lr`` in groups of its own, after the unscaled groups (the schedule scales every
+    group alike, so the factor holds all run long).
+    """
+    buckets: dict[float, tuple[list[nn.Parameter], list[nn.Parameter]]] = {1.0: ([], [])}
     for name, p in trained.items():
+        scale = next((float(f) for pat, f in lr_scales if fnmatch.fnmatchcase(name, pat)), 1.0)
+        decay, no_decay = buckets.setdefault(scale, ([], []))
         lowered = name.lower()
         if p.dim() < 2 or "norm" in lowered or "token" in lowered or "null_condition" in lowered:
             no_decay.append(p)
         else:
             decay.append(p)
-    groups = [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+    groups = []
+    for scale, (decay, no_decay) in buckets.items():
+        extra = {} if scale == 1.0 or lr is None else {"lr": lr * scale}
+        groups += [
+            {"params": decay, "weight_decay": weight_decay, **extra},
+            {"params": no_decay, "weight_decay": 0.0, **extra},
+        ]
     return [g for g in groups if g["params"]]
 
 
@@ -327,7 +345,9 @@ class Trainer:
         # after the cache's encoder id, which fingerprints the model's own frozen part only
         self.trained = select_trainable(model, config.train_only, config.train_last_blocks, config.freeze)
         self.optimizer = torch.optim.AdamW(
-            param_groups(self.trained, config.optim.weight_decay),
+            param_groups(
+                self.trained, config.optim.weight_decay, config.optim.lr, config.optim.lr_scales
+            ),
             lr=config.optim.lr,
             betas=config.optim.betas,
             eps=config.optim.eps,
