@@ -102,11 +102,18 @@ def main() -> None:
         out = dict(batch)
         out["image"], out["depth"] = batch["image"].flip(-1), batch["depth"].flip(-1)
         widths = [int(w) for w in batch["image_wh"][:, 0]]
-        pairs = [augment.mirror_trace(u, v, w) for u, v, w in zip(batch["uvz"], batch["visible"], widths)]
+        pairs = [
+            augment.mirror_trace(u, v, w)
+            for u, v, w in zip(batch["uvz"], batch["visible"], widths, strict=True)
+        ]
         out["uvz"] = torch.stack([p[0] for p in pairs])
         out["visible"] = torch.stack([p[1] for p in pairs])
-        out["ee_uvz"] = torch.stack([augment.mirror_points(e, w) for e, w in zip(batch["ee_uvz"], widths)])
-        out["K"] = torch.stack([augment.mirror_intrinsics(k, w) for k, w in zip(batch["K"], widths)])
+        out["ee_uvz"] = torch.stack(
+            [augment.mirror_points(e, w) for e, w in zip(batch["ee_uvz"], widths, strict=True)]
+        )
+        out["K"] = torch.stack(
+            [augment.mirror_intrinsics(k, w) for k, w in zip(batch["K"], widths, strict=True)]
+        )
         out["instruction"] = [augment.swap_left_right(t) for t in batch["instruction"]]
         return out
 
@@ -127,6 +134,7 @@ def main() -> None:
         f"overrides {args.overrides}",
         flush=True,
     )
+
     def report(step: int, loss: float, per_step: float) -> None:
         cells = [f"step {step:5d} loss {loss:.3f} ({1000 * per_step:.0f} ms/step)"]
         for name, batch_h in {"train": probe, **heldout}.items():

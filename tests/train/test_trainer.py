@@ -155,7 +155,9 @@ def test_lr_scales_train_matching_parameters_at_their_factor(small_dataset: Path
         delta = (weights[key] - init[key]).abs()
         return float(delta[delta > 0].median())
 
-    assert step_size(after, "fusion.weight") == pytest.approx(10 * step_size(after, "blocks.0.weight"), rel=0.05)
+    assert step_size(after, "fusion.weight") == pytest.approx(
+        10 * step_size(after, "blocks.0.weight"), rel=0.05
+    )
     assert step_size(plain, "fusion.weight") == pytest.approx(step_size(plain, "blocks.0.weight"), rel=0.05)
     with pytest.raises(ConfigError, match="lr_scales"):
         OptimConfig(lr_scales=(("fusion.*", 0.0),))

@@ -236,7 +236,6 @@ class Stages:
 
     def pretrain(self, sources: tuple[str, ...], seed: int) -> StageOutput:
         """The ``tiny`` model trained from random weights on the forged corpus of ``sources``."""
-        from tracegen.config import to_dict
         from tracegen.train.config import load_train_config
 
         c = self.config
@@ -255,7 +254,7 @@ class Stages:
         if c.model_overrides:
             overrides.append(f"model_overrides={list(c.model_overrides)}")
         config = load_train_config("tiny", overrides)
-        key = {"data": [d.digest for d in data], "config": to_dict(config)}
+        key = {"data": [d.digest for d in data], "config": train_key(config)}
 
         def build(folder: Path) -> dict[str, Any]:
             return _train(folder / "run", config)
@@ -267,7 +266,6 @@ class Stages:
     ) -> StageOutput:
         """Warm-up (``tracegen.train.warmup``) from ``init``'s checkpoint, or from random weights with
         ``arch``'s architecture when ``init`` is None, on the forged ``data``."""
-        from tracegen.config import to_dict
         from tracegen.train.warmup import warmup_config
 
         c = self.config
@@ -290,7 +288,7 @@ class Stages:
             "init": init.digest if init is not None else "scratch",
             "arch": arch.digest,
             "data": [d.digest for d in data],
-            "config": to_dict(config),
+            "config": train_key(config),
         }
 
         def build(folder: Path) -> dict[str, Any]:
@@ -411,6 +409,24 @@ class Stages:
             "seconds": round(time.perf_counter() - start, 1),
             "overlays": overlays,
         }
+
+
+LATER_TRAIN_FIELDS = {"optim": {"lr_scales": ()}}
+"""Training-config fields added after the bench's stage keys were first written, with their defaults: a
+field at its default is left out of the key, so stages cached before it existed stay valid."""
+
+
+def train_key(config: Any) -> dict[str, Any]:
+    """The training config as a stage key: :func:`tracegen.config.to_dict` without the
+    :data:`LATER_TRAIN_FIELDS` that hold their defaults."""
+    from tracegen.config import to_dict
+
+    key = to_dict(config)
+    for section, fields in LATER_TRAIN_FIELDS.items():
+        for name, default in fields.items():
+            if tuple(getattr(getattr(config, section), name)) == default:
+                key[section].pop(name, None)
+    return key
 
 
 def _first_per_task(count: int) -> Callable[[Path], bool]:

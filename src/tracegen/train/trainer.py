@@ -345,9 +345,7 @@ class Trainer:
         # after the cache's encoder id, which fingerprints the model's own frozen part only
         self.trained = select_trainable(model, config.train_only, config.train_last_blocks, config.freeze)
         self.optimizer = torch.optim.AdamW(
-            param_groups(
-                self.trained, config.optim.weight_decay, config.optim.lr, config.optim.lr_scales
-            ),
+            param_groups(self.trained, config.optim.weight_decay, config.optim.lr, config.optim.lr_scales),
             lr=config.optim.lr,
             betas=config.optim.betas,
             eps=config.optim.eps,
