@@ -57,3 +57,19 @@ def test_one_run_looks_each_stage_up_once(tmp_path):
         cache.run("corpus", {"n": 1}, lambda folder: {})
     assert len(cache.outputs) == 1 and len(lines) == 1
     assert cache.summary()[0]["stage"] == "corpus"
+
+
+def test_a_later_training_field_at_its_default_keeps_the_stage_key():
+    """optim.lr_scales (added after stages were first cached) is left out of a training stage's key while
+    it holds its default, so a cache made before it existed is still found; set, it changes the key."""
+    from tracegen.bench.stages import train_key
+    from tracegen.config import to_dict
+    from tracegen.train.config import resolve_config
+
+    plain = resolve_config("tiny")
+    before = to_dict(plain)
+    before["optim"].pop("lr_scales")  # the key as written before the field existed
+    assert digest(train_key(plain)) == digest(before)
+    scaled = resolve_config("tiny", ['optim.lr_scales=[["goal_net.*", 10]]'])
+    assert digest(train_key(scaled)) != digest(before)
+    assert "lr_scales" in train_key(scaled)["optim"]
