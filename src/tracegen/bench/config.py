@@ -37,6 +37,8 @@ class BenchConfig:
     sim_overrides / forge_overrides: the sim preset ``default`` and forge preset ``default`` overridden.
     pretrain_steps / warmup_steps / batch_size / train_overrides / model_overrides: the ``tiny`` preset
         (and the ``warmup`` preset for warm-ups) overridden; ``model_overrides`` of the architecture.
+    warmup_overrides: overrides of the warm-up runs only (after ``train_overrides``), e.g.
+        ``optim.lr=3e-4``: the pretraining stages keep their keys and stay cached.
     samples / steps / sampler: trace prediction (samples per observation, solver steps).
     sorting_demos / sorting_rollouts: the 4-step sort (paper Table 3).
     forge_episodes: simulated FR3 block episodes per camera kind (fixed, handheld) for TraceForge's
@@ -59,6 +61,7 @@ class BenchConfig:
     batch_size: int = 8
     train_overrides: tuple[str, ...] = ("save_every=250",)
     model_overrides: tuple[str, ...] = ()
+    warmup_overrides: tuple[str, ...] = ()
     train_seeds: tuple[int, ...] = (0,)
     samples: int = 4
     steps: int = 10

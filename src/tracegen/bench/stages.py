@@ -276,6 +276,7 @@ class Stages:
             "val.every=0",
             f"seed={seed}",
             *c.train_overrides,
+            *c.warmup_overrides,
         )
         source = init.record["checkpoint"] if init is not None else "scratch"
         config = warmup_config(
