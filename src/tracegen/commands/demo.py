@@ -12,7 +12,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_config(
         parser,
         "default",
-        "demo preset: default (~15-25 min on a 2-core CPU), smoke (seconds), or YAML",
+        "demo preset: default (~20 min on a 2-core CPU with bf16 units, AMX; its training runs fp32 and ~3x "
+        "slower without them), smoke (seconds), or YAML",
         aliases=("--preset",),
     )
     parser.add_argument("--tasks", help="comma-separated tasks (default: block,ball,brush)")
