@@ -138,7 +138,7 @@ def test_freezing_keeps_other_weights(small_dataset: Path, tmp_path: Path):
         assert changed == (key.startswith("fusion.") or key.startswith("blocks.2.")), key
 
 
-def test_lr_scales_train_matching_parameters_at_their_factor(small_dataset: Path, tmp_path: Path):
+def test_lr_scales_train_matching_parameters_at_their_factor(small_dataset: Path, tmp_path: Path, capsys):
     """optim.lr_scales: AdamW's first step moves each weight by its group's lr (sign of the gradient), so
     fusion weights at 10x move 10x as far as the others; the run's logged lr stays the base lr."""
     optim = OptimConfig(lr=1e-3, weight_decay=0.0, grad_clip=1e6, lr_scales=(("fusion.*", 10.0),))
@@ -146,7 +146,13 @@ def test_lr_scales_train_matching_parameters_at_their_factor(small_dataset: Path
     _run(cfg, tmp_path / "pre")
     cfg = dataclasses.replace(cfg, init_from=str(tmp_path / "pre" / "final"))
     _run(dataclasses.replace(cfg, optim=dataclasses.replace(optim, lr_scales=())), tmp_path / "plain")
+    capsys.readouterr()
     _run(cfg, tmp_path / "scaled")
+    said = "".join(capsys.readouterr())
+    assert "optim.lr_scales: 'fusion.*' at 10x lr: 2 trained tensor(s)\n" in said
+    missing = dataclasses.replace(optim, lr_scales=(("fuson.*", 10.0),))
+    _run(dataclasses.replace(cfg, optim=missing), tmp_path / "typo")
+    assert "'fuson.*' at 10x lr: 0 trained tensor(s) (matches none" in "".join(capsys.readouterr())
     init = load_file(str(tmp_path / "pre" / "final" / "model.safetensors"))
     after = load_file(str(tmp_path / "scaled" / "final" / "model.safetensors"))
     plain = load_file(str(tmp_path / "plain" / "final" / "model.safetensors"))
@@ -159,6 +165,10 @@ def test_lr_scales_train_matching_parameters_at_their_factor(small_dataset: Path
         10 * step_size(after, "blocks.0.weight"), rel=0.05
     )
     assert step_size(plain, "fusion.weight") == pytest.approx(step_size(plain, "blocks.0.weight"), rel=0.05)
+    logged = [json.loads(line) for line in (tmp_path / "scaled" / "log.jsonl").read_text().splitlines()]
+    plain_logged = [json.loads(line) for line in (tmp_path / "plain" / "log.jsonl").read_text().splitlines()]
+    lrs = [r["lr"] for r in logged if r.get("kind") == "train"]
+    assert lrs and lrs == [r["lr"] for r in plain_logged if r.get("kind") == "train"]
     with pytest.raises(ConfigError, match="lr_scales"):
         OptimConfig(lr_scales=(("fusion.*", 0.0),))
 

@@ -142,7 +142,7 @@ def select_trainable(
 def param_groups(
     trained: dict[str, nn.Parameter],
     weight_decay: float,
-    lr: float | None = None,
+    lr: float,
     lr_scales: tuple[tuple[str, float], ...] = (),
 ) -> list[dict[str, Any]]:
     """Decay on matrices, none on biases / norms / tokens (tensors with < 2 dims or named *norm*/*token*).
@@ -162,7 +162,7 @@ def param_groups(
             decay.append(p)
     groups = []
     for scale, (decay, no_decay) in buckets.items():
-        extra = {} if scale == 1.0 or lr is None else {"lr": lr * scale}
+        extra = {} if scale == 1.0 else {"lr": lr * scale}
         groups += [
             {"params": decay, "weight_decay": weight_decay, **extra},
             {"params": no_decay, "weight_decay": 0.0, **extra},
@@ -350,6 +350,12 @@ class Trainer:
             betas=config.optim.betas,
             eps=config.optim.eps,
         )
+        for pattern, factor in config.optim.lr_scales:
+            count = sum(fnmatch.fnmatchcase(name, pattern) for name in self.trained)
+            self.log.info(
+                f"optim.lr_scales: {pattern!r} at {factor:g}x lr: {count} trained tensor(s)"
+                + ("" if count else " (matches none: a misspelt name, or frozen by this run)")
+            )
         self.scheduler = make_scheduler(self.optimizer, config.steps, config.schedule)
         self.ema = EMA(self.trained.items(), config.ema_decay) if config.ema_decay > 0 else None
         self.state = ckpt.TrainerState(world_size=self.ctx.world_size)
