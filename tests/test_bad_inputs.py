@@ -534,6 +534,11 @@ CASES = [
     Case("bench-field-unknown", "bench paper --set nope=1 --out {tmp}/out", "nope"),
     Case("bench-field-nan", "bench paper --set rollouts=nan --out {tmp}/out", "rollouts"),
     Case(
+        "bench-warmup-override-unknown",
+        "bench warmup --config smoke --set 'warmup_overrides=[\"optim.lrr=1\"]' --out {tmp}/out",
+        "lrr",
+    ),
+    Case(
         "bench-eval-seeds-outside-split",
         "bench paper --set eval_seed=998 --rollouts 5 --out {tmp}/out",
         "evaluation seeds 998..1002",

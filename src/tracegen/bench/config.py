@@ -104,6 +104,16 @@ class BenchConfig:
             raise ConfigError("bench.overlays: must be >= 0")
 
 
+def check_training_overrides(config: BenchConfig) -> None:
+    """Resolve ``train_overrides`` on the ``tiny`` preset and, with ``warmup_overrides``, on the ``warmup``
+    preset, so a misspelt key fails before any stage runs (not after the corpus and pretraining);
+    raises ConfigError naming the key."""
+    from tracegen.train.config import resolve_config as train_config
+
+    train_config("tiny", list(config.train_overrides))
+    train_config("warmup", [*config.train_overrides, *config.warmup_overrides])
+
+
 def _smoke() -> BenchConfig:
     """Seconds to a few minutes: what the test and CI run (one task, one rollout, 64-px, 2-step models)."""
     return BenchConfig(

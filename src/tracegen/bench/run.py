@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from tracegen.bench.cache import StageCache, digest
-from tracegen.bench.config import EXPERIMENTS, BenchConfig
+from tracegen.bench.config import EXPERIMENTS, BenchConfig, check_training_overrides
 from tracegen.errors import InputError
 from tracegen.io import atomic_write_text
 
@@ -114,6 +114,7 @@ def run_bench(
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # see tracegen.demo: sleeping OpenMP waits
     names = expand_experiments(experiments)
+    check_training_overrides(config)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     config_dict = json.loads(json.dumps(asdict(config)))
