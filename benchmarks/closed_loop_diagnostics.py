@@ -28,7 +28,8 @@ LOW_STRETCH_M = 0.01
 
 
 def expert_points(task, layout: dict) -> dict[str, np.ndarray]:
-    """The expert's goal (and, for brush, start) points in the table plane (world, m)."""
+    """The expert's goal (and, for brush, start) points in the table plane (world, m); none for other tasks
+    (clothes, sorting: their rows report success and heights only)."""
     if task.name == "block":
         return {"goal": np.asarray(layout["regions"][0]["center"], float)}
     if task.name == "ball":
@@ -39,7 +40,7 @@ def expert_points(task, layout: dict) -> dict[str, np.ndarray]:
         behind = trash - d * (task.head_half[0] + task.trash_half + 0.025)
         end = np.asarray(layout["pan_center"], float) - d * (task.head_half[0] + 2 * task.trash_half)
         return {"goal": end, "start": behind}
-    raise SystemExit(f"--tasks: no expert points for {task.name!r}")
+    return {}
 
 
 def plan_points(plan, T_world_base: np.ndarray) -> dict[str, object]:
@@ -69,6 +70,9 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=10)
     parser.add_argument("--sampler", default="heun")
     parser.add_argument("--set", action="append", default=[], dest="overrides")
+    parser.add_argument(
+        "--policies", default="tracegen,gt_trace", help="comma-separated: tracegen, gt_trace (the reference)"
+    )
     parser.add_argument("--json", default="")
     args = parser.parse_args()
 
@@ -81,10 +85,18 @@ def main() -> None:
 
     sim_cfg = sim_config("default", args.overrides)
     model = TraceGen.from_pretrained(args.checkpoint)
-    policies = {
-        "tracegen": TracePolicy(ModelPredictor(model, args.samples, args.steps, args.sampler, None, seed=0)),
-        "gt_trace": TracePolicy(ExpertTracePredictor()),
+    makers = {
+        "tracegen": lambda: TracePolicy(
+            ModelPredictor(model, args.samples, args.steps, args.sampler, None, seed=0)
+        ),
+        "gt_trace": lambda: TracePolicy(ExpertTracePredictor()),
     }
+    unknown = set(args.policies.split(",")) - set(makers)
+    if unknown:
+        raise SystemExit(
+            f"closed_loop_diagnostics: unknown --policies {sorted(unknown)}; known: {sorted(makers)}"
+        )
+    policies = {name: makers[name]() for name in args.policies.split(",")}
     rows = []
     for name in args.tasks.split(","):
         task = make_task(name)
@@ -97,7 +109,11 @@ def main() -> None:
                     plan = pol.plans[0]
                     pts = plan_points(plan, env.T_world_base())
                     row[f"{pname}_ok"] = bool(r.success)
-                    row[f"{pname}_end_cm"] = 100 * float(np.linalg.norm(pts["end"][:2] - ref["goal"]))
+                    row[f"{pname}_end_cm"] = (
+                        100 * float(np.linalg.norm(pts["end"][:2] - ref["goal"]))
+                        if "goal" in ref
+                        else float("nan")
+                    )
                     if "start" in ref:
                         row[f"{pname}_start_cm"] = 100 * float(
                             np.linalg.norm(pts["first_low"][:2] - ref["start"])

@@ -53,6 +53,50 @@ def track_errors_3d(track, batch):
     return start[has] * 100.0, end[has] * 100.0, moved_err[has] * 100.0
 
 
+def task_rows(batch) -> dict[str, list[int]]:
+    """Sample indices per task (the episode id's task name, e.g. ``block`` of ``sim.block_000003``)."""
+    import re
+
+    rows: dict[str, list[int]] = {}
+    for i, episode in enumerate(batch["episode_id"]):
+        rows.setdefault(re.split(r"[._]", episode)[-2], []).append(i)
+    return rows
+
+
+def _select(batch, rows):
+    """The batch's samples at ``rows`` (tensors indexed, lists picked)."""
+    import torch
+
+    index = torch.tensor(rows)
+    return {
+        k: v[index] if isinstance(v, torch.Tensor) else [v[i] for i in rows] if isinstance(v, list) else v
+        for k, v in batch.items()
+    }
+
+
+def oracle_ee_track(model, batch, located, truth, has):
+    """(B, L+1, 3) the end-effector head's track when the goal net's places are the logged ones (goal,
+    start and, with a via map, the via place); None without a head or a via place's table."""
+    import torch
+
+    from tracegen.model.goal import Places
+
+    if located.ee_track is None:
+        return None
+    positions = located.places.positions.clone()
+    positions[:, :2] = torch.where(has[:, None, None], truth, positions[:, :2])
+    if positions.shape[1] > 2 and located.table is not None:
+        via, has_via = model.via_places(batch, located.table)
+        positions[:, 2] = torch.where(has_via[:, None], via, positions[:, 2])
+    fixed = Places(positions, located.places.logits, located.places.depth_maps)
+    forward = model.goal_net.forward
+    model.goal_net.forward = lambda pixels, instruction: fixed
+    try:
+        return model.locate(batch).ee_track
+    finally:
+        model.goal_net.forward = forward
+
+
 def lowest_height_errors(model, located, batch) -> str:
     """Per task (the episode id's task name): how far (cm) the predicted track's lowest height over the
     table lies above the logged track's lowest (median, min..max over samples with a track and a table)."""
@@ -90,6 +134,11 @@ def main() -> None:
     parser.add_argument("--image-size", type=int, default=128)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--steps", type=int, default=10)
+    parser.add_argument(
+        "--places-only",
+        action="store_true",
+        help="stop after the places and the end-effector track (skip sampling the decoder three times)",
+    )
     args = parser.parse_args()
     import torch
 
@@ -111,7 +160,9 @@ def main() -> None:
         batch = collate([dataset[i] for i in range(min(args.samples, len(dataset)))])
         located = model.locate(batch)
         truth, has = model.keypoint_places(batch, "lead")
-        err = torch.linalg.vector_norm(located.places.positions[:, :2] - truth, dim=-1)[has] * REFERENCE_PX
+        err_all = torch.linalg.vector_norm(located.places.positions[:, :2] - truth, dim=-1) * REFERENCE_PX
+        err = err_all[has]
+        via_all, has_via_all = None, None
         print(
             f"{path.name}: {int(has.sum())} samples; goal {err[:, 0].median():.1f} px, "
             f"start {err[:, 1].median():.1f} px (median)",
@@ -119,7 +170,9 @@ def main() -> None:
         )
         if located.places.positions.shape[1] > 2 and located.table is not None and "has_ee" in batch:
             via, has_via = model.via_places(batch, located.table)
-            via_err = torch.linalg.vector_norm(located.places.positions[:, 2] - via, dim=-1)[has_via]
+            via_all = torch.linalg.vector_norm(located.places.positions[:, 2] - via, dim=-1) * REFERENCE_PX
+            has_via_all = has_via
+            via_err = via_all[has_via] / REFERENCE_PX
             if len(via_err):
                 print(f"  via place: {(via_err * REFERENCE_PX).median():.1f} px (median)", flush=True)
         if located.ee_track is not None and "has_ee" in batch:
@@ -143,6 +196,37 @@ def main() -> None:
                     f"{moved_cm.median():.1f}",
                     flush=True,
                 )
+            oracle = oracle_ee_track(model, batch, located, truth, has)
+            if oracle is not None:
+                total, count = _ee_errors(oracle, batch, torch.zeros(3, dtype=torch.float64), 0)
+                ade, fde, dz = (total / count).tolist()
+                _, end_cm, _ = track_errors_3d(oracle, batch)
+                print(
+                    f"  end-effector track with the true places (the head's own error): ADE {ade:.1f} px, "
+                    f"FDE {fde:.1f} px, depth at the end {dz:.1f} cm; end in 3D {end_cm.median():.1f} cm"
+                )
+            for task, rows in task_rows(batch).items():
+                cells = []
+                for name, track in (("net places", located.ee_track), ("true places", oracle)):
+                    if track is None:
+                        continue
+                    zero = torch.zeros(3, dtype=torch.float64)
+                    total, count = _ee_errors(track[rows], _select(batch, rows), zero, 0)
+                    if count:
+                        ade, fde, _ = (total / count).tolist()
+                        cells.append(f"{name} ADE {ade:.1f} / FDE {fde:.1f} px")
+                index = torch.tensor(rows)
+                goal_px = err_all[index, 0][has[index]]
+                cells.append(
+                    f"goal place median / mean {goal_px.median():.1f} / {goal_px.mean():.1f} px, "
+                    f"start {err_all[index, 1][has[index]].median():.1f}"
+                )
+                if via_all is not None:
+                    via_px = via_all[index][has_via_all[index]]
+                    cells.append(f"via place {via_px.median():.1f} / {via_px.mean():.1f} px")
+                print(f"    {task} ({len(rows)}): end-effector track, " + "; ".join(cells))
+        if args.places_only:
+            continue
         given = {"net": None, "oracle": truth, "swapped": truth.roll(1, dims=0)}
         for name, places in given.items():
             if places is not None:
