@@ -265,14 +265,16 @@ def _paper() -> TrainConfig:
 
 def _warmup() -> TrainConfig:
     """Few-shot warm-up: a short schedule, lower lr, light EMA, every sample trained on; horizontal flips
-    (mirrored layouts double the few demonstrations) and the goal net at 10x the lr (its heatmap loss alone
-    trains it: at 1e-4 it stayed 21 px off on unseen layouts after 100 steps; alone at 1e-3, 9-12 px,
-    ``benchmarks/goal_net_fit.py``, docs/training.md)."""
+    (mirrored layouts double the few demonstrations) and the goal net and the end-effector head at 10x the
+    lr (the goal net's heatmap loss alone trains it: at 1e-4 it stayed 21 px off on unseen layouts after
+    100 steps, alone at 1e-3 9-12 px, ``benchmarks/goal_net_fit.py``; at 1e-4 the end-effector head's own
+    track error on unseen layouts, given the true places, stayed at 14 px ADE, at 1e-3 8 px,
+    ``benchmarks/goal_diagnostics.py``; docs/training.md)."""
     return TrainConfig(
         model="tiny",
         steps=300,
         batch_size=8,
-        optim=OptimConfig(lr=1e-4, weight_decay=0.01, lr_scales=(("goal_net.*", 10.0),)),
+        optim=OptimConfig(lr=1e-4, weight_decay=0.01, lr_scales=(("goal_net.*", 10.0), ("ee_head.*", 10.0))),
         schedule=ScheduleConfig(warmup_steps=20),
         ema_decay=0.99,
         data=DataConfig(
