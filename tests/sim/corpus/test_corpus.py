@@ -16,6 +16,7 @@ from tracegen.sim.corpus.config import SplitConfig, corpus_config, parse_weights
 from tracegen.sim.corpus.embodiments import EMBODIMENTS, embodiment
 from tracegen.sim.corpus.generate import generate_corpus, plan_corpus
 from tracegen.sim.corpus.split import (
+    LayoutIndex,
     RestyledTask,
     evaluation_layouts,
     layout_distance,
@@ -133,6 +134,38 @@ def test_warmup_layouts_differ_from_every_evaluation_layout():
             assert min(layout_distance(layout, e) for e in evals) >= config.min_layout_distance_m
     a = evaluation_layouts("ball", 1)[0]
     assert layout_distance(a, a) == 0.0
+
+
+def test_layout_index_nearest_matches_pairwise_layout_distance():
+    """The vectorised nearest distance is the minimum of layout_distance over the indexed layouts (and inf
+    for a layout whose structure none of them shares)."""
+    from tracegen.sim.tasks import make_task
+
+    for task in ("block", "brush", "clothes"):
+        evals = evaluation_layouts(task, 60)
+        index = LayoutIndex(evals)
+        for seed in range(10_000_000, 10_000_020):
+            layout = task_layout(make_task(task), seed)
+            assert index.nearest(layout) == min(layout_distance(layout, e) for e in evals)
+    assert LayoutIndex(evaluation_layouts("ball", 5)).nearest(evaluation_layouts("brush", 1)[0]) == float(
+        "inf"
+    )
+
+
+def test_fifteen_brush_demos_are_found_far_from_the_full_evaluation_set():
+    """The full bench's 15-demo split: brush layouts 2 cm from all 1000 evaluation layouts are rare (the
+    search used to stop after 100 candidates per demo and fail); too small a search says so in one line."""
+    config = SplitConfig(robot_demos=15)
+    evals = evaluation_layouts("brush", config.eval_seed_count)
+    seeds = warmup_seeds("brush", config, evals)
+    assert len(seeds) == 15 and seeds == sorted(set(seeds))
+    index = LayoutIndex(evals)
+    from tracegen.sim.tasks import make_task
+
+    assert all(index.nearest(task_layout(make_task("brush"), s)) >= 0.02 for s in seeds)
+    assert warmup_seeds("brush", SplitConfig(robot_demos=5), evals) == seeds[:5]
+    with pytest.raises(InputError, match=r"cannot find 15 brush layouts .* among 1500 candidates"):
+        warmup_seeds("brush", SplitConfig(robot_demos=15, max_candidates_per_demo=100), evals)
 
 
 def test_split_scene_is_restyled_and_layout_matches_env(tiny_config):

@@ -65,13 +65,16 @@ class SplitConfig:
     """The human -> robot split (paper §5): per evaluation task, ``human_videos`` hand-stand-in videos
     (hand-held camera, restyled background) and ``robot_demos`` FR3 warm-up demonstrations whose layouts
     differ from the evaluation layouts (seeds ``[0, eval_seed_count)`` of ``tracegen sim eval``) by at
-    least ``min_layout_distance_m``. Seeds of the split start at ``seed_offset``."""
+    least ``min_layout_distance_m``. Seeds of the split start at ``seed_offset``; at most
+    ``max_candidates_per_demo`` x ``robot_demos`` seeds are tried per task (brush layouts lie close
+    together: about 1 in 120 is 2 cm from all 1000 evaluation layouts; 15 took 2023 tries)."""
 
     tasks: tuple[str, ...] = ("block", "ball", "brush", "clothes")
     human_videos: int = 5
     robot_demos: int = 5
     eval_seed_count: int = 1000
     min_layout_distance_m: float = 0.02
+    max_candidates_per_demo: int = 2000
     seed_offset: int = 10_000_000
     sim_preset: str = "default"
     resolution: tuple[int, int] = (256, 256)

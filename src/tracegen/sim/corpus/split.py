@@ -46,21 +46,47 @@ def _numbers(value: Any) -> list[float]:
     return [float(value)]
 
 
+def _skeleton(value: Any) -> Any:
+    """A layout with its numbers blanked: what two layouts must share to be compared number by number."""
+    if isinstance(value, dict):
+        return {k: _skeleton(value[k]) for k in sorted(value)}
+    if isinstance(value, (list, tuple)):
+        return [_skeleton(x) for x in value]
+    return None if isinstance(value, (int, float)) and not isinstance(value, bool) else value
+
+
 def layout_distance(a: dict[str, Any], b: dict[str, Any]) -> float:
     """Largest absolute difference between the numbers of two layouts (inf when their structure differs;
     a layout whose non-numeric choices, e.g. colours, differ counts as different: inf)."""
-
-    def skeleton(v):
-        if isinstance(v, dict):
-            return {k: skeleton(v[k]) for k in sorted(v)}
-        if isinstance(v, (list, tuple)):
-            return [skeleton(x) for x in v]
-        return None if isinstance(v, (int, float)) and not isinstance(v, bool) else v
-
-    if skeleton(a) != skeleton(b):
+    if _skeleton(a) != _skeleton(b):
         return float("inf")
     na, nb = np.asarray(_numbers(a)), np.asarray(_numbers(b))
     return float(np.abs(na - nb).max()) if na.size else 0.0
+
+
+class LayoutIndex:
+    """Layouts grouped by structure, their numbers stacked: :meth:`nearest` is :func:`layout_distance` to
+    the closest of them, vectorised (a warm-up split compares thousands of candidates with 1000 layouts)."""
+
+    def __init__(self, layouts: list[dict[str, Any]]) -> None:
+        groups: dict[str, list[list[float]]] = {}
+        for layout in layouts:
+            groups.setdefault(self._key(layout), []).append(_numbers(layout))
+        self.groups = {key: np.asarray(rows, dtype=float) for key, rows in groups.items()}
+
+    @staticmethod
+    def _key(layout: dict[str, Any]) -> str:
+        return json.dumps(_skeleton(layout), sort_keys=True, default=str)
+
+    def nearest(self, layout: dict[str, Any]) -> float:
+        """Distance (:func:`layout_distance`) from ``layout`` to the closest indexed layout (inf: none
+        shares its structure)."""
+        rows = self.groups.get(self._key(layout))
+        if rows is None:
+            return float("inf")
+        if rows.shape[1] == 0:
+            return 0.0
+        return float(np.abs(rows - np.asarray(_numbers(layout), dtype=float)).max(axis=1).min())
 
 
 def task_layout(task: Task, seed: int) -> dict[str, Any]:
@@ -83,18 +109,21 @@ def warmup_seeds(task_name: str, config: SplitConfig, eval_layouts=None) -> list
     from tracegen.sim.tasks import make_task
 
     task = make_task(task_name)
-    evals = (
+    evals = LayoutIndex(
         eval_layouts if eval_layouts is not None else evaluation_layouts(task_name, config.eval_seed_count)
     )
     seeds, s = [], config.seed_offset
+    limit = config.seed_offset + config.max_candidates_per_demo * config.robot_demos
     while len(seeds) < config.robot_demos:
-        if s - config.seed_offset > 100 * config.robot_demos:
+        if s >= limit:
             raise InputError(
-                f"split: cannot find {config.robot_demos} {task_name} layouts far from evaluation"
+                f"split: cannot find {config.robot_demos} {task_name} layouts at least "
+                f"{config.min_layout_distance_m} m from every evaluation layout among "
+                f"{limit - config.seed_offset} candidates (found {len(seeds)}); lower "
+                "min_layout_distance_m or raise max_candidates_per_demo"
             )
         if s >= config.eval_seed_count:
-            layout = task_layout(task, s)
-            if min(layout_distance(layout, e) for e in evals) >= config.min_layout_distance_m:
+            if evals.nearest(task_layout(task, s)) >= config.min_layout_distance_m:
                 seeds.append(s)
         s += 1
     return seeds
