@@ -57,7 +57,7 @@ class BenchConfig:
     sim_overrides: tuple[str, ...] = DEMO_RENDER
     forge_overrides: tuple[str, ...] = DEMO_FORGE
     pretrain_steps: int = 400
-    warmup_steps: int = 200
+    warmup_steps: int = 300
     batch_size: int = 8
     train_overrides: tuple[str, ...] = ("save_every=250",)
     model_overrides: tuple[str, ...] = ()
@@ -172,9 +172,9 @@ def _quick() -> BenchConfig:
 
 def _full() -> BenchConfig:
     """The paper's counts where the machine allows: 4 tasks, 10 rollouts per task and condition, 5 and
-    15 demos, 400 pretraining and 200 warm-up steps per run (on a 2-core AVX2 CPU, in fp32: pretraining
-    11-26 min per source, a 100-step warm-up 4-7 min, a model rollout 6-22 s, depending on the load;
-    docs/bench.md)."""
+    15 demos, 400 pretraining steps and 300 warm-up steps per run (the ``warmup`` preset's own). On a
+    2-core AVX2 CPU in fp32: pretraining 11-26 min per source, a 300-step warm-up ~13 min, a model
+    rollout 6-22 s, depending on the load (docs/bench.md)."""
     return BenchConfig()
 
 
