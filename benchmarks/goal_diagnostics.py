@@ -76,13 +76,11 @@ def _select(batch, rows):
 
 def oracle_ee_track(model, batch, located, truth, has):
     """(B, L+1, 3) the end-effector head's track when the goal net's places are the logged ones (goal,
-    start and, with a via map, the via place); None without a head or a via place's table."""
+    start and, with a via map and a table, the via place); the net's own where a sample has none."""
     import torch
 
     from tracegen.model.goal import Places
 
-    if located.ee_track is None:
-        return None
     positions = located.places.positions.clone()
     positions[:, :2] = torch.where(has[:, None, None], truth, positions[:, :2])
     if positions.shape[1] > 2 and located.table is not None:
@@ -172,9 +170,8 @@ def main() -> None:
             via, has_via = model.via_places(batch, located.table)
             via_all = torch.linalg.vector_norm(located.places.positions[:, 2] - via, dim=-1) * REFERENCE_PX
             has_via_all = has_via
-            via_err = via_all[has_via] / REFERENCE_PX
-            if len(via_err):
-                print(f"  via place: {(via_err * REFERENCE_PX).median():.1f} px (median)", flush=True)
+            if bool(has_via.any()):
+                print(f"  via place: {via_all[has_via].median():.1f} px (median)", flush=True)
         if located.ee_track is not None and "has_ee" in batch:
             from tracegen.bench.heldout import _ee_errors
 
@@ -197,8 +194,8 @@ def main() -> None:
                     flush=True,
                 )
             oracle = oracle_ee_track(model, batch, located, truth, has)
-            if oracle is not None:
-                total, count = _ee_errors(oracle, batch, torch.zeros(3, dtype=torch.float64), 0)
+            total, count = _ee_errors(oracle, batch, torch.zeros(3, dtype=torch.float64), 0)
+            if count:
                 ade, fde, dz = (total / count).tolist()
                 _, end_cm, _ = track_errors_3d(oracle, batch)
                 print(
@@ -208,8 +205,6 @@ def main() -> None:
             for task, rows in task_rows(batch).items():
                 cells = []
                 for name, track in (("net places", located.ee_track), ("true places", oracle)):
-                    if track is None:
-                        continue
                     zero = torch.zeros(3, dtype=torch.float64)
                     total, count = _ee_errors(track[rows], _select(batch, rows), zero, 0)
                     if count:

@@ -67,7 +67,8 @@ class SplitConfig:
     differ from the evaluation layouts (seeds ``[0, eval_seed_count)`` of ``tracegen sim eval``) by at
     least ``min_layout_distance_m``. Seeds of the split start at ``seed_offset``; at most
     ``max_candidates_per_demo`` x ``robot_demos`` seeds are tried per task (brush layouts lie close
-    together: about 1 in 120 is 2 cm from all 1000 evaluation layouts; 15 took 2023 tries)."""
+    together: about 1 in 120 is 2 cm from all 1000 evaluation layouts, and 15 take 2006 tries:
+    ``benchmarks/split_search.py``)."""
 
     tasks: tuple[str, ...] = ("block", "ball", "brush", "clothes")
     human_videos: int = 5
