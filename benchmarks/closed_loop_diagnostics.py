@@ -6,7 +6,9 @@ goes, whether the gripper opened, and the task's own success detail — beside t
 
 Columns (world frame, cm): ``end`` = distance in the table plane from the plan's last TCP target (or, with
 a gripper event, the TCP where the gripper opens) to the expert's goal point (block: region centre;
-ball: box centre; brush: the sweep's end point), ``start`` (brush) = distance from where the plan's lowest
+ball: box centre; brush: the sweep's end point;
+clothes: the middle of the cloth's far edge; ``reach`` = the share of the near-to-far-edge
+fold the end covers), ``start`` (brush) = distance from where the plan's lowest
 stretch (within 1 cm of its lowest TCP height) begins to the expert's point behind the trash, ``low`` = the
 plan's lowest TCP height (world z), ``opened`` = whether the plan opens the gripper, then the task's
 success detail.
@@ -28,8 +30,8 @@ LOW_STRETCH_M = 0.01
 
 
 def expert_points(task, layout: dict) -> dict[str, np.ndarray]:
-    """The expert's goal (and, for brush, start) points in the table plane (world, m); none for other tasks
-    (clothes, sorting: their rows report success and heights only)."""
+    """The expert's goal (and, for brush, start) points in the table plane (world, m); clothes: where the
+    expert lays the near edge down (the middle of the far edge); none for sorting (success and heights only)."""
     if task.name == "block":
         return {"goal": np.asarray(layout["regions"][0]["center"], float)}
     if task.name == "ball":
@@ -40,6 +42,8 @@ def expert_points(task, layout: dict) -> dict[str, np.ndarray]:
         behind = trash - d * (task.head_half[0] + task.trash_half + 0.025)
         end = np.asarray(layout["pan_center"], float) - d * (task.head_half[0] + 2 * task.trash_half)
         return {"goal": end, "start": behind}
+    if task.name == "clothes":
+        return {"goal": task.edge_point(layout, task.count[1] - 1), "near": task.edge_point(layout, 0)}
     return {}
 
 
@@ -118,6 +122,9 @@ def main() -> None:
                         row[f"{pname}_start_cm"] = 100 * float(
                             np.linalg.norm(pts["first_low"][:2] - ref["start"])
                         )
+                    if "near" in ref:  # the share of the fold the plan's end covers (1 = the far edge)
+                        fold = ref["goal"] - ref["near"]
+                        row[f"{pname}_reach"] = float((pts["end"][:2] - ref["near"]) @ fold / (fold @ fold))
                     row[f"{pname}_opened"] = pts["opened"]
                     row[f"{pname}_end_z_cm"] = 100 * float(pts["end"][2])
                     row[f"{pname}_low_z_cm"] = 100 * pts["lowest_z"]
@@ -130,6 +137,7 @@ def main() -> None:
                 cells.append(
                     f"{pname}: {'OK ' if row[f'{pname}_ok'] else 'no '} end {row[f'{pname}_end_cm']:5.1f} cm"
                     + (f" start {row[f'{pname}_start_cm']:5.1f}" if f"{pname}_start_cm" in row else "")
+                    + (f" reach {row[f'{pname}_reach']:4.2f}" if f"{pname}_reach" in row else "")
                     + f" z {row[f'{pname}_end_z_cm']:5.1f} low {row[f'{pname}_low_z_cm']:5.1f}"
                     + f" open {int(row[f'{pname}_opened'])}"
                     + f" {row[f'{pname}_detail']}"
@@ -146,6 +154,8 @@ def main() -> None:
             )
             if f"{pname}_start_cm" in sel[0]:
                 line += f", start median {np.median([r[f'{pname}_start_cm'] for r in sel]):.1f} cm"
+            if f"{pname}_reach" in sel[0]:
+                line += f", reach median {np.median([r[f'{pname}_reach'] for r in sel]):.2f}"
             print(line)
     if args.json:
         with open(args.json, "w") as f:

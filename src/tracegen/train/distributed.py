@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -47,7 +48,11 @@ def init_from_env(device: str = "auto") -> DistContext:
 
 
 def shutdown() -> None:
+    """Leave the process group. Objects that still hold it (a failed run's DDP wrapper, kept alive by the
+    exception's traceback cycle) are collected first: freed later, at interpreter exit, gloo's worker
+    threads abort the process ("terminate called without an active exception", ~1 run in 15 here)."""
     if dist.is_initialized():
+        gc.collect()
         dist.destroy_process_group()
 
 

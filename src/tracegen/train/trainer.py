@@ -767,7 +767,7 @@ class Trainer:
             loss = out["loss"]
             if not finite_on_every_rank(loss, self.ctx):  # every rank stops, none hangs
                 raise InputError(
-                    f"step {self.state.step}: the loss is {float(loss)} on rank {self.ctx.rank} "
+                    f"step {self.state.step}: the loss is {float(loss.detach())} on rank {self.ctx.rank} "
                     "and not finite on at least one rank (diverged); lower optim.lr"
                 )
             (loss.float() / cfg.grad_accum).backward()

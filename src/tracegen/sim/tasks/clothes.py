@@ -80,7 +80,7 @@ class ClothesTask(Task):
         held = tuple(self.vertex_body(i, 0) for i in range(mid - half, mid + half + 1))
         return [GraspGroup("cloth_edge", held, mode="connect")]
 
-    def _edge_point(self, layout, j_row: int) -> np.ndarray:
+    def edge_point(self, layout, j_row: int) -> np.ndarray:
         """World xy of the middle of row ``j_row`` of the flat cloth."""
         c = np.asarray(layout["center"])
         y = (j_row / (self.count[1] - 1) - 0.5) * layout["size"][1]
@@ -91,7 +91,7 @@ class ClothesTask(Task):
         import mujoco
 
         layout = env.layout
-        near = self._edge_point(layout, 0)
+        near = self.edge_point(layout, 0)
         yaw = layout["yaw"] + np.pi / 2  # fingers close across the edge
         env.teleport_arm(env.ik([near[0], near[1], self.grip_clearance], yaw), 0.0)
         mujoco.mj_forward(env.model, env.data)
@@ -109,7 +109,7 @@ class ClothesTask(Task):
 
     def expert(self, env, subtask: int) -> JointTrajectory:
         layout = env.layout
-        near, far = self._edge_point(layout, 0), self._edge_point(layout, self.count[1] - 1)
+        near, far = self.edge_point(layout, 0), self.edge_point(layout, self.count[1] - 1)
         mid = 0.5 * (near + far)
         yaw = layout["yaw"] + np.pi / 2
         width = layout["size"][1]
