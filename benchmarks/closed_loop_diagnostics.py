@@ -31,7 +31,8 @@ LOW_STRETCH_M = 0.01
 
 def expert_points(task, layout: dict) -> dict[str, np.ndarray]:
     """The expert's goal (and, for brush, start) points in the table plane (world, m); clothes: where the
-    expert lays the near edge down (the middle of the far edge); none for sorting (success and heights only)."""
+    expert lays the near edge down (the middle of the far edge); none for sorting (success and heights
+    only)."""
     if task.name == "block":
         return {"goal": np.asarray(layout["regions"][0]["center"], float)}
     if task.name == "ball":
