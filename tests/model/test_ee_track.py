@@ -158,6 +158,25 @@ def test_the_via_place_is_where_the_track_first_comes_down(make_small_config, ba
     assert m.goal_net.out.weight.grad[2].abs().sum() > 0  # the via map learns
 
 
+def test_a_track_that_starts_held_at_the_table_has_its_via_place_where_it_lays_the_edge_down(
+    make_small_config, batch
+):
+    """A cloth fold starts at the table (its lowest height: the gripper holds the edge there), lifts, and
+    comes down again at the far edge: the via place is that second low point, not the start."""
+    steps = batch["uvz"].shape[2]
+    heights = np.full(steps, 0.16)
+    heights[0] = 0.03  # held at the table: the lowest height of the track
+    lay = 2 * steps // 3
+    heights[lay] = 0.038  # laid down at the far edge, within 1 cm of the start's height
+    heights[lay + 1 :] = 0.14  # the retreat
+    with_ee, _ = _on_a_table(batch, heights)
+    m = TraceGen(_height_config(make_small_config, via=True)).train()
+    via, has = m.via_places(with_ee, m.table_plane(with_ee))
+    assert bool(has[0]) and bool(with_ee["valid"][0, lay])
+    torch.testing.assert_close(via[0], with_ee["ee_uvz"][0, lay, :2], atol=1e-6, rtol=0)
+    assert not torch.allclose(via[0], with_ee["ee_uvz"][0, 0, :2])
+
+
 def test_ee_via_needs_heights(make_small_config):
     fusion = _with_ee_head(make_small_config).fusion
     with pytest.raises(ConfigError, match="ee_via"):

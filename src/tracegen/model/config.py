@@ -178,7 +178,8 @@ class FusionConfig:
         whatever its timing: a per-step error alone is lowest for a dip averaged over when samples reach
         it, too shallow and in the wrong place) beside the per-step error.
     ee_via: the goal net has a third map, where the end-effector first comes down (the first step of its
-        logged track within ``VIA_HEIGHT_M`` of its lowest height over the table), and the head's path
+        logged track within ``VIA_HEIGHT_M`` of its lowest height over the table; for a track that starts
+        that low, a held cloth edge, the lowest after it first rises ``VIA_LIFT_M``), and the head's path
         goes start -> via -> end (needs ``ee_height``).
     motion_gate: a :class:`tracegen.model.motion_gate.MotionGate` multiplies each point's predicted
         displacement by the probability (from its local condition) that it moves, trained with a binary

@@ -106,6 +106,9 @@ EE_HEAD_HIDDEN = 128
 """Width of the end-effector head's MLP (``fusion.ee_track``)."""
 VIA_HEIGHT_M = 0.01
 """The via place is the first step of the end-effector's track within this height of its lowest."""
+VIA_LIFT_M = 0.03
+"""A track that starts within ``VIA_HEIGHT_M`` of its lowest (it starts at the table, holding: a cloth's
+edge) looks for its via place only after it has first risen this much above its start."""
 TABLE_FIT_SIDE = 128
 """The depth image is subsampled to at most this many pixels a side before the table plane is fitted."""
 
@@ -519,8 +522,9 @@ class TraceGen(nn.Module):
 
     def via_places(self, batch: Mapping[str, Any], table: Plane) -> tuple[torch.Tensor, torch.Tensor]:
         """Where the end-effector first comes down: (B, 2) u/W, v/H of the first valid step of its logged
-        track within ``VIA_HEIGHT_M`` of its lowest height over the ``table``, and (B,) bool, which samples
-        have it (a track, depth and a table)."""
+        track within ``VIA_HEIGHT_M`` of its lowest height over the ``table`` — for a track that starts
+        that low (a held cloth edge), lowest after it has first risen ``VIA_LIFT_M``: where it lays the
+        edge down — and (B,) bool, which samples have it (a track, depth and a table)."""
         ee, has_ee = self.end_effector_places(batch)
         b = len(batch["valid"])
         if ee is None:
@@ -530,7 +534,13 @@ class TraceGen(nn.Module):
         heights = point_height(table, truth[..., :2], truth[..., 2], K, wh)  # (B, L+1)
         valid = batch["valid"].to(self.device)
         heights = torch.where(valid, heights, torch.full_like(heights, float("inf")))
-        low = heights <= heights.amin(dim=1, keepdim=True) + VIA_HEIGHT_M
+        start = heights[:, :1]
+        starts_low = start <= heights.amin(dim=1, keepdim=True) + VIA_HEIGHT_M
+        lifted = (heights > start + VIA_LIFT_M) & valid
+        after_lift = lifted.long().cummax(dim=1).values.bool()  # from the first lift on
+        searched = torch.where(starts_low & after_lift.any(dim=1, keepdim=True), after_lift, valid)
+        rest = torch.where(searched, heights, torch.full_like(heights, float("inf")))
+        low = searched & (rest <= rest.amin(dim=1, keepdim=True) + VIA_HEIGHT_M)
         first = low.float().argmax(dim=1)  # the first True
         via = truth[torch.arange(b, device=self.device), first, :2]
         has = has_ee & table.ok & batch["has_depth"].to(self.device).bool()
