@@ -304,3 +304,19 @@ def test_end_effector_track_is_read_padded_and_mirrored(tmp_path: Path):
     np.testing.assert_allclose(flipped["ee_uvz"][:, 0].numpy(), 31.0 / 32.0 - expected[:, 0], atol=1e-6)
     other = by_id[0.0][rows[1]["sample_id"]]
     assert not bool(other["has_ee"]) and float(other["ee_uvz"].abs().sum()) == 0.0
+
+
+def test_the_same_samples_written_in_another_row_order_train_in_the_same_order(tmp_path):
+    """A forge writes rows in the order its workers finish; the training refs (and so the batches a seed
+    draws) must not depend on it."""
+    cfg = SyntheticConfig(image_size=32, block_size=10, queries_per_episode=2)
+    rng = np.random.default_rng(0)
+    rows = [row for e in range(6) for row in make_episode(cfg, SPEC, rng, f"ep{e:05d}")]
+    forward = write_forged(tmp_path / "forward", rows, SPEC)
+    backward = write_forged(tmp_path / "backward", rows[::-1], SPEC)
+    ids = []
+    for root in (forward, backward):
+        bundle = open_datasets(DataConfig(paths=(str(root),), image_size=32, val_fraction=0.0), SPEC)
+        ids.append([bundle.train[i]["sample_id"] for i in range(len(bundle.train))])
+    assert len(ids[0]) == len(rows)
+    assert ids[0] == ids[1]

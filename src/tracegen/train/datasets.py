@@ -267,7 +267,8 @@ def _index(
         if hasattr(source, "max_cached_shards"):
             source.max_cached_shards = config.max_cached_shards
         sources.append(source)
-        refs.extend(source.index(i, report))
+        # by sample id, so training does not depend on the order a forge's workers wrote the rows in
+        refs.extend(sorted(source.index(i, report), key=lambda ref: ref.sample_id))
     return sources, refs, report
 
 
