@@ -93,7 +93,13 @@ def serve(
     host, port = sock.getsockname()[:2]
     auth = "bearer token required" if config.token else "no token: loopback only"
     log.info("%s on http://%s:%d/v1 (%s, %s)", checkpoint, host, port, config.device, auth)
-    _uvicorn_server(app, log_level).run(sockets=[sock])
+    server = _uvicorn_server(app, log_level)
+    server.run(sockets=[sock])
+    if server.should_exit:
+        # Stopped by a signal. uvicorn re-raises it after its graceful shutdown, but when the re-raised
+        # SIGINT lands in asyncio's own handler after the loop has finished it can be lost (exit 0, seen
+        # once in CI): say "interrupted" here either way.
+        raise KeyboardInterrupt
 
 
 class BackgroundServer:
