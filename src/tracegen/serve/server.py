@@ -96,9 +96,8 @@ def serve(
     server = _uvicorn_server(app, log_level)
     server.run(sockets=[sock])
     if server.should_exit:
-        # Stopped by a signal. uvicorn re-raises it after its graceful shutdown, but when the re-raised
-        # SIGINT lands in asyncio's own handler after the loop has finished it can be lost (exit 0, seen
-        # once in CI): say "interrupted" here either way.
+        # Stopped by a signal. uvicorn re-raises it after its graceful shutdown, but CI once saw such a
+        # shutdown end with exit 0 (the re-raised SIGINT lost): say "interrupted" here either way.
         raise KeyboardInterrupt
 
 
