@@ -99,6 +99,11 @@ def test_gripper_plan_releases_at_the_last_low_point_and_cuts_the_retreat():
     # clothes: starts low (holding the near edge), lifted, laid down far away: the later low point wins.
     z = np.array([0.028, 0.09, 0.12, 0.07, 0.03, 0.028, 0.15])
     assert gripper_plan(z, starts_closed=True).release_index == 5
+    # clothes in a window that ends when the edge is laid down (no retreat): not released where it starts
+    # (the start is a low point followed by a rise), but at the end.
+    z = np.array([0.028, 0.047, 0.065, 0.083, 0.089, 0.079, 0.056, 0.04, 0.032, 0.03, 0.03])
+    plan = gripper_plan(z, starts_closed=True)
+    assert plan.release_index == 10 and plan.end_index == 10
     # starting open: grasp at the first low point, then place.
     z = np.array([0.2, 0.05, 0.15, 0.15, 0.04, 0.2])
     plan = gripper_plan(z, starts_closed=False)

@@ -160,7 +160,8 @@ class GripperConfig:
 
     mode:
       ``place`` (default): a gripper that starts closed releases at the path's last low point (the
-        bottom of the last dip that is followed by a rise of at least ``rise_m``); the trace's own
+        bottom of the last dip that is followed by a rise of at least ``rise_m``, once the path has left
+        its start's height band of ``rise_m``: a held edge is not let go where it lies); the trace's own
         retreat after it is cut and replaced by a vertical lift of ``release_lift_m``. No such point:
         release at the end. A gripper that starts open first closes at the first low point, then
         places the same way.

@@ -56,7 +56,12 @@ def gripper_plan(
         return GripperPlan(None, last, last)
     lows = low_points(z, cfg.rise_m)
     grasp = None
-    if not starts_closed:
+    if starts_closed:
+        # Not where it already is: a path that starts low, holding (a cloth's edge), releases at a low
+        # point after it has left its start's height band, or at its end.
+        left = np.flatnonzero(np.abs(z - z[0]) >= cfg.rise_m)
+        lows = lows[lows >= (left[0] if len(left) else len(z))]
+    else:
         grasp = int(lows[0]) if len(lows) else 0
         lows = lows[lows > grasp]
     if len(lows) == 0:
