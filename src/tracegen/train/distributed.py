@@ -50,7 +50,7 @@ def init_from_env(device: str = "auto") -> DistContext:
 def shutdown() -> None:
     """Leave the process group. Objects that still hold it (a failed run's DDP wrapper, kept alive by the
     exception's traceback cycle) are collected first: freed later, at interpreter exit, gloo's worker
-    threads abort the process ("terminate called without an active exception", ~1 run in 15 here)."""
+    threads abort the process ("terminate called without an active exception", 5 of 90 runs here)."""
     if dist.is_initialized():
         gc.collect()
         dist.destroy_process_group()
