@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from tracegen.bench.cache import STAGE_FILE, StageCache, digest
+from tracegen.bench.cache import STAGE_FILE, StageCache, code_digest, digest
 
 
 def test_digest_is_stable_and_ignores_key_order_and_tuple_vs_list():
@@ -73,3 +73,43 @@ def test_a_later_training_field_at_its_default_keeps_the_stage_key():
     scaled = resolve_config("tiny", ['optim.lr_scales=[["goal_net.*", 10]]'])
     assert digest(train_key(scaled)) != digest(before)
     assert "lr_scales" in train_key(scaled)["optim"]
+
+
+def _package(root, model="w = 1\n", sim="x = 1\n"):
+    (root / "model").mkdir(parents=True, exist_ok=True)
+    (root / "sim").mkdir(exist_ok=True)
+    (root / "model" / "net.py").write_text(model)
+    (root / "sim" / "env.py").write_text(sim)
+    (root / "trace.py").write_text("T = 32\n")
+    return str(root)
+
+
+def test_the_code_digest_follows_the_named_parts_of_the_source_only(tmp_path):
+    before = code_digest(("model", "trace.py"), _package(tmp_path / "a"))
+    assert code_digest(("model", "trace.py"), _package(tmp_path / "b")) == before  # same source
+    assert code_digest(("model", "trace.py"), _package(tmp_path / "c", sim="x = 2\n")) == before  # not named
+    assert code_digest(("model", "trace.py"), _package(tmp_path / "d", model="w = 2\n")) != before
+    assert code_digest(("model",), _package(tmp_path / "a")) != before  # trace.py no longer in it
+
+
+def test_a_stage_built_by_other_code_is_built_again_on_resume(tmp_path, monkeypatch):
+    import tracegen.bench.cache as cache_module
+
+    calls = []
+
+    def build(folder):
+        calls.append(folder)
+        return {}
+
+    first = StageCache(tmp_path, log=lambda _: None).run("warmup", {"steps": 3}, build, code=("model",))
+    again = StageCache(tmp_path, log=lambda _: None).run("warmup", {"steps": 3}, build, code=("model",))
+    monkeypatch.setattr(cache_module, "code_digest", lambda parts, root="": "changedcode0")
+    changed = StageCache(tmp_path, log=lambda _: None).run("warmup", {"steps": 3}, build, code=("model",))
+    assert again.reused and not changed.reused and changed.path != first.path and len(calls) == 2
+
+
+def test_the_stages_name_source_that_exists():
+    from tracegen.bench import stages
+
+    for parts in (stages.SIM_CODE, stages.FORGE_CODE, stages.TRAIN_CODE, stages.ROLLOUT_CODE):
+        assert len(code_digest(parts)) == 12

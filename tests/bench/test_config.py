@@ -55,7 +55,7 @@ def test_warmup_overrides_reach_the_warmups_and_leave_the_pretraining_key_alone(
     keys: dict[str, list] = {}
 
     class Recorder:
-        def run(self, name, key, build):
+        def run(self, name, key, build, code=()):
             keys.setdefault(name, []).append(key)
             record = {"checkpoint": str(tmp_path / "ckpt"), "dataset": str(tmp_path / "data")}
             return SimpleNamespace(digest=name, record=record, path=tmp_path)

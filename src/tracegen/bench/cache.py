@@ -6,11 +6,14 @@ setting its output depends on, including the digests of the stages it reads. A s
 reuses done stages (each is looked up once per run) and calls the builder again on an unfinished
 folder, whose own writers resume (simulated episodes and forged shards are skipped when complete,
 training continues from its last checkpoint). Changing one setting changes the digests of that stage
-and of those downstream only.
+and of those downstream only. A stage also names the parts of tracegen's source its output depends on
+(``code``: sub-packages such as ``"model"`` or modules such as ``"trace.py"``); their content is hashed into
+the key, so a ``--resume`` after the code changed rebuilds those stages instead of reusing stale output.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import time
@@ -32,6 +35,25 @@ def digest(key: Mapping[str, Any]) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:DIGEST_CHARS]
 
 
+@functools.cache
+def code_digest(parts: tuple[str, ...], root: str = "") -> str:
+    """A short hash of the Python source of ``parts`` of the package at ``root`` (default: tracegen's own
+    folder): each part a sub-package (every ``.py`` under it) or a module file, by relative path."""
+    base = Path(root) if root else Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for part in sorted(parts):
+        path = base / part
+        if path.is_dir():
+            files = sorted(path.rglob("*.py"))
+        elif path.is_file():
+            files = [path]
+        else:
+            raise ValueError(f"code_digest: {path} is neither a sub-package nor a module")
+        for f in files:
+            h.update(f.relative_to(base).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:DIGEST_CHARS]
+
+
 @dataclass(frozen=True)
 class StageOutput:
     """A finished stage: its folder, digest, the builder's record, and whether it was reused."""
@@ -51,9 +73,18 @@ class StageCache:
     log: Callable[[str], None] = print
     outputs: list[StageOutput] = field(default_factory=list)
 
-    def run(self, name: str, key: Mapping[str, Any], build: Callable[[Path], dict[str, Any]]) -> StageOutput:
-        """The stage ``name`` for ``key``: reused when done, else ``build(folder)`` (which may resume)."""
+    def run(
+        self,
+        name: str,
+        key: Mapping[str, Any],
+        build: Callable[[Path], dict[str, Any]],
+        code: tuple[str, ...] = (),
+    ) -> StageOutput:
+        """The stage ``name`` for ``key``: reused when done, else ``build(folder)`` (which may resume).
+        ``code``: the parts of tracegen whose source the output depends on (see :func:`code_digest`)."""
         key = json.loads(json.dumps(dict(key), default=str))
+        if code:
+            key["code"] = code_digest(tuple(code))
         d = digest({"stage": name, **key})
         for seen in self.outputs:
             if seen.digest == d and seen.name == name:
@@ -91,4 +122,4 @@ class StageCache:
         ]
 
 
-__all__ = ["StageCache", "StageOutput", "digest"]
+__all__ = ["StageCache", "StageOutput", "code_digest", "digest"]

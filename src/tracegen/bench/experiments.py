@@ -17,7 +17,7 @@ from typing import Any
 from tracegen.bench import paper_figures as paper
 from tracegen.bench.cache import StageOutput
 from tracegen.bench.config import INITS
-from tracegen.bench.stages import Stages
+from tracegen.bench.stages import FORGE_CODE, SIM_CODE, Stages
 from tracegen.sim.eval import wilson_interval
 
 FULL_CORPUS = ("hand", "robots")
@@ -253,6 +253,7 @@ def run_forge(stages: Stages) -> Experiment:
                 "sim": stages.sim_key(),
             },
             lambda folder, cam=camera: _generate_block(stages, folder, cam),
+            code=SIM_CODE,
         )
 
         def measure(folder, ep=episodes) -> dict[str, Any]:
@@ -267,7 +268,10 @@ def run_forge(stages: Stages) -> Experiment:
             return {**summarize(errors), "rejected": rejected, "per_episode": [e.tolist() for e in errors]}
 
         rec = stages.cache.run(
-            f"forge_error_{camera}", {"episodes": episodes.digest, "forge": stages.forge_key()}, measure
+            f"forge_error_{camera}",
+            {"episodes": episodes.digest, "forge": stages.forge_key()},
+            measure,
+            code=(*FORGE_CODE, "bench/forge_error.py"),
         ).record
         if rec["windows"] == 0:
             raise InputError(

@@ -29,6 +29,12 @@ SOURCE_EMBODIMENTS = {"hand": HAND_EMBODIMENTS, "robots": ROBOT_EMBODIMENTS}
 SORTING_FORGE = ("chunking.use_events=true",)  # one window per labelled event (the subtasks' motions)
 PRETRAIN_WARMUP_MAX = 100  # lr warm-up steps of pretraining: a tenth of the run, at most this
 FINETUNE_WARMUP_MAX = 20  # ... of a warm-up: a fifth of it, at most this
+# The parts of tracegen's source each kind of stage depends on (hashed into its key: tracegen.bench.cache).
+SHARED_CODE = ("trace.py", "geometry.py", "units.py", "dataset_format.py", "io.py")
+SIM_CODE = ("sim", "robots", *SHARED_CODE)
+FORGE_CODE = ("forge", *SHARED_CODE)
+TRAIN_CODE = ("model", "train", *SHARED_CODE)
+ROLLOUT_CODE = ("control", "sim", "robots", "model", *SHARED_CODE)
 
 
 def _bar(total: int, desc: str, progress: bool):
@@ -104,7 +110,7 @@ class Stages:
                 raise InputError(f"{folder}: the corpus breaks the held-out rules: {problems[0]}")
             return {"written": res.written, "dropped": res.dropped, "planned": res.planned}
 
-        return self.cache.run("corpus", key, build)
+        return self.cache.run("corpus", key, build, code=SIM_CODE)
 
     def split(self) -> StageOutput:
         """The human -> robot split: hand videos (hand-held camera, restyled scene) and FR3 warm-up demos
@@ -134,7 +140,7 @@ class Stages:
             card = build_split(folder, cfg, progress=self.progress)
             return {"human": {t: len(v) for t, v in card["human"].items()}}
 
-        return self.cache.run("split", key, build)
+        return self.cache.run("split", key, build, code=SIM_CODE)
 
     def sorting_demos(self) -> StageOutput:
         """FR3 expert demonstrations of the 4-step sort (seeds ``sorting_seed ..``)."""
@@ -156,7 +162,7 @@ class Stages:
             )
             return {"written": res.written + res.skipped, "expert_failures": res.failed_expert}
 
-        return self.cache.run("sorting_demos", key, build)
+        return self.cache.run("sorting_demos", key, build, code=SIM_CODE)
 
     def forged(
         self,
@@ -205,7 +211,7 @@ class Stages:
                 )
             return {"dataset": str(dataset), "samples": samples, "episodes": len(refs)}
 
-        return self.cache.run(f"forged_{name}", key, build)
+        return self.cache.run(f"forged_{name}", key, build, code=FORGE_CODE)
 
     def corpus_dataset(self, source: str) -> StageOutput:
         """The forged corpus restricted to ``source`` (``hand`` or ``robots``)."""
@@ -259,7 +265,7 @@ class Stages:
         def build(folder: Path) -> dict[str, Any]:
             return _train(folder / "run", config)
 
-        return self.cache.run(f"pretrain_{'+'.join(sources)}", key, build)
+        return self.cache.run(f"pretrain_{'+'.join(sources)}", key, build, code=TRAIN_CODE)
 
     def warmup(
         self, init: StageOutput | None, arch: StageOutput, data: list[StageOutput], seed: int
@@ -296,7 +302,7 @@ class Stages:
             return _train(folder / "run", config)
 
         label = "pretrained" if init is not None else "scratch"
-        return self.cache.run(f"warmup_{label}", key, build)
+        return self.cache.run(f"warmup_{label}", key, build, code=TRAIN_CODE)
 
     # ----- rollouts
 
@@ -327,7 +333,7 @@ class Stages:
         def build(folder: Path) -> dict[str, Any]:
             return self._roll(folder, task, policy, checkpoint, n, key["overlays"])
 
-        return self.cache.run(name, key, build)
+        return self.cache.run(name, key, build, code=ROLLOUT_CODE)
 
     def model(self, checkpoint: StageOutput) -> Any:
         """The checkpoint's model (eval mode), kept while the same checkpoint is asked for."""
