@@ -10,8 +10,8 @@ ball: box centre; brush: the sweep's end point;
 clothes: the middle of the cloth's far edge; ``reach`` = the share of the near-to-far-edge
 fold the end covers), ``start`` (brush) = distance from where the plan's lowest
 stretch (within 1 cm of its lowest TCP height) begins to the expert's point behind the trash, ``low`` = the
-plan's lowest TCP height (world z), ``opened`` = whether the plan opens the gripper, then the task's
-success detail.
+plan's lowest TCP height (world z), ``peak`` = its highest, ``opened`` = whether the plan opens the
+gripper, then the task's success detail.
 """
 
 from __future__ import annotations
@@ -62,7 +62,14 @@ def plan_points(plan, T_world_base: np.ndarray) -> dict[str, object]:
         end = pos[-1]
     z = pos[:, 2]
     low = int(np.flatnonzero(z < z.min() + LOW_STRETCH_M)[0])  # where the lowest stretch begins
-    return {"end": end, "first_low": pos[low], "opened": bool(opens), "lowest_z": float(z.min()), "path": pos}
+    return {
+        "end": end,
+        "first_low": pos[low],
+        "opened": bool(opens),
+        "lowest_z": float(z.min()),
+        "highest_z": float(z.max()),
+        "path": pos,
+    }
 
 
 def main() -> None:
@@ -129,6 +136,7 @@ def main() -> None:
                     row[f"{pname}_opened"] = pts["opened"]
                     row[f"{pname}_end_z_cm"] = 100 * float(pts["end"][2])
                     row[f"{pname}_low_z_cm"] = 100 * pts["lowest_z"]
+                    row[f"{pname}_peak_z_cm"] = 100 * pts["highest_z"]
                     row[f"{pname}_detail"] = {
                         k: v for k, v in r.final.detail.items() if not isinstance(v, list)
                     }
@@ -140,6 +148,7 @@ def main() -> None:
                     + (f" start {row[f'{pname}_start_cm']:5.1f}" if f"{pname}_start_cm" in row else "")
                     + (f" reach {row[f'{pname}_reach']:4.2f}" if f"{pname}_reach" in row else "")
                     + f" z {row[f'{pname}_end_z_cm']:5.1f} low {row[f'{pname}_low_z_cm']:5.1f}"
+                    + f" peak {row[f'{pname}_peak_z_cm']:5.1f}"
                     + f" open {int(row[f'{pname}_opened'])}"
                     + f" {row[f'{pname}_detail']}"
                 )
@@ -150,8 +159,10 @@ def main() -> None:
             ends = np.array([r[f"{pname}_end_cm"] for r in sel])
             ok = sum(bool(r[f"{pname}_ok"]) for r in sel)
             low = np.median([r[f"{pname}_low_z_cm"] for r in sel])
+            peak = np.median([r[f"{pname}_peak_z_cm"] for r in sel])
             line = (
                 f"{name:<6} {pname:<9} {ok}/{len(sel)}  end median {np.median(ends):.1f} cm, low {low:.1f} cm"
+                f", peak {peak:.1f} cm"
             )
             if f"{pname}_start_cm" in sel[0]:
                 line += f", start median {np.median([r[f'{pname}_start_cm'] for r in sel]):.1f} cm"

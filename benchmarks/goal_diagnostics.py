@@ -95,30 +95,63 @@ def oracle_ee_track(model, batch, located, truth, has):
         model.goal_net.forward = forward
 
 
-def lowest_height_errors(model, located, batch) -> str:
-    """Per task (the episode id's task name): how far (cm) the predicted track's lowest height over the
-    table lies above the logged track's lowest (median, min..max over samples with a track and a table)."""
-    import re
-
-    import torch
-
+def _logged_heights(model, located, batch):
+    """(B, L+1) the logged track's heights over the fitted table (m), and (B,) which samples have them."""
     from tracegen.model.table_plane import point_height
 
     K, wh = model._intrinsics(batch)
     truth = batch["ee_uvz"].float()
-    true_heights = point_height(located.table, truth[..., :2], truth[..., 2], K, wh)
+    heights = point_height(located.table, truth[..., :2], truth[..., 2], K, wh)
+    return heights, batch["has_ee"].bool() & located.table.ok
+
+
+def _task_of(episode: str) -> str:
+    import re
+
+    return re.split(r"[._]", episode)[-2]
+
+
+def lowest_height_errors(model, located, batch) -> str:
+    """Per task (the episode id's task name): how far (cm) the predicted track's lowest height over the
+    table lies above the logged track's lowest (median, min..max over samples with a track and a table)."""
+    import torch
+
+    true_heights, ok = _logged_heights(model, located, batch)
     valid = batch["valid"].bool()
     true_low = torch.where(valid, true_heights, torch.full_like(true_heights, float("inf"))).amin(1)
     diff = (located.ee_heights.float().amin(1) - true_low) * 100.0
-    ok = batch["has_ee"].bool() & located.table.ok
     by_task: dict[str, list[float]] = {}
     for i, episode in enumerate(batch["episode_id"]):
         if bool(ok[i]):
-            by_task.setdefault(re.split(r"[._]", episode)[-2], []).append(float(diff[i]))
+            by_task.setdefault(_task_of(episode), []).append(float(diff[i]))
     parts = []
     for task, values in sorted(by_task.items()):
         v = torch.tensor(values)
         parts.append(f"{task} {v.median():+.1f} ({v.min():+.1f}..{v.max():+.1f})")
+    return ", ".join(parts)
+
+
+def arch_heights(model, located, batch) -> str:
+    """Per task: the medians (cm over the table, logged / predicted, within each sample's valid steps) of
+    the track's highest point and of its lowest point after that peak (where a fold lays the edge down)."""
+    import numpy as np
+
+    true_heights, ok = _logged_heights(model, located, batch)
+    valid = batch["valid"].bool().numpy()
+    rows: dict[str, list[list[float]]] = {}
+    for i, episode in enumerate(batch["episode_id"]):
+        if not bool(ok[i]):
+            continue
+        cells = []
+        for h in (true_heights[i].numpy(), located.ee_heights[i].float().detach().numpy()):
+            h = 100.0 * h[valid[i]]
+            peak = int(np.argmax(h))
+            cells += [float(h[peak]), float(h[peak:].min())]
+        rows.setdefault(_task_of(episode), []).append(cells)
+    parts = []
+    for task, values in sorted(rows.items()):
+        tp, tl, pp, pl = np.median(np.asarray(values), axis=0)
+        parts.append(f"{task} peak {tp:.1f} / {pp:.1f}, low after it {tl:.1f} / {pl:.1f}")
     return ", ".join(parts)
 
 
@@ -185,6 +218,7 @@ def main() -> None:
                 print(
                     f"  lowest height, predicted - logged (cm): {lowest_height_errors(model, located, batch)}"
                 )
+                print(f"  heights, logged / predicted (cm, median): {arch_heights(model, located, batch)}")
             start_cm, end_cm, moved_cm = track_errors_3d(located.ee_track, batch)
             if len(start_cm):
                 print(
