@@ -96,8 +96,9 @@ def serve(
     server = _uvicorn_server(app, log_level)
     server.run(sockets=[sock])
     if server.should_exit:
-        # Stopped by a signal. uvicorn re-raises it after its graceful shutdown, but CI once saw such a
-        # shutdown end with exit 0 (the re-raised SIGINT lost): say "interrupted" here either way.
+        # Only uvicorn's signal handler sets should_exit here (its startup failures exit on their own).
+        # It re-raises the signal after its graceful shutdown, but CI once saw such a shutdown end with
+        # exit 0 (the re-raised SIGINT lost): say "interrupted" here either way.
         raise KeyboardInterrupt
 
 
