@@ -171,6 +171,29 @@ def test_hflip_mirrors_the_trace_consistently(small_dataset: Path):
     assert torch.allclose(du_flip.sort().values, (-du_plain).sort().values, atol=1e-5)
 
 
+def test_a_shift_moves_the_trace_with_the_image(small_dataset: Path):
+    """With shifts on, step 0 is still the canonical grid and the moving points still start on the block
+    of the shifted image; draws with shifts differ from the plain sample and repeat for a seed."""
+    cfg = _data(small_dataset, val_fraction=0.0, augment=AugmentConfig(shift_cells=2))
+    plain = open_datasets(_data(small_dataset, val_fraction=0.0), SPEC).train
+    shifted = open_datasets(cfg, SPEC).train
+    grid = torch.from_numpy(query_grid_fractions(32, 32, SPEC.grid_size)).float()
+    moved = 0
+    for seed in range(6):
+        a, b = plain[(0, seed)], shifted[(0, seed)]
+        assert torch.equal(b["image"], shifted[(0, seed)]["image"])
+        assert torch.allclose(b["uvz"][:, 0, :2], grid, atol=1e-5)
+        if torch.equal(a["image"], b["image"]):
+            continue  # drew no shift
+        moved += 1
+        moving = ((b["uvz"][:, -1, :2] - b["uvz"][:, 0, :2]).norm(dim=-1) > 0.05) & b["visible"][:, 0]
+        assert moving.any()
+        px = (b["uvz"][moving, 0, :2] * 32).round().long().clamp(0, 31)
+        colours = b["image"][:, px[:, 1], px[:, 0]].T
+        assert (colours.max(dim=1).values - colours.min(dim=1).values > 0.3).all()  # saturated block colour
+    assert moved >= 3
+
+
 def test_swap_left_right():
     from tracegen.train.augment import swap_left_right
 

@@ -37,13 +37,19 @@ class AugmentConfig:
     hflip_prob: probability of a horizontal flip; the trace is mirrored (u -> (W-1)/W - u, grid columns
         reversed so step 0 stays the canonical query grid), K's principal point mirrored, and the words
         "left"/"right" swapped in the instruction when ``swap_left_right`` is set.
+    shift_cells: largest shift of the image, in whole query-grid cells (about 1/19 of its side), drawn
+        uniformly per axis from [-shift_cells, shift_cells]: the trace moves with it (grid point (r, c) takes
+        the trace of (r - dy, c - dx), so step 0 stays the canonical grid; points coming in from the border
+        are invisible), the end-effector track too, and K's principal point by the same pixels (an exact
+        pinhole image of the same scene, with a border of repeated pixels and missing depth).
     brightness / contrast / saturation: colour-jitter strengths (factor drawn from [1-s, 1+s]); the trace is
-        unchanged. Disabled automatically when a feature cache stores image features (each jittered image
-        would be a new cache entry).
+        unchanged. Shifts and colour jitter are disabled automatically when a feature cache stores image
+        features (each changed image would be a new cache entry).
     """
 
     hflip_prob: float = 0.0
     swap_left_right: bool = True
+    shift_cells: int = 0
     brightness: float = 0.0
     contrast: float = 0.0
     saturation: float = 0.0

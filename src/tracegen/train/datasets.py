@@ -53,7 +53,7 @@ class TraceDataset(Dataset):
         self.spec = spec
         self.config = config
         self.train = train
-        self.disable_color_jitter = False
+        self.disable_image_augment = False
 
     def __len__(self) -> int:
         return len(self.refs)
@@ -66,11 +66,11 @@ class TraceDataset(Dataset):
         index, seed = (item, None) if isinstance(item, int) else (int(item[0]), int(item[1]))
         ref = self.refs[index]
         raw = self.sources[ref.source_index].load(ref)
-        return prepare_sample(raw, self.config, self.train, seed, self.disable_color_jitter)
+        return prepare_sample(raw, self.config, self.train, seed, self.disable_image_augment)
 
 
 def prepare_sample(
-    raw: Any, config: DataConfig, train: bool, seed: int | None, disable_color_jitter: bool = False
+    raw: Any, config: DataConfig, train: bool, seed: int | None, disable_image_augment: bool = False
 ) -> dict[str, Any]:
     """One :class:`~tracegen.train.sources.RawSample` as a model item (module docstring): resized, and with
     ``seed`` its instruction drawn and (``train``) augmented; without it the first instruction, as is."""
@@ -110,8 +110,21 @@ def prepare_sample(
                 K = augment.mirror_intrinsics(K, width)
             if aug.swap_left_right:
                 instruction = augment.swap_left_right(instruction)
-        if aug.color_jitter and not disable_color_jitter:
+        if aug.color_jitter and not disable_image_augment:
             image = augment.color_jitter(image, aug.brightness, aug.contrast, aug.saturation, generator)
+        if aug.shift_cells > 0 and not disable_image_augment:
+            limit = aug.shift_cells
+            kx, ky = (int(c) for c in torch.randint(-limit, limit + 1, (2,), generator=generator))
+            if kx or ky:
+                cell_u, cell_v = augment.cell_fractions(width, height, math.isqrt(uvz.shape[0]))
+                du, dv = kx * cell_u, ky * cell_v
+                image = augment.shift_image(image, du, dv, "border")
+                depth = augment.shift_image(depth, du, dv, "zeros")
+                uvz, visible = augment.shift_trace(uvz, visible, (kx, ky), cell_u, cell_v)
+                if has_ee:
+                    ee_uvz = augment.shift_points(ee_uvz, du, dv)
+                if raw.K is not None:
+                    K = augment.shift_intrinsics(K, du, dv, width, height)
 
     return {
         "image": image.contiguous(),

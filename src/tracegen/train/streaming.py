@@ -270,7 +270,7 @@ class StreamingForgedDataset(IterableDataset):
         self.world_size = world_size
         self.shares = group_shares(index, config)
         self.epoch = 0
-        self.disable_color_jitter = False
+        self.disable_image_augment = False
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch
@@ -352,7 +352,7 @@ class StreamingForgedDataset(IterableDataset):
             row.column("source")[0].as_py(),
         )
         seed = draw_seed("stream", self.stream.seed, self.epoch, position) if self.train else None
-        item = prepare_sample(raw, self.config, self.train, seed, self.disable_color_jitter)
+        item = prepare_sample(raw, self.config, self.train, seed, self.disable_image_augment)
         item["draw"] = torch.tensor(position)
         return item
 

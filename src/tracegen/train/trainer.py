@@ -337,10 +337,11 @@ class Trainer:
             self.cache = FeatureCache.for_model(self.config.feature_cache, model, example)
             deps = ",".join(self.cache.depends_on) or "nothing"
             self.log.info(f"feature cache: {self.cache.dir} (frozen features depend on: {deps})")
-            if "image" in self.cache.depends_on and self.config.data.augment.color_jitter:
-                self.bundle.train.disable_color_jitter = True
+            aug = self.config.data.augment
+            if "image" in self.cache.depends_on and (aug.color_jitter or aug.shift_cells > 0):
+                self.bundle.train.disable_image_augment = True
                 self.log.info(
-                    "feature cache: colour jitter disabled (the frozen image encoders would see it)"
+                    "feature cache: colour jitter and shifts off (the frozen image encoders would see them)"
                 )
         # after the cache's encoder id, which fingerprints the model's own frozen part only
         self.trained = select_trainable(model, config.train_only, config.train_last_blocks, config.freeze)
