@@ -216,3 +216,47 @@ def test_the_path_chamfer_sees_the_shape_not_the_timing():
     padded = torch.cat([dip, torch.full((1, 3, 2), 5.0)], dim=1)
     mask = torch.cat([valid, torch.zeros(1, 3, dtype=torch.bool)], dim=1)
     assert float(path_chamfer(torch.cat([dip, dip[:, -3:]], 1), padded, mask)) < 1e-6
+
+
+def test_locating_the_end_effector_alone_gives_the_full_models_track_without_the_decoder(
+    make_small_config, batch
+):
+    """``locate_end_effector`` skips the visual streams, the fusion and the decoder, and its track and
+    heights are exactly those of ``locate``."""
+    torch.manual_seed(0)
+    m = TraceGen(_height_config(make_small_config, via=True)).eval()
+    with_ee, _ = _on_a_table(batch, np.full(batch["uvz"].shape[2], 0.12))
+    full = m.locate(with_ee)
+
+    def forbidden(*args, **kwargs):
+        raise AssertionError("the end-effector track must not run this part")
+
+    m.decoder.forward = forbidden
+    m.fusion.forward = forbidden
+    for stream in m.streams.values():
+        stream.backbone_tokens = forbidden
+    alone = m.locate_end_effector(with_ee)
+    torch.testing.assert_close(alone.ee_track, full.ee_track, rtol=0, atol=0)
+    torch.testing.assert_close(alone.ee_heights, full.ee_heights, rtol=0, atol=0)
+
+
+def test_the_end_effector_objective_trains_only_what_its_track_needs(make_small_config, batch):
+    """``loss(objective="end_effector")`` is the goal and track losses of the full loss (same seed), and
+    its gradients reach the goal net, the end-effector head and the text head only."""
+    torch.manual_seed(0)
+    m = TraceGen(_height_config(make_small_config, via=True)).train()
+    with_ee, _ = _on_a_table(batch, np.full(batch["uvz"].shape[2], 0.12))
+    torch.manual_seed(1)
+    full = m.loss(with_ee)
+    torch.manual_seed(1)
+    alone = m.loss(with_ee, objective="end_effector")
+    torch.testing.assert_close(alone["loss_goal"], full["loss_goal"])
+    torch.testing.assert_close(alone["loss_ee_track"], full["loss_ee_track"])
+    alone["loss"].backward()
+    reached = {
+        n.split(".")[0] for n, p in m.named_parameters() if p.grad is not None and p.grad.abs().sum() > 0
+    }
+    assert {"goal_net", "ee_head"} <= reached
+    assert reached <= {"goal_net", "ee_head", "text"}
+    with pytest.raises(ConfigError, match="objective"):
+        m.loss(with_ee, objective="decoder")

@@ -236,3 +236,26 @@ def test_subnormal_flushing_is_on_only_while_training(tmp_path, monkeypatch):
     trainer.run()
     assert seen == [0.0]
     assert torch.tensor([1e-40], dtype=torch.float32).item() > 0
+
+
+def test_the_end_effector_objective_reaches_the_models_loss(small_dataset: Path, tmp_path: Path, monkeypatch):
+    """``objective="end_effector"`` is passed to ``model.loss`` on every training step (the default
+    ``trace`` calls it as before), and without ``train_only`` it trains END_EFFECTOR_PARAMETERS, which a
+    model without those parts cannot satisfy (one clear error)."""
+    seen = []
+    plain_loss = Standin.loss
+
+    def loss(self, batch, frozen=None, generator=None, objective="trace"):
+        if self.training:  # validation reports the trace's own loss and metrics
+            seen.append(objective)
+        return plain_loss(self, batch, frozen, generator)
+
+    monkeypatch.setattr(Standin, "loss", loss)
+    cfg = _config(small_dataset, steps=2, objective="end_effector", train_only=("fusion.*",))
+    cfg = dataclasses.replace(cfg, val=ValConfig(every=0))
+    _run(cfg, tmp_path / "ee")
+    assert seen and set(seen) == {"end_effector"}
+    with pytest.raises(ConfigError, match="goal_net"):
+        _run(dataclasses.replace(cfg, train_only=()), tmp_path / "ee2")
+    with pytest.raises(ConfigError, match="objective"):
+        dataclasses.replace(cfg, objective="decoder")

@@ -52,6 +52,12 @@ from tracegen.model.table_plane import Plane, depth_at_height, fit_table_plane, 
 from tracegen.trace import Trace, normalize_increments
 
 
+def pooled_instruction(text_tokens: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """(B, T, D) text tokens and their (B, T) bool mask -> (B, D): the mean over the instruction's tokens."""
+    valid = mask.float()[..., None]
+    return (text_tokens.float() * valid).sum(1) / valid.sum(1).clamp_min(1.0)
+
+
 def path_chamfer(pred: torch.Tensor, truth: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
     """(B,) symmetric chamfer distance between a predicted path (B, L+1, C), every step, and a true one
     (B, L+1, C) over its valid steps (B, L+1) bool: the mean squared distance from each predicted step to
@@ -379,16 +385,7 @@ class TraceGen(nn.Module):
                         has_depth[:, None, None], tokens, self.depth_mask_token.to(tokens.dtype)
                     )
                 visual.append(tokens)
-            text = self._cached(frozen, "text", (b, self.text.num_tokens, self.text.dim))
-            if text is not None:
-                mask = self._cached(frozen, "text_mask", (b, self.text.num_tokens))
-                if mask is None:
-                    raise InputError("frozen: has 'text' but no 'text_mask'")
-                mask = mask.bool()
-            else:
-                with torch.no_grad() if self.text.cacheable else contextlib.nullcontext():
-                    text, mask = self.text.backbone_tokens(list(batch["instruction"]), self.device)
-            text_tokens = self.text.head(text.float())
+            text_tokens, mask = self._text_tokens(batch, frozen)
             cond = self.fusion(visual, text_tokens)
             keypoints = None
             if self.keypoints is not None:
@@ -402,17 +399,10 @@ class TraceGen(nn.Module):
             local, endpoints, places, prior = None, None, None, None
             ee_track, ee_heights, table = None, None, None
             if self.local_proj is not None:
-                valid = mask.float()[..., None]
-                instruction = (text_tokens.float() * valid).sum(1) / valid.sum(1).clamp_min(1.0)
-                read = None
-                via = None
+                instruction = pooled_instruction(text_tokens, mask)
+                read, read_z, via = None, None, None
                 if self.goal_net is not None:
-                    places = self.goal_net(self._rgbd_pixels(batch), instruction)
-                    read, read_z = self._places_read(batch, places, generator)
-                    if self.config.fusion.ee_height and self.ee_head is not None:
-                        table = self.table_plane(batch)
-                    if self.config.fusion.ee_via and table is not None:
-                        via = self._via_read(batch, places, table, generator)
+                    places, read, read_z, table, via = self._goal_places(batch, instruction, generator)
                 local, endpoints = self._local_condition(
                     batch, visual, None if keypoints is None else keypoints.positions, instruction, read
                 )
@@ -434,6 +424,58 @@ class TraceGen(nn.Module):
             motion_logits = self.motion_gate(local)
         located = Located(keypoints, endpoints, places, prior, ee_track, ee_heights, table, motion_logits)
         return cond.float(), full_mask, None if local is None else local.float(), located
+
+    def _text_tokens(
+        self, batch: Mapping[str, Any], frozen: Mapping[str, torch.Tensor] | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The instruction's tokens after the trainable text head (B, T, width) and their mask (B, T) bool
+        (False = padding); the frozen backbone's output from ``frozen`` when the cache holds it."""
+        b = batch["image"].shape[0]
+        text = self._cached(frozen, "text", (b, self.text.num_tokens, self.text.dim))
+        if text is not None:
+            mask = self._cached(frozen, "text_mask", (b, self.text.num_tokens))
+            if mask is None:
+                raise InputError("frozen: has 'text' but no 'text_mask'")
+            mask = mask.bool()
+        else:
+            with torch.no_grad() if self.text.cacheable else contextlib.nullcontext():
+                text, mask = self.text.backbone_tokens(list(batch["instruction"]), self.device)
+        return self.text.head(text.float()), mask
+
+    def _goal_places(
+        self, batch: Mapping[str, Any], instruction: torch.Tensor, generator: torch.Generator | None = None
+    ) -> tuple[Places, torch.Tensor, torch.Tensor | None, Plane | None, torch.Tensor | None]:
+        """The goal net's places, what the decoder and the end-effector head read of them (positions
+        (B, 2, 2), depths (B, 2) or None), the table plane (``fusion.ee_height``) and the via place (B, 2)
+        the head reads (``fusion.ee_via``), each None where the config has no such part."""
+        places = self.goal_net(self._rgbd_pixels(batch), instruction)
+        read, read_z = self._places_read(batch, places, generator)
+        table, via = None, None
+        if self.config.fusion.ee_height and self.ee_head is not None:
+            table = self.table_plane(batch)
+        if self.config.fusion.ee_via and table is not None:
+            via = self._via_read(batch, places, table, generator)
+        return places, read, read_z, table, via
+
+    def locate_end_effector(
+        self,
+        batch: Mapping[str, Any],
+        frozen: Mapping[str, torch.Tensor] | None = None,
+        generator: torch.Generator | None = None,
+    ) -> Located:
+        """Only what the end-effector's own track needs — the text head, the goal net's places, the table
+        plane and the head — without the visual streams, the fusion or the decoder: the track (B, L+1, 3)
+        the controller follows, the same as :meth:`locate` gives, at a fraction of its cost."""
+        check_observation(batch)
+        if self.goal_net is None or self.ee_head is None:
+            raise ConfigError("TraceGen: the end-effector track needs fusion.goal_net and fusion.ee_track")
+        with self._autocast():
+            text_tokens, mask = self._text_tokens(batch, frozen)
+            instruction = pooled_instruction(text_tokens, mask)
+            places, read, read_z, table, via = self._goal_places(batch, instruction, generator)
+            step = self._place_step(batch, read, read_z)
+            ee_track, ee_heights = self._ee_track(batch, instruction, step, read, read_z, table, via)
+        return Located(None, None, places, None, ee_track, ee_heights, table, None)
 
     def _places_read(
         self, batch: Mapping[str, Any], places: Places, generator: torch.Generator | None = None
@@ -786,14 +828,19 @@ class TraceGen(nn.Module):
         batch: Mapping[str, Any],
         frozen: Mapping[str, torch.Tensor] | None = None,
         generator: torch.Generator | None = None,
+        objective: str = "trace",
     ) -> dict[str, torch.Tensor]:
         """Flow-matching loss on the normalised targets (on v, or on x0 with ``flow.prediction="sample"``);
-        mean over valid elements only.
+        mean over valid elements only. ``objective="end_effector"``: :meth:`end_effector_loss` instead.
 
         Condition dropout (CFG training) happens only in ``train()`` mode. Keys: ``loss`` (scalar,
         differentiable) and detached diagnostics ``loss_uv``, ``loss_z``, ``t_mean``, ``valid_fraction``,
         ``cond_dropped``.
         """
+        if objective == "end_effector":
+            return self.end_effector_loss(batch, frozen, generator)
+        if objective != "trace":
+            raise ConfigError(f"objective: expected 'trace' or 'end_effector', got {objective!r}")
         check_observation(batch)
         check_traces(batch, self.config.trace)
         x0, mask = self.targets(batch)
@@ -858,6 +905,23 @@ class TraceGen(nn.Module):
             "loss_ee_track": ee_loss.detach(),
             "loss_motion_gate": gate_loss.detach(),
         }
+
+    def end_effector_loss(
+        self,
+        batch: Mapping[str, Any],
+        frozen: Mapping[str, torch.Tensor] | None = None,
+        generator: torch.Generator | None = None,
+    ) -> dict[str, torch.Tensor]:
+        """The goal net's and the end-effector head's losses alone (``fusion.goal_supervision`` and
+        ``fusion.ee_track_supervision`` weights), through :meth:`locate_end_effector`: no decoder, so the
+        trace itself is not trained. Keys: ``loss``, ``loss_goal``, ``loss_ee_track``."""
+        check_traces(batch, self.config.trace)
+        located = self.locate_end_effector(batch, frozen, generator)
+        fc = self.config.fusion
+        goal_loss = self.goal_loss(batch, located.places, located.table)
+        ee_loss = self.ee_track_loss(batch, located.ee_track, located.ee_heights, located.table)
+        loss = fc.goal_supervision * goal_loss + fc.ee_track_supervision * ee_loss
+        return {"loss": loss, "loss_goal": goal_loss.detach(), "loss_ee_track": ee_loss.detach()}
 
     def motion_gate_loss(self, batch: Mapping[str, Any], logits: torch.Tensor) -> torch.Tensor:
         """Binary cross-entropy of the motion gate's logits (B, N) against whether each point of the

@@ -164,6 +164,11 @@ class ValConfig:
     sensitivity: bool = True
 
 
+END_EFFECTOR_PARAMETERS = ("text.*", "goal_net.*", "ee_head.*")
+"""What ``objective="end_effector"`` trains by default: the trainable text head, the goal net and the
+end-effector head (the only parameters its loss reaches)."""
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Everything one training (or warm-up) run needs.
@@ -179,6 +184,11 @@ class TrainConfig:
     train_only: glob patterns of parameter names to train (empty: all of ``model.trainable_parameters()``).
     train_last_blocks: also train the last K blocks of the model's longest block list (with ``train_only``).
     freeze: glob patterns of parameter names to freeze on top of that.
+    objective: ``trace`` (the model's whole loss: the flow-matching trace plus every head) or
+        ``end_effector`` (only the goal net's and the end-effector head's losses, without the visual
+        streams or the decoder: what the controller follows, several times faster per step; the trace
+        itself is left as it was). With ``end_effector`` and no ``train_only``, the run trains
+        ``END_EFFECTOR_PARAMETERS``.
     feature_cache: directory of the on-disk frozen-feature cache (None: run the frozen encoders every step).
     find_unused_parameters: DDP's option; False (faster: no graph walk each step) needs every trained
         parameter to take part in the loss, checked once at the start (one clear error otherwise).
@@ -203,6 +213,7 @@ class TrainConfig:
     train_only: tuple[str, ...] = ()
     train_last_blocks: int = 0
     freeze: tuple[str, ...] = ()
+    objective: Literal["trace", "end_effector"] = "trace"
     feature_cache: str | None = None
     flush_denormal: bool = True
     save_every: int = 500
@@ -235,6 +246,8 @@ class TrainConfig:
             raise ConfigError("train.schedule: warmup_steps must be >= 0 and final_ratio in [0, 1]")
         if self.data.streaming:
             check_streaming(self.data)
+        if self.objective not in ("trace", "end_effector"):
+            raise ConfigError(f"train.objective: expected 'trace' or 'end_effector', got {self.objective!r}")
 
 
 def check_streaming(data: DataConfig) -> None:

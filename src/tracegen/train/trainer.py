@@ -43,7 +43,7 @@ from tracegen.devices import bf16_is_fast
 from tracegen.errors import ConfigError, InputError
 from tracegen.io import atomic_write_text
 from tracegen.train import checkpoint as ckpt
-from tracegen.train.config import TrainConfig
+from tracegen.train.config import END_EFFECTOR_PARAMETERS, TrainConfig
 from tracegen.train.datasets import DataBundle, MixtureSampler, collate, draw_seed, open_datasets
 from tracegen.train.distributed import (
     DistContext,
@@ -62,14 +62,18 @@ BATCH_TENSOR_KEYS = ("image", "depth", "has_depth", "uvz", "valid", "visible", "
 
 
 class LossModule(nn.Module):
-    """What DDP wraps: ``forward(batch, frozen)`` returns ``model.loss(batch, frozen=frozen)``."""
+    """What DDP wraps: ``forward(batch, frozen)`` returns ``model.loss(batch, frozen=frozen)`` (with the
+    run's ``objective`` unless it is the default ``trace``)."""
 
-    def __init__(self, model: nn.Module) -> None:
+    def __init__(self, model: nn.Module, objective: str = "trace") -> None:
         super().__init__()
         self.model = model
+        self.objective = objective
 
     def forward(self, batch: dict[str, Any], frozen: dict[str, torch.Tensor] | None = None) -> dict[str, Any]:
-        return self.model.loss(batch, frozen=frozen)
+        if self.objective == "trace":
+            return self.model.loss(batch, frozen=frozen)
+        return self.model.loss(batch, frozen=frozen, objective=self.objective)
 
 
 @dataclass
@@ -344,7 +348,10 @@ class Trainer:
                     "feature cache: colour jitter and shifts off (the frozen image encoders would see them)"
                 )
         # after the cache's encoder id, which fingerprints the model's own frozen part only
-        self.trained = select_trainable(model, config.train_only, config.train_last_blocks, config.freeze)
+        train_only = config.train_only
+        if config.objective == "end_effector" and not train_only and not config.train_last_blocks:
+            train_only = END_EFFECTOR_PARAMETERS  # the only parameters its loss reaches
+        self.trained = select_trainable(model, train_only, config.train_last_blocks, config.freeze)
         self.optimizer = torch.optim.AdamW(
             param_groups(self.trained, config.optim.weight_decay, config.optim.lr, config.optim.lr_scales),
             lr=config.optim.lr,
@@ -362,7 +369,7 @@ class Trainer:
         self.state = ckpt.TrainerState(world_size=self.ctx.world_size)
         if self.resume_from is not None:
             self._restore(self.resume_from)
-        self.wrapped: nn.Module = LossModule(model)
+        self.wrapped: nn.Module = LossModule(model, config.objective)
         if self.ctx.distributed and not config.find_unused_parameters:
             check_every_parameter_trains(self.trained, self._probe_backward, self.ctx)
         if self.ctx.distributed:
