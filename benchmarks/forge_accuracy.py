@@ -248,6 +248,11 @@ def main() -> None:
     parser.add_argument("--no-before", action="store_true", help="skip the 'before' rows")
     parser.add_argument("--set", action="append", default=[], help="extra config overrides (all rows)")
     parser.add_argument("--max-episodes", type=int, default=100)
+    parser.add_argument(
+        "--ee-per-episode",
+        action="store_true",
+        help="also print each episode's EE displacement error (first window; '-' where it was rejected)",
+    )
     args = parser.parse_args()
     root = Path(args.root)
     if args.generate:
@@ -261,9 +266,10 @@ def main() -> None:
         f"tail > {args.tail_cm:g} cm: points / error share (bodies) | "
         "2D err median / mean (px) | 2D FDE (px) | visible recall / kept to end | "
         "EE displacement vs FK x/y/z mean (std) cm | EE endpoint vs FK x/y/z mean cm | "
-        "endpoint vs GT track of that point x/y/z cm | moving points: 3D mean (cm) / 2D mean / p90 (px) |"
+        "endpoint vs GT track of that point x/y/z cm | moving points: 3D mean (cm) / 2D mean / p90 (px) | "
+        "EE windows |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for camera in args.cameras.split(","):
         eps = sorted(p for p in (root / camera).iterdir() if (p / "meta.json").is_file())[: args.max_episodes]
         for variant in args.variants.split(","):
@@ -293,9 +299,20 @@ def main() -> None:
                     f"{s['median2d_px']:.2f} / {s['mean2d_px']:.2f} | {s['fde2d_px']:.2f} | "
                     f"{s['visible_recall']:.0%} / {s['kept_to_end']:.0%} | {disp} | {fk} | {tr} | "
                     f"{s['moving3d_mean_cm']:.2f} / {s['moving2d_mean_px']:.2f} / "
-                    f"{s['moving2d_p90_px']:.2f} |",
+                    f"{s['moving2d_p90_px']:.2f} | {s['ee_windows']} |",
                     flush=True,
                 )
+                if args.ee_per_episode:
+                    per = ", ".join(
+                        f"{ep.name} "
+                        + (
+                            " / ".join(f"{v:.2f}" for v in r["ee_disp_vs_fk_cm"][0])
+                            if r["ee_disp_vs_fk_cm"]
+                            else "-"
+                        )
+                        for ep, r in zip(eps, rows, strict=True)
+                    )
+                    print(f"|  | EE displacement per episode (cm): {per} |", flush=True)
     print(
         "\npaper (appendix, 9 real teleoperated episodes, VGGT + TAPIP3D): EE endpoint x/y/z "
         "mean 1.66 / 1.79 / 2.26 cm, std 0.82 / 1.82 / 2.69 cm"

@@ -258,6 +258,82 @@ class CameraMotionConfig:
 
 
 @dataclass(frozen=True)
+class StaticHoldConfig:
+    """Static points held in 3D where depth and camera poses are known (``depth_pose.static_hold``,
+    ``tracegen.forge.static_hold``).
+
+    A trace is expressed in the query camera, so a static scene point's trace is its query position
+    (u0, v0, z0) at every step. For each grid point and frame t the *static hypothesis* back-projects
+    the query pixel with the query depth, projects it into frame t (pose, K) -> pixel p_t and expected
+    depth d_t, and holds where p_t lies inside the image, the observed depth at p_t agrees with d_t
+    (the occlusion test: an occluder in front, or the background seen where a moved object was,
+    rejects it) and frame t's patch at p_t still looks like the query patch. Where it holds, a point
+    the tracker lost, or tracked to a position whose patch matches no better, becomes static at t
+    (visible, at p_t; the lift then gives it exactly its query position); elsewhere the tracker's
+    result stays. Sim check (``benchmarks/forge_accuracy.py``, docs/forge.md): hand-held visible
+    recall 33 -> 91 % with sensor poses (83 % estimated), moving-point errors unchanged with sensor
+    poses.
+
+    enabled: run the stage (backends with depth: ``sensor``, ``rgbd-odometry``, ``monocular``).
+    depth_abs_m / depth_rel: the observed depth agrees with d_t if within max(depth_abs_m,
+        depth_rel * d_t).
+    depth_radius_px: the observed depth is the one within this many pixels of p_t's nearest pixel
+        that is closest to d_t (0, the default: the nearest pixel only; 1 held 3-6x more points that
+        were in fact occluded on the sim renders, for no gain in recall).
+    patch: side (pixels, odd) of the grey patches compared with the query patch.
+    texture_std: query patches with a grey-level standard deviation below this are flat (as
+        ``tracking.occlusion.texture_std``): their patch shows no position, only a grey level.
+    max_flat_difference: a flat point's static hypothesis needs the patch at p_t within this mean
+        absolute grey difference of its query patch (the tracker's flat-point rule).
+    min_ncc: a textured point's static hypothesis needs a normalised cross-correlation of at least
+        this between the patch at p_t and its query patch.
+    near_px: a visible point tracked within this many pixels of p_t becomes static unless the patch
+        at p_t differs from the query patch (mean absolute grey difference) by more than ``margin``
+        more than at the tracked position (tracker lag on flat, aliased texture makes both look alike).
+    far_margin / far_ratio: a visible point tracked farther than ``near_px`` from p_t (it may be
+        moving) becomes static where the patch at p_t matches clearly better (by more than
+        ``far_margin`` grey levels and by the factor ``far_ratio``), or no worse (``margin``) while
+        its context patch at p_t matches (below).
+    latch_moved: once the observed depth at p_t lies behind d_t (the point's surface has gone: a
+        moved arm or object shows the background) or the tracker clearly follows the (textured) point
+        away (its patch matches better there than at p_t, by more than ``margin``), the point is not
+        held again later in the window.
+    context_patch / max_context_difference: a point the tracker lost, or tracked far from p_t, is
+        held only where the larger patch (``context_patch`` pixels, 0: off) around p_t differs from
+        the query's by at most ``max_context_difference`` mean absolute grey levels: the edges of a
+        moving, flat-shaded arm show there even where the point's own patch is flat (sim: halves the
+        frozen arm points; fixed-camera moving-point error 1.86 -> 1.79 cm).
+    guard_release: after a static step, a tracked position farther than ``near_px`` from p_t that
+        the tracker does not clearly follow is its lag, not motion: the point is invisible there
+        instead of jumping back to it (the jumps added false motion to the speed retargeting).
+    """
+
+    enabled: bool = True
+    depth_abs_m: float = 0.01
+    depth_rel: float = 0.02
+    depth_radius_px: int = 0
+    patch: int = 9
+    texture_std: float = 1.5
+    max_flat_difference: float = 16.0
+    min_ncc: float = 0.8
+    near_px: float = 3.0
+    margin: float = 1.0
+    far_margin: float = 4.0
+    far_ratio: float = 0.5
+    latch_moved: bool = True
+    context_patch: int = 21
+    max_context_difference: float = 4.0
+    guard_release: bool = True
+    RANGES: ClassVar[Rules] = {
+        "*": P,
+        "depth_radius_px": NN,
+        "margin": NN,
+        "far_margin": NN,
+        "context_patch": NN,
+    }
+
+
+@dataclass(frozen=True)
 class DepthPoseConfig:
     """Depth and camera-pose backend (paper §3.2).
 
@@ -274,6 +350,7 @@ class DepthPoseConfig:
         (1 = off, the default: on the hand-held teddy video the frame-to-frame variation is mostly real
         camera shake, and smoothing it leaves the shake in the compensated tracks).
     camera_motion: still-camera detection and background-only estimation (:class:`CameraMotionConfig`).
+    static_hold: static points held in 3D once depth and poses are known (:class:`StaticHoldConfig`).
     """
 
     backend: DepthBackendName = "auto"
@@ -286,6 +363,7 @@ class DepthPoseConfig:
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     monocular: MonocularConfig = field(default_factory=MonocularConfig)
     camera_motion: CameraMotionConfig = field(default_factory=CameraMotionConfig)
+    static_hold: StaticHoldConfig = field(default_factory=StaticHoldConfig)
     RANGES: ClassVar[Rules] = {"*": P, "min_valid_depth_fraction": FR}
 
     def __post_init__(self) -> None:

@@ -30,6 +30,7 @@ from tracegen.forge.homography import camera_homographies
 from tracegen.forge.instructions import InstructionGenerator
 from tracegen.forge.lift import lift_2d, lift_with_depth
 from tracegen.forge.sources import open_episode
+from tracegen.forge.static_hold import hold_static_points
 from tracegen.forge.summary import EpisodeResult
 from tracegen.forge.timing import StageTimer
 from tracegen.forge.tracking import make_tracker
@@ -138,6 +139,13 @@ class EpisodeForger:
             self._depth_cache.update({f.index: d for f, d in zip(todo, predicted, strict=True)})
         return np.stack([self._depth_cache[f.index] for f in frames])
 
+    @staticmethod
+    def _grays(rgb: np.ndarray) -> np.ndarray:
+        """Grey frames (T, H, W) uint8 of RGB frames (T, H, W, 3), as the LK tracker sees them."""
+        import cv2
+
+        return np.stack([cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in rgb])
+
     def process_window(
         self,
         episode: Episode,
@@ -208,6 +216,7 @@ class EpisodeForger:
             if (np.isfinite(d0) & (d0 > 0)).mean() < cfg.depth_pose.min_valid_depth_fraction:
                 timer.add("depth_pose", start)
                 return None, "no_query_depth", None
+            pose_ok = None  # frames whose camera pose is known (None: all)
             if backend == "sensor":
                 if all(f.T_world_cam is not None for f in frames):
                     poses = np.stack([f.T_world_cam for f in frames])
@@ -230,11 +239,19 @@ class EpisodeForger:
                     timer.add("depth_pose", start)
                     return None, "pose_failed", None
                 poses = odo.T_world_cam
+                pose_ok = ~odo.failed
                 meta.extra["pose_source"] = backend
                 meta.extra["pose_inliers_median"] = (
                     int(np.median(odo.inliers[1:])) if len(odo.inliers) > 1 else 0
                 )
             meta.T_world_cam = poses
+            static = None
+            if cfg.depth_pose.static_hold.enabled:
+                held = hold_static_points(
+                    self._grays(rgb), grid_track, depths, K, poses, cfg.depth_pose.static_hold, pose_ok
+                )
+                grid_track, static = held.track, held.static
+                meta.extra["static_hold"] = held.counts
             timer.add("depth_pose", start)
             start = time.perf_counter()
             trace = lift_with_depth(
@@ -248,6 +265,7 @@ class EpisodeForger:
                 if cfg.lift.depth_jump_check
                 else None,
                 depth_radius=cfg.lift.depth_radius_px,
+                static=static,
             )
             query_depth = depths[0]
         half = max(1, trace.num_steps // 2)

@@ -6,7 +6,8 @@ to world coordinates, then every step is expressed in the query camera with
 constant (u, v, z) however the camera moved). Steps where a point is lost or falls behind the query
 camera keep the point's last good 3D position; tracked steps without trustworthy depth (a hole, or a
 jump that means the pixel slipped across an object's edge) keep the tracked pixel with the point's
-last good depth. All of these are marked invisible.
+last good depth. All of these are marked invisible. Steps that the static hold
+(:mod:`tracegen.forge.static_hold`) set static take the point's query-frame 3D position exactly.
 Without depth the trace is 2D-only (``has_depth`` False), optionally with the camera motion removed
 by per-frame homographies.
 """
@@ -107,12 +108,16 @@ def lift_with_depth(
     compensate: bool = True,
     max_depth_jump: tuple[float, float] | None = None,
     depth_radius: int = 0,
+    static: np.ndarray | None = None,
 ) -> Trace:
     """A 3D trace (N, T, 3) from tracks (N, T, 2), depths (T, H, W) m, K (T, 3, 3), poses (T, 4, 4).
 
     ``compensate`` False keeps every step in its own frame's camera (no camera-motion compensation).
     ``max_depth_jump`` (metres, relative) rejects depth jumps (see :func:`depth_consistent`); None: off.
     ``depth_radius`` > 0 samples depth along each point's surface (:func:`sample_depth_continuous`).
+    ``static`` (N, T) bool marks steps where the point is known to be static
+    (:func:`tracegen.forge.static_hold.hold_static_points`): they are visible at the point's query-frame
+    3D position (with compensation; without it, at the tracked pixel and its own depth).
     """
     uv = track.uv
     n, t_len, _ = uv.shape
@@ -129,12 +134,16 @@ def lift_with_depth(
     d[:, 0] = np.where(np.isfinite(d[:, 0]) & (d[:, 0] > 0), d[:, 0], 1.0)  # (a query frame without depth)
     d = forward_fill(d[..., None], depth_ok | first)[..., 0]
     good = tracked & depth_ok
+    if static is not None:
+        good |= static & tracked
     if not compensate:
         uv_filled = forward_fill(uv, tracked | first)
         z = forward_fill(d[..., None], tracked | first)[..., 0]
         return Trace.from_pixels(uv_filled, z, meta, visible=good)
     cam = geometry.unproject(uv, d, np.broadcast_to(K[None], (n, t_len, 3, 3)))
     world = geometry.transform_points(T_world_cam[None], cam)
+    if static is not None:  # a static step is the query-frame point itself
+        world = np.where(static[..., None], world[:, :1], world)
     ref = geometry.transform_points(geometry.invert_transform(T_world_cam[0]), world)
     in_front = ref[..., 2] > MIN_REFERENCE_DEPTH_M
     good &= in_front
