@@ -17,12 +17,19 @@ instead of being downloaded; the MiniLM tokenizer stands in for T5's.
   model's autocast, and bf16 decoder weights).
 - ``--stages``: encoders (each stream, text, fusion/heads), each decoder part, and the sampler's own overhead.
 - ``--samples K ...``: one ``sample`` call for K samples of one observation against K calls of one.
+- ``--robot-rate [CHECKPOINT]``: what a re-planning policy waits for, batch 1: whole
+  ``TraceGenPipeline.predict`` calls as :class:`tracegen.control.policy.ModelPredictor` runs them (text cache
+  on, the model's own precision), the track-only prediction (``track_only=True``: the end-effector head
+  alone, no decoder) beside full predictions (``--robot-rate-full``, K = 1) and the predictor's default
+  (K = 4, the checkpoint's solver and steps); median of at least 10 after two warm-up calls, one process.
+  Without a checkpoint: random ``tiny`` weights.
 
 The first line prints matmul throughput and the load average, to show how loaded the machine was.
 
     nice .venv/bin/python benchmarks/model_speed.py --presets tiny paper
     nice .venv/bin/python benchmarks/model_speed.py --presets paper --official-repo ~/src/TraceGen
     nice .venv/bin/python benchmarks/model_speed.py --presets --sweep RUN/best --heldout HELDOUT
+    nice .venv/bin/python benchmarks/model_speed.py --presets --robot-rate RUN/final
 """
 
 from __future__ import annotations
@@ -38,6 +45,7 @@ import types
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from tracegen.model import TraceGen, load_config
@@ -360,6 +368,69 @@ def time_samples(preset: str, model: TraceGen, solver: str, steps: int, ks: list
     pipe.to(dtype=torch.float32)
 
 
+# --------------------------------------------------------------------------- robot rate
+
+ROBOT_RATE_REPEATS = 10
+"""The fewest repetitions of each robot-rate row (after two warm-up calls)."""
+POLICY_SAMPLES = 4
+"""``ModelPredictor``'s default number of samples (its medoid is executed)."""
+
+
+def time_robot_rate(checkpoint: str, full: list[tuple[str, int]], repeats: int) -> None:
+    """Batch-1 ``TraceGenPipeline.predict`` calls (numpy in, ``Trace`` out) as ``ModelPredictor`` runs them:
+    the track-only prediction against full ones; ms, median of ``max(repeats, 10)`` after two warm-ups."""
+    from tracegen.devices import bf16_is_fast
+    from tracegen.geometry import intrinsics_from_fov
+
+    model = TraceGen.from_pretrained(checkpoint).eval() if checkpoint else build("tiny")
+    if model.ee_head is None:
+        raise SystemExit(f"--robot-rate: {checkpoint or 'tiny'} has no end-effector head (fusion.ee_track)")
+    repeats = max(repeats, ROBOT_RATE_REPEATS)
+    data = example_batch(model, 1)
+    rgb = (data["image"][0].permute(1, 2, 0).numpy() * 255).astype(np.uint8)
+    depth = data["depth"][0, 0].numpy()
+    h, w = depth.shape
+    K = intrinsics_from_fov(w, h, np.deg2rad(55.0))
+    instruction = data["instruction"][0]
+    f = model.config.flow
+    cached, plain = TraceGenPipeline(model), TraceGenPipeline(model, text_cache=False)
+    fast = model.config.autocast_bf16 and bf16_is_fast(model.device)
+    precision = (
+        "bf16 autocast" if fast else "fp32 (no native bf16 here)" if model.config.autocast_bf16 else "fp32"
+    )
+    load = " ".join(f"{v:.2f}" for v in os.getloadavg())
+    print(
+        f"\n## robot rate: {checkpoint or 'tiny (random weights)'}, one {w}x{h} RGB-D observation, batch 1 "
+        f"(`TraceGenPipeline.predict` as ModelPredictor runs it, {precision}, "
+        f"{torch.get_num_threads()} threads; ms, median of {repeats} after 2 warm-ups; load average {load})"
+    )
+    rows: list[tuple[str, str, float]] = []
+
+    def timed(what: str, nfe: str, pipe: TraceGenPipeline, **kwargs) -> None:
+        sec = median_time(lambda: pipe.predict(rgb, depth, instruction, K, **kwargs), repeats, warmup=2)
+        rows.append((what, nfe, sec))
+
+    with torch.no_grad():
+        timed("**track only** (`track_only=True`), text cached", "0", cached, track_only=True)
+        timed("track only, no text cache", "0", plain, track_only=True)
+        for name, steps in full:
+            nfe = str(cached.get_sampler(name).evaluations(steps))
+            timed(f"full, {name} {steps} step(s), K = 1, text cached", nfe, cached, steps=steps, sampler=name)
+        nfe = str(cached.get_sampler(f.solver).evaluations(f.steps))
+        timed(
+            f"full, ModelPredictor default: K = {POLICY_SAMPLES}, {f.solver} {f.steps} steps, text cached",
+            nfe,
+            cached,
+            num_samples=POLICY_SAMPLES,
+            seed=0,
+        )
+    track = rows[0][2]
+    print("| prediction | NFE | ms | x track only |\n|---|---|---|---|")
+    for what, nfe, sec in rows:
+        print(f"| {what} | {nfe} | {sec * 1e3:.1f} | {sec / track:.1f}x |", flush=True)
+    print(f"load average after: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+
+
 # --------------------------------------------------------------------------- solver sweep with accuracy
 
 
@@ -490,6 +561,20 @@ def main() -> None:
     parser.add_argument("--no-sweep-bf16", action="store_true", help="sweep without the bf16-copy pass")
     parser.add_argument("--max-batches", type=int, default=0, help="held-out batches of 8 (0: all)")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    parser.add_argument(
+        "--robot-rate",
+        nargs="?",
+        const="",
+        metavar="CHECKPOINT",
+        help="time the track-only prediction against full ones (a checkpoint with fusion.ee_track; "
+        "none: random tiny weights)",
+    )
+    parser.add_argument(
+        "--robot-rate-full",
+        nargs="+",
+        default=["euler:1", "heun:10"],
+        help="full predictions timed beside the track-only one, as name:steps",
+    )
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -509,6 +594,8 @@ def main() -> None:
                 name, steps = parse_fast(args.samples_solver)
                 time_samples(preset, model, name, steps, args.samples, args.repeats)
         del model
+    if args.robot_rate is not None:
+        time_robot_rate(args.robot_rate, [parse_fast(x) for x in args.robot_rate_full], args.repeats)
     if args.sweep:
         if not args.heldout:
             raise SystemExit("--sweep needs --heldout DATASET")

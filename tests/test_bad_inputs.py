@@ -453,6 +453,7 @@ CASES = [
     # ---------------------------------------------------------------- sim
     Case("sim-eval-episodes-0", EVAL + " --episodes 0", "--episodes"),
     Case("sim-eval-replan-negative", EVAL + " --replan-every=-5", "--replan-every"),
+    Case("sim-eval-track-only-without-checkpoint", EVAL + " --track-only", "--track-only"),
     Case("sim-eval-no-render-checkpoint", EVAL + " --no-render --checkpoint {ckpt}", "--no-render"),
     Case(
         "sim-eval-json-folder", EVAL + " --out {existing}/", "a folder", absent=(), unchanged=("{existing}",)

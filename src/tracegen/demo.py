@@ -66,6 +66,8 @@ class DemoConfig:
 
     sim / forge / train: presets of each part, then their ``*_overrides`` (``key=value``).
     model_overrides: overrides of the ``tiny`` model config.  samples / steps / sampler: prediction.
+    track_only: the evaluated policy predicts only the end-effector's track, without the decoder
+        (:class:`tracegen.control.policy.ModelPredictor`; needs ``fusion.ee_track``, which ``tiny`` has).
     val_episodes / val_seed / val_every: held-out validation episodes per task, their first seed and the
         steps between validations (the curves of the report; 0 episodes: none).
     baselines: reference policies evaluated on the same seeds (``expert``, ``gt_trace``, ``no_motion``,
@@ -93,6 +95,7 @@ class DemoConfig:
     samples: int = 4
     steps: int = 10
     sampler: str = "heun"
+    track_only: bool = False
     replan_every_frames: int = 0
     baselines: tuple[str, ...] = ("expert", "gt_trace", "no_motion", "mean_trace", "nearest")
     overlays_per_task: int = 2
@@ -361,7 +364,9 @@ def _evaluate(
         made: dict[str, list[TracePolicy]] = {"tracegen": [], "gt_trace": []}
 
         def model_policy(made=made) -> TracePolicy:
-            predictor = ModelPredictor(model, cfg.samples, cfg.steps, cfg.sampler, guidance=None, seed=0)
+            predictor = ModelPredictor(
+                model, cfg.samples, cfg.steps, cfg.sampler, guidance=None, seed=0, track_only=cfg.track_only
+            )
             made["tracegen"].append(TracePolicy(predictor, policy_cfg, name="tracegen"))
             return made["tracegen"][-1]
 

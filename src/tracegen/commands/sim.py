@@ -45,6 +45,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     e.add_argument(
         "--replan-every", type=int, default=0, help="re-plan every k frames (tracegen policy; 0: never)"
     )
+    e.add_argument(
+        "--track-only",
+        action="store_true",
+        help="predict only the end-effector's track, without the decoder (a local --checkpoint; the plan "
+        "the full prediction gives, at robot rate)",
+    )
     add_device(e, "a --checkpoint's model")
     e.add_argument("--episodes", type=int, default=20)
     e.add_argument(
@@ -155,6 +161,8 @@ def _eval(args, config) -> int:
         raise InputError("--checkpoint/--server: pass one (a local checkpoint or a server)")
     if (args.checkpoint or args.server or args.replan_every) and args.policy != "tracegen":
         raise InputError("--checkpoint/--server/--replan-every: only for --policy tracegen")
+    if args.track_only and not args.checkpoint:
+        raise InputError("--track-only: only for a local model (--policy tracegen --checkpoint DIR)")
     if args.device != "cpu":
         if not args.checkpoint:
             raise InputError("--device: only for a local model (--policy tracegen --checkpoint DIR)")
@@ -167,6 +175,7 @@ def _eval(args, config) -> int:
         token=os.environ.get("TRACEGEN_TOKEN") or None,
         replan_every=args.replan_every,
         device=args.device,
+        track_only=args.track_only,
     )
     names = list(TASKS) if args.task == "all" else [t.strip() for t in args.task.split(",") if t.strip()]
     unknown = [n for n in names if n not in TASKS]

@@ -21,7 +21,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from tracegen.control.config import ControlConfig
-from tracegen.errors import InputError
+from tracegen.errors import ConfigError, InputError
 from tracegen.trace import Trace, TraceSpec
 
 
@@ -62,7 +62,18 @@ def medoid(traces: list[Trace]) -> int:
 
 
 class ModelPredictor:
-    """A TraceGen checkpoint (or an in-memory model) predicting from the observation's RGB-D."""
+    """A TraceGen checkpoint (or an in-memory model) predicting from the observation's RGB-D.
+
+    A :class:`~tracegen.model.TraceGen` runs through a :class:`~tracegen.model.pipeline.TraceGenPipeline`
+    with its text cache (the instruction's frozen text tokens are computed once per instruction, as a
+    re-planning robot repeats it); anything else with ``predict`` is called as it is.
+
+    track_only: predict only the end-effector's own track (a model with ``fusion.ee_track``), without the
+        decoder: one trace per observation whose grid is not sampled (``pipeline.track_only_trace``), so
+        ``num_samples``, ``steps``, ``sampler``, ``guidance`` and ``seed`` do not apply. The controller
+        follows the track either way (``selection.use_ee_track``), so the plan is the one the full
+        prediction's medoid gives, at a fraction of the cost (docs/performance.md).
+    """
 
     name = "tracegen"
 
@@ -75,7 +86,11 @@ class ModelPredictor:
         guidance: float | None = None,
         seed: int = 0,
         use_depth: bool = True,
+        track_only: bool = False,
     ) -> None:
+        from tracegen.model import TraceGen
+        from tracegen.model.pipeline import TraceGenPipeline
+
         self.model = model
         self.num_samples = num_samples
         self.steps = steps
@@ -83,6 +98,12 @@ class ModelPredictor:
         self.guidance = guidance
         self.seed = seed
         self.use_depth = use_depth
+        self.track_only = track_only
+        self._runner = model
+        if isinstance(model, TraceGen):
+            if track_only and model.ee_head is None:
+                raise ConfigError("track_only: the model has no end-effector head (fusion.ee_track)")
+            self._runner = TraceGenPipeline(model)
         self._calls = 0
 
     @classmethod
@@ -99,18 +120,24 @@ class ModelPredictor:
     def predict(self, observation: Any) -> Trace:
         import torch
 
+        depth = observation.depth if self.use_depth else None
         with torch.no_grad():
-            traces = self.model.predict(
-                observation.rgb,
-                observation.depth if self.use_depth else None,
-                observation.instruction,
-                K=observation.K,
-                num_samples=self.num_samples,
-                steps=self.steps,
-                sampler=self.sampler,
-                guidance=self.guidance,
-                seed=self.seed + self._calls,
-            )
+            if self.track_only:
+                traces = self._runner.predict(
+                    observation.rgb, depth, observation.instruction, K=observation.K, track_only=True
+                )
+            else:
+                traces = self._runner.predict(
+                    observation.rgb,
+                    depth,
+                    observation.instruction,
+                    K=observation.K,
+                    num_samples=self.num_samples,
+                    steps=self.steps,
+                    sampler=self.sampler,
+                    guidance=self.guidance,
+                    seed=self.seed + self._calls,
+                )
         self._calls += 1
         return traces[medoid(traces)]
 
@@ -238,7 +265,8 @@ def ground_truth_policy(options: Any = None) -> TracePolicy:
 def tracegen_policy(options: Any) -> TracePolicy:
     """The registered ``tracegen`` policy from :class:`tracegen.sim.policy.PolicyOptions`: a checkpoint
     folder (loaded here, once, on ``device``) or a ``tracegen serve`` URL (with its token), and
-    ``replan_every``."""
+    ``replan_every``; a local checkpoint predicts track-only (:class:`ModelPredictor`) with ``track_only``
+    (``tracegen sim eval --track-only``)."""
     checkpoint = getattr(options, "checkpoint", "")
     server = getattr(options, "server", "")
     if not checkpoint and not server:
@@ -250,5 +278,9 @@ def tracegen_policy(options: Any) -> TracePolicy:
 
         predictor: TracePredictor = RemotePredictor.from_url(server, options.token or None)
     else:
-        predictor = ModelPredictor.from_pretrained(checkpoint, getattr(options, "device", "cpu"))
+        predictor = ModelPredictor.from_pretrained(
+            checkpoint,
+            getattr(options, "device", "cpu"),
+            track_only=bool(getattr(options, "track_only", False)),
+        )
     return TracePolicy(predictor, PolicyConfig(replan_every_frames=int(options.replan_every)))

@@ -12,6 +12,11 @@ own precision.
 
     pipe = TraceGenPipeline.from_pretrained("run/best", sampler="euler").to("cpu", torch.bfloat16)
     traces = pipe.predict(rgb, depth, "put the cup on the plate", steps=1)
+
+``predict(..., track_only=True)`` (a model with ``fusion.ee_track``) runs only what the end-effector's own
+track needs (:meth:`~tracegen.model.TraceGen.locate_end_effector`: the text head, the goal net, the table
+plane and the head; no visual streams, fusion or decoder) and returns one trace that carries that track and
+no sampled grid (:func:`track_only_trace`): what the controller follows, at robot rate.
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from tracegen.errors import InputError
+from tracegen.errors import ConfigError, InputError
 from tracegen.model import flow
 from tracegen.model.batch import check_observation
 from tracegen.model.decoder import pack, unpack
@@ -37,6 +42,8 @@ from tracegen.trace import Trace, TraceMeta, denormalize_increments
 
 TEXT_CACHE_SIZE = 64
 """Instructions whose frozen text-encoder tokens a pipeline keeps (least recently used dropped first)."""
+NOT_SAMPLED = "not sampled"
+"""``meta.extra["trace"]`` of a track-only prediction (:func:`track_only_trace`): no grid was predicted."""
 
 
 def observation_batch(
@@ -329,10 +336,29 @@ class TraceGenPipeline:
         sampler: str | None = None,
         guidance: float | None = None,
         seed: int | None = None,
+        track_only: bool = False,
     ) -> list[Trace]:
         """One observation -> ``num_samples`` :class:`Trace` objects (the contract of
-        :meth:`TraceGen.predict`)."""
+        :meth:`TraceGen.predict`).
+
+        ``track_only``: only the end-effector's own track (a model with ``fusion.ee_track``, else
+        :class:`ConfigError`), as one :func:`track_only_trace`; the decoder is not run, so ``steps``,
+        ``sampler``, ``guidance`` and ``seed`` do not apply and ``num_samples`` must be 1 (the head is
+        deterministic)."""
         model = self.model
+        if track_only:
+            if getattr(model, "ee_head", None) is None:
+                raise ConfigError(
+                    "track_only: the model has no end-effector head (fusion.ee_track); predict the full trace"
+                )
+            if num_samples != 1:
+                raise InputError(
+                    f"track_only: one deterministic track; num_samples must be 1, got {num_samples}"
+                )
+            batch = observation_batch(rgb, depth, instruction, K)
+            tracks = end_effector_tracks(model, batch, self._frozen_text(batch, None))
+            assert tracks is not None  # the head exists (checked above)
+            return [track_only_trace(model, batch, tracks[0], instruction, K)]
         batch = observation_batch(rgb, depth, instruction, K)
         has_depth = bool(batch["has_depth"][0])
         h, w = batch["image"].shape[-2:]
@@ -343,7 +369,7 @@ class TraceGenPipeline:
         uvz = self.sample(batch, num_samples, steps, sampler_name, guidance, seed)[0].cpu().numpy()
         if has_depth:
             uvz[..., 2] = np.maximum(uvz[..., 2], model.config.min_predicted_depth)
-        tracks = end_effector_tracks(model, batch)
+        tracks = end_effector_tracks(model, batch, self._frozen_text(batch, None))
         ee_uvz = None if tracks is None else tracks[0]
         spec = model.config.trace
         traces = []
@@ -376,14 +402,19 @@ class TraceGenPipeline:
     __call__ = predict
 
 
-def end_effector_tracks(model: Any, batch: Mapping[str, Any]) -> np.ndarray | None:
+def end_effector_tracks(
+    model: Any, batch: Mapping[str, Any], frozen: Mapping[str, torch.Tensor] | None = None
+) -> np.ndarray | None:
     """The end-effector tracks a model with ``fusion.ee_track`` predicts for a batch of observations:
     (B, L+1, 3) u/W, v/H, z (z at least ``min_predicted_depth``; 0 without depth), or None without the head.
-    What predicted traces carry as ``meta.extra["ee_uvz"]``."""
+    What predicted traces carry as ``meta.extra["ee_uvz"]``.
+
+    Runs :meth:`~tracegen.model.TraceGen.locate_end_effector` (the same track as :meth:`locate` gives, without
+    the visual streams, fusion or decoder); ``frozen``: cached frozen text tokens, as for :meth:`sample`."""
     if getattr(model, "ee_head", None) is None:
         return None
     with torch.no_grad():
-        tracks = model.locate(batch).ee_track.float().cpu().numpy()
+        tracks = model.locate_end_effector(batch, frozen).ee_track.float().cpu().numpy()
     has_depth = np.asarray(batch["has_depth"], dtype=bool)
     tracks[..., 2] = np.where(
         has_depth[:, None], np.maximum(tracks[..., 2], model.config.min_predicted_depth), 0.0
@@ -391,10 +422,50 @@ def end_effector_tracks(model: Any, batch: Mapping[str, Any]) -> np.ndarray | No
     return tracks
 
 
+def track_only_trace(
+    model: Any,
+    batch: Mapping[str, Any],
+    ee_uvz: np.ndarray,
+    instruction: str,
+    K: np.ndarray | None = None,
+) -> Trace:
+    """The trace of a track-only prediction of a batch of one: ``meta.extra["ee_uvz"]`` is the end-effector's
+    track (L+1, 3) and ``meta.extra["trace"]`` is :data:`NOT_SAMPLED`. Its grid was not predicted, so it
+    claims no motion: every point is held at its start point (step 0 exactly as a full prediction's: the query
+    grid and the input depth there, at least ``min_predicted_depth``) and is ``visible`` at step 0 only.
+    ``valid`` covers every step (the track's). A consumer of the grid (point selection, overlays, ADE) has
+    nothing to read after step 0; the controller follows the track (``selection.use_ee_track``), and depth
+    rescaling reads step 0, so the plan is the one of a full prediction with the same track."""
+    spec = model.config.trace
+    has_depth = bool(batch["has_depth"][0])
+    h, w = batch["image"].shape[-2:]
+    with torch.no_grad():
+        start = model.start_points(batch)[0].float().cpu().numpy()  # (N, 3)
+    if has_depth:
+        start[:, 2] = np.maximum(start[:, 2], model.config.min_predicted_depth)
+    uvz = np.repeat(start[:, None], spec.num_steps, axis=1)
+    visible = np.zeros((spec.num_points, spec.num_steps), bool)
+    visible[:, 0] = True
+    meta = TraceMeta(
+        image_size=(int(w), int(h)),
+        K=None if K is None else np.asarray(K, dtype=np.float64),
+        source="tracegen.predict",
+        extra={
+            "instruction": instruction,
+            "trace": NOT_SAMPLED,
+            "sample_index": 0,
+            "ee_uvz": np.asarray(ee_uvz, dtype=np.float64).tolist(),
+        },
+    )
+    return Trace(uvz, np.ones(spec.num_steps, bool), visible, has_depth, meta)
+
+
 __all__ = [
+    "NOT_SAMPLED",
     "TEXT_CACHE_SIZE",
     "TraceGenPipeline",
     "end_effector_tracks",
     "intrinsics_entries",
     "observation_batch",
+    "track_only_trace",
 ]

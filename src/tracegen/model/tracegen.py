@@ -1116,17 +1116,22 @@ class TraceGen(nn.Module):
         sampler: str | None = None,
         guidance: float | None = None,
         seed: int | None = None,
+        track_only: bool = False,
     ) -> list[Trace]:
         """One RGB(-D) observation + instruction -> ``num_samples`` :class:`Trace` objects.
 
         rgb: (H, W, 3) uint8 (or float in [0, 1]). depth: (H, W) metres with 0 or NaN = missing, or None
         (then the traces are 2D: ``has_depth=False``, z = 0). K: (3, 3) intrinsics in pixels, stored in
         the traces' metadata. Predicted z is kept at least ``config.min_predicted_depth`` metres.
+        ``track_only`` (``fusion.ee_track``): one trace with the end-effector's track and no sampled grid,
+        without the decoder (:func:`tracegen.model.pipeline.track_only_trace`).
         """
         from tracegen.model.pipeline import TraceGenPipeline
 
         pipe = TraceGenPipeline(self, text_cache=False)
-        return pipe.predict(rgb, depth, instruction, K, num_samples, steps, sampler, guidance, seed)
+        return pipe.predict(
+            rgb, depth, instruction, K, num_samples, steps, sampler, guidance, seed, track_only=track_only
+        )
 
     # ------------------------------------------------------------------ checkpoints
 

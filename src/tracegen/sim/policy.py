@@ -106,6 +106,8 @@ class PolicyOptions:
 
     checkpoint: a TraceGen checkpoint folder.  server: or a ``tracegen serve`` URL, with ``token``.
     replan_every: re-plan every k frames (0: never).  device: the torch device a local checkpoint runs on.
+    track_only: a local checkpoint predicts only the end-effector's track (no decoder; see
+        :class:`tracegen.control.policy.ModelPredictor`).
     """
 
     checkpoint: str = ""
@@ -113,6 +115,7 @@ class PolicyOptions:
     token: str | None = None
     replan_every: int = 0
     device: str = "cpu"
+    track_only: bool = False
 
 
 PolicyFactory = Callable[[PolicyOptions], Any]
