@@ -374,11 +374,10 @@ class TraceGenPipeline:
         spec = model.config.trace
         traces = []
         for i in range(num_samples):
-            meta = TraceMeta(
-                image_size=(int(w), int(h)),
-                K=None if K is None else np.asarray(K, dtype=np.float64),
-                source="tracegen.predict",
-                extra={
+            meta = prediction_meta(
+                (int(w), int(h)),
+                K,
+                {
                     "instruction": instruction,
                     "sampler": sampler_name,
                     "steps": int(steps),
@@ -422,6 +421,16 @@ def end_effector_tracks(
     return tracks
 
 
+def prediction_meta(image_size: tuple[int, int], K: np.ndarray | None, extra: dict[str, Any]) -> TraceMeta:
+    """The metadata of a predicted trace: image size (W, H), intrinsics (3, 3) pixels or None, ``extra``."""
+    return TraceMeta(
+        image_size=image_size,
+        K=None if K is None else np.asarray(K, dtype=np.float64),
+        source="tracegen.predict",
+        extra=extra,
+    )
+
+
 def track_only_trace(
     model: Any,
     batch: Mapping[str, Any],
@@ -446,11 +455,10 @@ def track_only_trace(
     uvz = np.repeat(start[:, None], spec.num_steps, axis=1)
     visible = np.zeros((spec.num_points, spec.num_steps), bool)
     visible[:, 0] = True
-    meta = TraceMeta(
-        image_size=(int(w), int(h)),
-        K=None if K is None else np.asarray(K, dtype=np.float64),
-        source="tracegen.predict",
-        extra={
+    meta = prediction_meta(
+        (int(w), int(h)),
+        K,
+        {
             "instruction": instruction,
             "trace": NOT_SAMPLED,
             "sample_index": 0,
