@@ -188,7 +188,8 @@ class TrainConfig:
         ``end_effector`` (only the goal net's and the end-effector head's losses, without the visual
         streams or the decoder: what the controller follows, several times faster per step; the trace
         itself is left as it was). With ``end_effector`` and no ``train_only``, the run trains
-        ``END_EFFECTOR_PARAMETERS``.
+        ``END_EFFECTOR_PARAMETERS``. Validation still reports the trace's loss and metrics, which this
+        objective does not change: ``best`` is then no better than ``final``.
     feature_cache: directory of the on-disk frozen-feature cache (None: run the frozen encoders every step).
     find_unused_parameters: DDP's option; False (faster: no graph walk each step) needs every trained
         parameter to take part in the loss, checked once at the start (one clear error otherwise).
