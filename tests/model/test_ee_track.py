@@ -30,6 +30,32 @@ def test_untrained_head_goes_along_the_step_and_ends_at_it():
     assert bool((along[1:] >= along[:-1]).all())
 
 
+@pytest.mark.parametrize("via", [False, True])
+def test_end_at_goal_lands_the_last_step_on_the_step_whatever_the_residual(via):
+    """fusion.ee_end_at_goal: a trained (nonzero) residual still shapes the path but cannot move its end
+    in u, v; z keeps its residual (the dip's depth). Without the flag the same weights end elsewhere."""
+    torch.manual_seed(0)
+    kwargs = {"text_dim": 6, "steps": 5, "hidden": 16, "via": via}
+    free, exact = EndEffectorHead(**kwargs), EndEffectorHead(**kwargs, end_at_goal=True)
+    for p in free.parameters():
+        torch.nn.init.normal_(p, std=0.5)
+    exact.load_state_dict(free.state_dict())
+    text, step = torch.randn(3, 6), torch.randn(3, 3)
+    via_step = torch.randn(3, 3) if via else None
+    with torch.no_grad():
+        a = free(text, step, via_step=via_step).displacement
+        b = exact(text, step, via_step=via_step).displacement
+    assert float((a[:, -1, :2] - step[:, :2]).abs().max()) > 1e-2  # the residual moves the free end
+    torch.testing.assert_close(b[:, -1, :2], step[:, :2])
+    torch.testing.assert_close(b[..., 2], a[..., 2])
+    assert float((b[:, :-1, :2] - a[:, :-1, :2]).abs().max()) > 1e-3  # the path is not the straight step
+
+
+def test_ee_end_at_goal_needs_the_head(make_small_config):
+    with pytest.raises(ConfigError, match="ee_end_at_goal"):
+        dataclasses.replace(_with_goal(make_small_config).fusion, ee_end_at_goal=True)
+
+
 def test_ee_track_needs_the_goal_net(make_small_config):
     fusion = make_small_config().fusion
     with pytest.raises(ConfigError, match="ee_track"):
@@ -260,3 +286,19 @@ def test_the_end_effector_objective_trains_only_what_its_track_needs(make_small_
     assert reached <= {"goal_net", "ee_head", "text"}
     with pytest.raises(ConfigError, match="objective"):
         m.loss(with_ee, objective="decoder")
+
+
+def test_a_warm_up_turns_end_at_goal_on_over_a_pretrained_checkpoint(make_small_config, tmp_path):
+    """``model_overrides`` reach a checkpoint the warm-up starts from: same weights, the new setting."""
+    from tracegen.train.config import TrainConfig
+    from tracegen.train.trainer import default_model_factory
+
+    torch.manual_seed(0)
+    TraceGen(_with_ee_head(make_small_config)).save_pretrained(tmp_path / "pre")
+    config = TrainConfig(model="tiny", model_overrides=("fusion.ee_end_at_goal=true",))
+    model = default_model_factory(config, str(tmp_path / "pre"))
+    assert model.config.fusion.ee_end_at_goal and model.ee_head.end_at_goal
+    plain = TraceGen.from_pretrained(tmp_path / "pre")
+    assert not plain.ee_head.end_at_goal
+    for (name, a), (_, b) in zip(model.state_dict().items(), plain.state_dict().items(), strict=True):
+        torch.testing.assert_close(a, b, msg=name)

@@ -181,6 +181,10 @@ class FusionConfig:
         logged track within ``VIA_HEIGHT_M`` of its lowest height over the table; for a track that starts
         that low, a held cloth edge, the lowest after it first rises ``VIA_LIFT_M``), and the head's path
         goes start -> via -> end (needs ``ee_height``).
+    ee_end_at_goal: the head's track ends exactly on the goal place in the image (its u, v residual is
+        taken back along the path's schedule, so it is zero at the last step). Without it the head, taught
+        on the training trace's places plus ``goal_noise``, learns to stop short of the place it is given
+        (regression dilution: measured 0.93 of the net's step on held-out block and clothes windows).
     motion_gate: a :class:`tracegen.model.motion_gate.MotionGate` multiplies each point's predicted
         displacement by the probability (from its local condition) that it moves, trained with a binary
         cross-entropy (weight ``motion_gate_supervision``) on the training trace's moving points (needs
@@ -228,6 +232,7 @@ class FusionConfig:
     ee_height_legs: bool = False
     ee_path_loss: float = 0.0
     ee_via: bool = False
+    ee_end_at_goal: bool = False
     motion_gate: bool = False
     motion_gate_supervision: float = 0.1
     goal_channels: int = 48
@@ -276,6 +281,8 @@ class FusionConfig:
             raise ConfigError("fusion.ee_height: needs fusion.ee_track")
         if self.ee_path_loss < 0:
             raise ConfigError("fusion.ee_path_loss: must be >= 0")
+        if self.ee_end_at_goal and not self.ee_track:
+            raise ConfigError("fusion.ee_end_at_goal: needs fusion.ee_track")
         if self.ee_height_legs and not self.ee_height:
             raise ConfigError("fusion.ee_height_legs: needs fusion.ee_height")
         if self.ee_via and not self.ee_height:

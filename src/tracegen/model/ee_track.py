@@ -41,7 +41,9 @@ class EndEffectorOutput(NamedTuple):
 class EndEffectorHead(nn.Module):
     """(pooled instruction (B, D), normalised step (B, 3)[, start height (B,) metres][, normalised step
     to the via place (B, 3)]) -> :class:`EndEffectorOutput`: displacement_l = profile_l * step + residual_l,
-    or with the via place a_l * via_step + b_l * (step - via_step) + residual_l (a, b monotone to 1)."""
+    or with the via place a_l * via_step + b_l * (step - via_step) + residual_l (a, b monotone to 1).
+    ``end_at_goal``: the u, v residual is replaced by residual_l - profile_l * residual_L, so the last
+    displacement's u, v is the step's exactly."""
 
     def __init__(
         self,
@@ -51,9 +53,11 @@ class EndEffectorHead(nn.Module):
         heights: bool = False,
         via: bool = False,
         height_legs: bool = False,
+        end_at_goal: bool = False,
     ) -> None:
         super().__init__()
         self.steps = steps
+        self.end_at_goal = end_at_goal
         self.via = via
         self.height_legs = height_legs
         inputs = text_dim + 3 + int(heights) + 3 * int(via)
@@ -90,6 +94,10 @@ class EndEffectorHead(nn.Module):
         h = self.net(torch.cat(inputs, dim=-1))
         profile = self.profile(h).softmax(dim=-1).cumsum(dim=-1)  # (B, L), increasing to 1
         residual = self.residual(h).reshape(-1, self.steps, 3)
+        if self.end_at_goal:
+            # u, v: the residual is taken back along the schedule, so the last step is the step itself
+            uv = residual[..., :2] - profile[..., None] * residual[:, -1:, :2]
+            residual = torch.cat([uv, residual[..., 2:]], dim=-1)
         first = None
         if self.via_profile is None or via_step is None:
             displacement = profile[..., None] * step.float()[:, None, :] + residual

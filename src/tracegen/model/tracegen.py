@@ -227,6 +227,7 @@ class TraceGen(nn.Module):
                 heights=fc.ee_height,
                 via=fc.ee_via,
                 height_legs=fc.ee_height_legs,
+                end_at_goal=fc.ee_end_at_goal,
             )
             if fc.ee_track
             else None

@@ -197,14 +197,17 @@ def autocast(device: torch.device, precision: str) -> contextlib.AbstractContext
 
 def default_model_factory(config: TrainConfig, init_from: str | None) -> nn.Module:
     """A ``TraceGen`` loaded from ``init_from`` (a checkpoint), else randomly initialised from
-    ``config.model``: a preset name, a config file, or a checkpoint directory (its architecture only)."""
+    ``config.model``: a preset name, a config file, or a checkpoint directory (its architecture only).
+    ``config.model_overrides`` apply to the loaded config either way (on a checkpoint: settings that
+    keep its tensors, e.g. ``fusion.goal_noise``)."""
     from tracegen.model import TraceGen, load_config
 
+    overrides = list(config.model_overrides)
     if init_from and init_from != "scratch":
-        return TraceGen.from_pretrained(init_from)
+        return TraceGen.from_pretrained(init_from, overrides=overrides)
     if (Path(config.model) / "config.json").is_file():
-        return TraceGen(TraceGen.from_pretrained(config.model).config)
-    return TraceGen(load_config(config.model, list(config.model_overrides)))
+        return TraceGen(TraceGen.from_pretrained(config.model, overrides=overrides).config)
+    return TraceGen(load_config(config.model, overrides))
 
 
 def resolve_image_size(config: TrainConfig, model: nn.Module) -> TrainConfig:
