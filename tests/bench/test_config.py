@@ -31,6 +31,8 @@ def test_overrides_replace_fields():
         ("demo_counts=[0]", "demo_counts"),
         ("eval_seed=1000", "evaluation seeds 1000..1000"),
         ("references=[oracle]", "references"),
+        ("robot_objective=video", "robot_objective"),
+        ("robot_warmup_steps=0", "robot_warmup_steps"),
     ],
 )
 def test_bad_values_are_refused_naming_the_field(override, needle):
@@ -43,6 +45,42 @@ def test_paper_expands_to_every_experiment_in_order_and_unknown_names_are_refuse
     assert expand_experiments(["speed", "warmup"]) == ("warmup", "speed")
     with pytest.raises(InputError, match="'tables'"):
         expand_experiments(["tables"])
+
+
+def _recorded_keys(tmp_path, overrides, robot: bool):
+    """The stage keys of one pretraining and one warm-up (robot: on FR3 demonstrations) under
+    ``overrides`` of the smoke budget, recorded instead of built."""
+    from types import SimpleNamespace
+
+    from tracegen.bench.stages import Stages
+
+    keys: dict[str, list] = {}
+
+    class Recorder:
+        def run(self, name, key, build, code=()):
+            keys.setdefault(name, []).append(key)
+            record = {"checkpoint": str(tmp_path / "ckpt"), "dataset": str(tmp_path / "data")}
+            return SimpleNamespace(digest=name, record=record, path=tmp_path)
+
+    stages = Stages(Recorder(), resolve_config("smoke", overrides))
+    pre = stages.pretrain(("hand",), 0)
+    stages.warmup(pre, pre, [pre], 0, robot=robot)
+    return keys["pretrain_hand"][0], keys["warmup_pretrained"][0]
+
+
+def test_fr3_warmups_train_the_end_effector_objective_and_hand_videos_the_whole_loss(tmp_path):
+    """Warm-ups on FR3 demonstrations (which log the end-effector) train robot_objective for
+    robot_warmup_steps with robot_model_overrides; hand videos (no end-effector track) the whole loss for
+    warmup_steps; robot_objective=trace puts the FR3 warm-ups back on the whole loss."""
+    sizes = ["warmup_steps=3", "robot_warmup_steps=7"]
+    _, robot = _recorded_keys(tmp_path, sizes, robot=True)
+    _, human = _recorded_keys(tmp_path, sizes, robot=False)
+    _, whole = _recorded_keys(tmp_path, [*sizes, "robot_objective=trace"], robot=True)
+    assert robot["config"]["objective"] == "end_effector" and robot["config"]["steps"] == 7
+    assert robot["config"]["model_overrides"] == ["fusion.ee_end_at_goal=true", "fusion.goal_noise=0.0"]
+    for cfg, steps in ((human["config"], 3), (whole["config"], 7)):
+        assert cfg.get("objective", "trace") == "trace" and cfg["steps"] == steps
+        assert not cfg.get("model_overrides")
 
 
 def test_warmup_overrides_reach_the_warmups_and_leave_the_pretraining_key_alone(tmp_path):

@@ -24,6 +24,11 @@ EVAL_TASKS = ("block", "ball", "brush", "clothes")
 REFERENCES = ("expert", "gt_trace", "no_motion")
 PRETRAIN_SOURCES = ("none", "hand", "robots", "full")
 INITS = ("pretrained", "scratch")
+OBJECTIVES = ("trace", "end_effector")
+END_EFFECTOR_MODEL = ("fusion.ee_end_at_goal=true", "fusion.goal_noise=0.0")
+"""Model settings of the end-effector warm-ups: the head's track ends on the goal place it is given,
+and it is taught on the demonstrations' exact places (the teacher's noise was for the decoder, which
+this objective does not train; with it the head stopped short and underfit its 20 windows)."""
 
 
 @dataclass(frozen=True)
@@ -39,6 +44,12 @@ class BenchConfig:
         (and the ``warmup`` preset for warm-ups) overridden; ``model_overrides`` of the architecture.
     warmup_overrides: overrides of the warm-up runs only (after ``train_overrides``), e.g.
         ``optim.lr=3e-4``: the pretraining stages keep their keys and stay cached.
+    robot_objective / robot_warmup_steps / robot_model_overrides: warm-ups on FR3 demonstrations (the
+        warm-up, ablation and sorting experiments; their episodes log the end-effector) train this
+        objective for these steps with these model settings (``end_effector``: only the goal net and the
+        end-effector head, which give the track the controller follows, at ~1/6 of the CPU per step;
+        ``trace``: the whole loss for ``warmup_steps``). The human -> robot warm-up (hand videos carry no
+        end-effector track) always trains the whole loss for ``warmup_steps``.
     samples / steps / sampler: trace prediction (samples per observation, solver steps).
     sorting_demos / sorting_rollouts: the 4-step sort (paper Table 3).
     forge_episodes: simulated FR3 block episodes per camera kind (fixed, handheld) for TraceForge's
@@ -62,6 +73,9 @@ class BenchConfig:
     train_overrides: tuple[str, ...] = ("save_every=250",)
     model_overrides: tuple[str, ...] = ()
     warmup_overrides: tuple[str, ...] = ()
+    robot_objective: str = "end_effector"
+    robot_warmup_steps: int = 1200
+    robot_model_overrides: tuple[str, ...] = END_EFFECTOR_MODEL
     train_seeds: tuple[int, ...] = (0,)
     samples: int = 4
     steps: int = 10
@@ -84,7 +98,7 @@ class BenchConfig:
             )
         positive = ("rollouts", "corpus_episodes", "pretrain_steps", "warmup_steps", "batch_size", "samples")
         positive += ("steps", "sorting_demos", "sorting_rollouts", "forge_episodes", "speed_predictions")
-        positive += ("workers", "human_videos")
+        positive += ("workers", "human_videos", "robot_warmup_steps")
         bad = [name for name in positive if getattr(self, name) < 1]
         if bad:
             raise ConfigError(f"bench: {', '.join(bad)} must be >= 1")
@@ -96,6 +110,10 @@ class BenchConfig:
             raise ConfigError(
                 f"bench: evaluation seeds {self.eval_seed}..{self.eval_seed + self.rollouts - 1} must lie in "
                 f"[0, {self.split_eval_seeds}), the layouts the warm-up demonstrations are kept away from"
+            )
+        if self.robot_objective not in OBJECTIVES:
+            raise ConfigError(
+                f"bench.robot_objective: expected one of {list(OBJECTIVES)}, got {self.robot_objective!r}"
             )
         unknown_refs = set(self.references) - set(REFERENCES)
         if unknown_refs:
@@ -133,6 +151,7 @@ def _smoke() -> BenchConfig:
         ),
         pretrain_steps=2,
         warmup_steps=2,
+        robot_warmup_steps=2,
         batch_size=2,
         train_overrides=("save_every=100000", "progress=false", "log_every=1"),
         model_overrides=SMOKE_MODEL,
@@ -159,6 +178,7 @@ def _quick() -> BenchConfig:
         corpus_episodes=20,
         pretrain_steps=30,
         warmup_steps=15,
+        robot_warmup_steps=90,
         train_overrides=("save_every=100000", "log_every=5"),
         samples=2,
         steps=10,
@@ -172,9 +192,10 @@ def _quick() -> BenchConfig:
 
 def _full() -> BenchConfig:
     """The paper's counts where the machine allows: 4 tasks, 10 rollouts per task and condition, 5 and
-    15 demos, 400 pretraining steps and 300 warm-up steps per run (the ``warmup`` preset's own). On a
-    2-core AVX2 CPU in fp32: pretraining 11-26 min per source, a 300-step warm-up ~13 min, a model
-    rollout 6-22 s, depending on the load (docs/bench.md)."""
+    15 demos, 400 pretraining steps, 1200 end-effector warm-up steps on FR3 demonstrations and 300
+    whole-loss steps on hand videos (the ``warmup`` preset's own). On a 2-core AVX2 CPU in fp32:
+    pretraining 11-26 min per source, a 1200-step end-effector warm-up ~10-14 min, a 300-step whole-loss
+    warm-up ~13 min, a model rollout 6-22 s, depending on the load (docs/bench.md)."""
     return BenchConfig()
 
 
@@ -190,7 +211,9 @@ __all__ = [
     "BUDGETS",
     "EVAL_TASKS",
     "EXPERIMENTS",
+    "END_EFFECTOR_MODEL",
     "INITS",
+    "OBJECTIVES",
     "PRETRAIN_SOURCES",
     "REFERENCES",
     "BenchConfig",

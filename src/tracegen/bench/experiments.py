@@ -110,13 +110,32 @@ def _model_rows(
             exp.overlays += r.get("overlays", [])[: stages.config.overlays]
 
 
-def _warmups(stages: Stages, sources: tuple[str, ...], data: Callable[[], list[StageOutput]], init: str):
-    """One warm-up per training seed (from the pretraining on ``sources``, or from random weights)."""
+def _warmups(
+    stages: Stages,
+    sources: tuple[str, ...],
+    data: Callable[[], list[StageOutput]],
+    init: str,
+    robot: bool = True,
+):
+    """One warm-up per training seed (from the pretraining on ``sources``, or from random weights);
+    ``robot``: the data are FR3 demonstrations (:meth:`Stages.warmup`)."""
     out = []
     for seed in stages.config.train_seeds:
         pre = stages.pretrain(sources, seed)
-        out.append(stages.warmup(pre if init == "pretrained" else None, pre, data(), seed))
+        out.append(stages.warmup(pre if init == "pretrained" else None, pre, data(), seed, robot=robot))
     return out
+
+
+def _robot_warmup_note(c: Any) -> str:
+    """What the FR3 warm-ups trained: the objective, its steps and model settings."""
+    if c.robot_objective == "end_effector":
+        settings = f" with {', '.join(c.robot_model_overrides)}" if c.robot_model_overrides else ""
+        return (
+            f"FR3 warm-ups: {c.robot_warmup_steps} steps of the end-effector objective (the goal net and the "
+            f"end-effector head, whose track the controller follows; the trace decoder stays as "
+            f"initialised){settings}."
+        )
+    return f"FR3 warm-ups: {c.robot_warmup_steps} steps of the whole loss."
 
 
 def _with_references(stages: Stages, exp: Experiment) -> None:
@@ -143,6 +162,7 @@ def run_warmup(stages: Stages) -> Experiment:
             _model_rows(stages, cond, ws, paper_rate, exp, overlays=init == "pretrained")
             exp.runs[cond] = ws[0].record["run"]
     exp.runs["pretraining (full corpus)"] = stages.pretrain(FULL_CORPUS, c.train_seeds[0]).record["run"]
+    exp.notes.append(_robot_warmup_note(c))
     _with_references(stages, exp)
     paper_overall = {f"{n} demos, {i}": v for (n, i), v in paper.WARMUP_OVERALL.items()}
     exp.overall = overall_rows(exp.rows, paper_overall)
@@ -159,7 +179,7 @@ def run_human(stages: Stages) -> Experiment:
         "filmed by a hand-held camera in a restyled scene and forged by TraceForge (no FR3 data).",
     )
     for init in INITS:
-        ws = _warmups(stages, FULL_CORPUS, lambda: [stages.human_videos()], init)
+        ws = _warmups(stages, FULL_CORPUS, lambda: [stages.human_videos()], init, robot=False)
         cond = f"human videos, {init}"
         _model_rows(stages, cond, ws, lambda t: None, exp, overlays=init == "pretrained")
         exp.runs[cond] = ws[0].record["run"]
@@ -194,6 +214,7 @@ def run_ablation(stages: Stages) -> Experiment:
         + ", ".join(f"{k} = {v}" for k, v in paper.ABLATION_SOURCES_IN_PAPER.items())
         + "; the paper measured ball and block only."
     )
+    exp.notes.append(_robot_warmup_note(c))
     _with_references(stages, exp)
     exp.overall = overall_rows(exp.rows, paper.ABLATION_OVERALL)
     return exp
@@ -224,6 +245,7 @@ def run_sorting(stages: Stages) -> Experiment:
         exp.runs[init] = ws[0].record["run"]
         for r in records:
             exp.overlays += r.get("overlays", [])[: c.overlays]
+    exp.notes.append(_robot_warmup_note(c))
     exp.rows += _references(stages, SORTING_TASK, c.sorting_rollouts)
     exp.overall = overall_rows(exp.rows, {})
     return exp

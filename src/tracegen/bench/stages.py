@@ -268,22 +268,35 @@ class Stages:
         return self.cache.run(f"pretrain_{'+'.join(sources)}", key, build, code=TRAIN_CODE)
 
     def warmup(
-        self, init: StageOutput | None, arch: StageOutput, data: list[StageOutput], seed: int
+        self,
+        init: StageOutput | None,
+        arch: StageOutput,
+        data: list[StageOutput],
+        seed: int,
+        robot: bool = False,
     ) -> StageOutput:
         """Warm-up (``tracegen.train.warmup``) from ``init``'s checkpoint, or from random weights with
-        ``arch``'s architecture when ``init`` is None, on the forged ``data``."""
+        ``arch``'s architecture when ``init`` is None, on the forged ``data``. ``robot``: the data are
+        FR3 demonstrations with the end-effector's track, warmed up with ``robot_objective`` for
+        ``robot_warmup_steps`` (else the whole loss for ``warmup_steps``)."""
         from tracegen.train.warmup import warmup_config
 
         c = self.config
-        overrides = (
-            f"steps={c.warmup_steps}",
+        end_effector = robot and c.robot_objective == "end_effector"
+        steps = c.robot_warmup_steps if robot else c.warmup_steps
+        overrides: tuple[str, ...] = (
+            f"steps={steps}",
             f"batch_size={c.batch_size}",
-            f"schedule.warmup_steps={max(1, min(FINETUNE_WARMUP_MAX, c.warmup_steps // 5))}",
+            f"schedule.warmup_steps={max(1, min(FINETUNE_WARMUP_MAX, steps // 5))}",
             "val.every=0",
             f"seed={seed}",
             *c.train_overrides,
-            *c.warmup_overrides,
         )
+        if end_effector:
+            overrides += ("objective=end_effector",)
+            if c.robot_model_overrides:
+                overrides += (f"model_overrides={list(c.robot_model_overrides)}",)
+        overrides += c.warmup_overrides
         source = init.record["checkpoint"] if init is not None else "scratch"
         config = warmup_config(
             source,
