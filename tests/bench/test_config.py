@@ -86,27 +86,8 @@ def test_fr3_warmups_train_the_end_effector_objective_and_hand_videos_the_whole_
 def test_warmup_overrides_reach_the_warmups_and_leave_the_pretraining_key_alone(tmp_path):
     """bench.warmup_overrides change the warm-up runs (their config and stage key) and not the pretraining
     stage, so a tuned warm-up reuses a cached pretrained model."""
-    from types import SimpleNamespace
-
-    from tracegen.bench.stages import Stages
-
-    keys: dict[str, list] = {}
-
-    class Recorder:
-        def run(self, name, key, build, code=()):
-            keys.setdefault(name, []).append(key)
-            record = {"checkpoint": str(tmp_path / "ckpt"), "dataset": str(tmp_path / "data")}
-            return SimpleNamespace(digest=name, record=record, path=tmp_path)
-
-    def stage_keys(overrides):
-        keys.clear()
-        stages = Stages(Recorder(), resolve_config("smoke", overrides))
-        pre = stages.pretrain(("hand",), 0)
-        stages.warmup(pre, pre, [pre], 0)
-        return keys["pretrain_hand"][0], keys["warmup_pretrained"][0]
-
-    pre_a, warm_a = stage_keys([])
-    pre_b, warm_b = stage_keys(['warmup_overrides=["optim.lr=3e-4"]'])
+    pre_a, warm_a = _recorded_keys(tmp_path, [], robot=False)
+    pre_b, warm_b = _recorded_keys(tmp_path, ['warmup_overrides=["optim.lr=3e-4"]'], robot=False)
     assert pre_a == pre_b
     assert warm_a != warm_b
     assert warm_b["config"]["optim"]["lr"] == 3e-4 and warm_a["config"]["optim"]["lr"] != 3e-4
