@@ -6,7 +6,8 @@ then the trace errors (moving ADE / FDE, lead FDE) of samples drawn with three s
 decoder: the net's (what prediction does), the training trace's own (an oracle: how good the traces get with
 a perfect goal net) and the trace's places of another sample of the batch (swapped: if this changes nothing,
 the decoder ignores the places) — and, with an end-effector head (``fusion.ee_track``), the errors of its
-track against the logged one (and of the via place, ``fusion.ee_via``; with heights, ``fusion.ee_height``,
+track against the logged one (and per task its reach: how far along the logged 2D step its last step goes,
+and along the step between the net's places it was given) (and of the via place, ``fusion.ee_via``; with heights, ``fusion.ee_height``,
 how far its lowest point lies above the logged one's, per task). Then the rigid reference — every
 true lead point moved by the true step from the start place to the goal place (how far a perfect gate and
 goal get with a rigid move) — and, with a lead prior (``fusion.goal_prior``), the mean gate on the lead
@@ -51,6 +52,24 @@ def track_errors_3d(track, batch):
     moved = truth[:, 0] + pred[rows, last] - pred[:, 0]
     moved_err = torch.linalg.vector_norm(moved - truth[rows, last], dim=-1)
     return start[has] * 100.0, end[has] * 100.0, moved_err[has] * 100.0
+
+
+def track_reach(track, batch, places):
+    """Per sample: (the predicted track's last-step 2D displacement projected on the logged one, over the
+    logged one's squared length — 1 = it goes as far as the logged end-effector, < 1 it stops short) and
+    (the same against the step between the ``places`` (B, 2, 2) the head was given: the head's own
+    shortfall)."""
+    import torch
+
+    truth = batch["ee_uvz"].float()
+    last = batch["valid"].long().cumsum(1).argmax(1)
+    rows = torch.arange(len(truth))
+    logged = truth[rows, last, :2] - truth[:, 0, :2]
+    moved = track[:, -1, :2].float().cpu() - track[:, 0, :2].float().cpu()
+    given = (places[:, 0] - places[:, 1]).float().cpu()
+    reach = (moved * logged).sum(-1) / (logged * logged).sum(-1).clamp_min(1e-12)
+    own = (moved * given).sum(-1) / (given * given).sum(-1).clamp_min(1e-12)
+    return reach, own
 
 
 def task_rows(batch) -> dict[str, list[int]]:
@@ -190,6 +209,7 @@ def main() -> None:
         dataset = open_datasets(data, TraceSpec()).train
         batch = collate([dataset[i] for i in range(min(args.samples, len(dataset)))])
         located = model.locate(batch)
+        net_places = located.places.positions[:, :2].detach()
         truth, has = model.keypoint_places(batch, "lead")
         err_all = torch.linalg.vector_norm(located.places.positions[:, :2] - truth, dim=-1) * REFERENCE_PX
         err = err_all[has]
@@ -253,6 +273,8 @@ def main() -> None:
                 if via_all is not None:
                     via_px = via_all[index][has_via_all[index]]
                     cells.append(f"via place {via_px.median():.1f} / {via_px.mean():.1f} px")
+                reach, own = track_reach(located.ee_track[index], _select(batch, rows), net_places[index])
+                cells.append(f"reach {reach.median():.2f} of the logged step, {own.median():.2f} of the net's")
                 print(f"    {task} ({len(rows)}): end-effector track, " + "; ".join(cells))
         if args.places_only:
             continue
