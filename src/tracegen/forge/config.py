@@ -117,6 +117,11 @@ class OcclusionConfig:
         look unchanged at their query pixels (the hand-held simulated renders).
     flat_still_at_query: a flat point kept because the scene around it is still stays at its query
         pixel (False: at its dense-flow prediction, which wanders by up to ``flat_max_shift_px``).
+    flat_follow_min_px: a flat point whose scene is still (the ``flat_max_shift_px`` test) follows its
+        agreeing textured neighbours only once their median displacement reaches this many pixels;
+        smaller agreed displacements are their chained LK's slide on weak texture (the white table of
+        the human coffee pour), which the flat point copied frame by frame. 0 gives the previous
+        behaviour (neighbour agreement always wins).
     """
 
     enabled: bool = True
@@ -144,7 +149,8 @@ class OcclusionConfig:
     hold_quantile: float = 1.0
     hold_max_camera_px: float = 0.5
     flat_still_at_query: bool = True
-    RANGES: ClassVar[Rules] = {"*": P, "dense_preset": NN, "hold_margin": NN}
+    flat_follow_min_px: float = 1.0
+    RANGES: ClassVar[Rules] = {"*": P, "dense_preset": NN, "hold_margin": NN, "flat_follow_min_px": NN}
 
 
 @dataclass(frozen=True)

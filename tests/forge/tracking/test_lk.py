@@ -7,7 +7,13 @@ import pytest
 
 from tracegen.forge.config import OcclusionConfig, TrackingConfig
 from tracegen.forge.synthetic import make_scene
-from tracegen.forge.tracking.lk import LKTracker, appearance_ok, sample_patches
+from tracegen.forge.tracking.lk import (
+    LKTracker,
+    appearance_ok,
+    flat_neighbours,
+    flat_prediction,
+    sample_patches,
+)
 from tracegen.trace import query_grid
 
 FRAMES = 16
@@ -222,3 +228,48 @@ def test_no_point_is_held_while_the_camera_moves():
     assert held_share(result) < 0.05
     end_x = result.uv[ramp, -1, 0][result.visible[ramp, -1]]
     assert np.median(np.abs(end_x - (queries[ramp, 0][result.visible[ramp, -1]] + 3.5))) < 0.5
+
+
+def ring_around_a_flat_point(ring_shift, flat_shift=(0.0, 0.0)):
+    """One flat point at (48, 48) of a 96x96 frame, a ring of 8 textured neighbours 10 px away whose
+    accepted positions moved by ring_shift, and 12 textured points far away that stay (a still camera);
+    returns flat_prediction's inputs but the config: the flat point's dense-flow prediction moved by
+    flat_shift."""
+    ring = [[48.0 + dx, 48.0 + dy] for dx in (-10, 0, 10) for dy in (-10, 0, 10) if dx or dy]
+    far = [[x, y] for x in (5.0, 90.0) for y in (5.0, 25.0, 70.0, 90.0)] + [[25, 5], [70, 5], [25, 90], [70, 90]]
+    queries = np.array([[48.0, 48.0], *ring, *far])
+    flat = np.zeros(len(queries), bool)
+    flat[0] = True
+    cand = queries.copy()
+    cand[1:9] += ring_shift
+    pred = cand.copy()
+    pred[0] += flat_shift
+    ok = np.ones(len(queries), bool)
+    return queries, cand, ok, flat, pred
+
+
+@pytest.mark.parametrize("follow_min_px, expected", [(1.0, (0.0, 0.0)), (0.0, (0.5, 0.2))])
+def test_a_still_flat_point_does_not_copy_its_neighbours_sub_pixel_slide(follow_min_px, expected):
+    """The white table of the coffee pour: flat points sit at their query pixel, but in the frames where
+    their weakly textured neighbours agree on a small LK slide they copied it, and the largest
+    displacement (the still drift) is that slide. Below flat_follow_min_px a still flat point stays
+    (0 gives the previous behaviour)."""
+    queries, cand, ok, flat, pred = ring_around_a_flat_point(ring_shift=(0.5, 0.2))
+    cfg = OcclusionConfig(flat_follow_min_px=follow_min_px)
+    neighbours, near = flat_neighbours(queries, flat, ~flat, (96, 96), cfg)
+    out, visible = flat_prediction(
+        queries, cand, ok, np.nonzero(flat)[0], np.nonzero(~flat)[0], neighbours, near, pred, cfg
+    )
+    assert visible[0]
+    assert np.allclose(out[0], queries[0] + expected, atol=1e-9)
+
+
+def test_a_flat_point_still_follows_neighbours_that_clearly_move():
+    queries, cand, ok, flat, pred = ring_around_a_flat_point(ring_shift=(1.2, 0.0), flat_shift=(1.2, 0.0))
+    cfg = OcclusionConfig()
+    neighbours, near = flat_neighbours(queries, flat, ~flat, (96, 96), cfg)
+    out, visible = flat_prediction(
+        queries, cand, ok, np.nonzero(flat)[0], np.nonzero(~flat)[0], neighbours, near, pred, cfg
+    )
+    assert visible[0]
+    assert np.allclose(out[0], queries[0] + [1.2, 0.0], atol=1e-9)

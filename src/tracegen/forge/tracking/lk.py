@@ -391,7 +391,8 @@ def flat_prediction(
     neighbours when at least ``flat_min_neighbours`` are near and all agree within
     ``flat_max_spread_px``; otherwise it stays at its dense-flow prediction only while that and the
     camera motion (the dominant similarity of the accepted textured points) stay within
-    ``flat_max_shift_px`` of its query pixel.
+    ``flat_max_shift_px`` of its query pixel. Where both hold, the still test wins while the neighbours'
+    median displacement is below ``flat_follow_min_px`` (their LK slide, not motion).
     """
     fq = queries[flat_idx]
     if neighbours.shape[1] == 0:
@@ -420,5 +421,8 @@ def flat_prediction(
             np.linalg.norm(dense - fq, axis=1) <= cfg.flat_max_shift_px
         )
     kept = fq if cfg.flat_still_at_query else dense
-    out = np.where(agree[:, None], fq + median, np.where(still[:, None], kept, dense))
+    # A still flat point does not follow its neighbours' agreed displacement while that is smaller than
+    # flat_follow_min_px: such a displacement is the neighbours' LK slide, not motion.
+    follow = agree & ~(still & (np.linalg.norm(median, axis=1) < cfg.flat_follow_min_px))
+    out = np.where(follow[:, None], fq + median, np.where(still[:, None], kept, dense))
     return out, agree | still
