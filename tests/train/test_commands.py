@@ -71,6 +71,18 @@ def test_train_then_warmup(datasets, tmp_path: Path, capsys):
     assert model.config == TraceGen.from_pretrained(run / "final").config
 
 
+def test_the_end_effector_adapt_preset_trains_what_the_controller_follows():
+    """--adapt end-effector: the end-effector objective, its 1200 steps and model settings; --steps and
+    other flags still win."""
+    from tracegen.train.warmup import warmup_config
+
+    cfg = warmup_config("ckpt", ("demos",), adapt="end-effector")
+    assert cfg.objective == "end_effector" and cfg.steps == 1200 and cfg.train_only == ()
+    assert cfg.model_overrides == ("fusion.ee_end_at_goal=true", "fusion.goal_noise=0.0")
+    assert warmup_config("ckpt", ("demos",), adapt="end-effector", overrides=("steps=50",)).steps == 50
+    assert warmup_config("ckpt", ("demos",)).objective == "trace"
+
+
 def test_warmup_from_scratch_needs_an_architecture(datasets, tmp_path: Path, capsys):
     _, demos = datasets
     assert main(["warmup", "--from", "scratch", "--data", str(demos), "--out", str(tmp_path / "w")]) == 1

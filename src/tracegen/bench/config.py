@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from tracegen.config import resolve
 from tracegen.demo import DEMO_FORGE, DEMO_RENDER, SMOKE_MODEL
 from tracegen.errors import ConfigError
+from tracegen.train.config import END_EFFECTOR_WARMUP_MODEL, END_EFFECTOR_WARMUP_STEPS
 
 EXPERIMENTS = ("warmup", "human", "ablation", "sorting", "forge", "speed")
 EVAL_TASKS = ("block", "ball", "brush", "clothes")
@@ -25,10 +26,6 @@ REFERENCES = ("expert", "gt_trace", "no_motion")
 PRETRAIN_SOURCES = ("none", "hand", "robots", "full")
 INITS = ("pretrained", "scratch")
 OBJECTIVES = ("trace", "end_effector")
-END_EFFECTOR_MODEL = ("fusion.ee_end_at_goal=true", "fusion.goal_noise=0.0")
-"""Model settings of the end-effector warm-ups: the head's track ends on the goal place it is given,
-and it is taught on the demonstrations' exact places (the teacher's noise was for the decoder, which
-this objective does not train; with it the head stopped short and underfit its 20 windows)."""
 
 
 @dataclass(frozen=True)
@@ -74,8 +71,8 @@ class BenchConfig:
     model_overrides: tuple[str, ...] = ()
     warmup_overrides: tuple[str, ...] = ()
     robot_objective: str = "end_effector"
-    robot_warmup_steps: int = 1200
-    robot_model_overrides: tuple[str, ...] = END_EFFECTOR_MODEL
+    robot_warmup_steps: int = END_EFFECTOR_WARMUP_STEPS
+    robot_model_overrides: tuple[str, ...] = END_EFFECTOR_WARMUP_MODEL
     train_seeds: tuple[int, ...] = (0,)
     samples: int = 4
     steps: int = 10
@@ -211,7 +208,6 @@ __all__ = [
     "BUDGETS",
     "EVAL_TASKS",
     "EXPERIMENTS",
-    "END_EFFECTOR_MODEL",
     "INITS",
     "OBJECTIVES",
     "PRETRAIN_SOURCES",

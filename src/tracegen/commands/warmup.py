@@ -24,8 +24,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--adapt",
         default="all",
-        choices=["all", "fusion-last"],
-        help="what to train: everything trainable (default) or the fusion layer + last decoder blocks + head",
+        choices=["all", "fusion-last", "end-effector"],
+        help="what to train: everything trainable (default), the fusion layer + last decoder blocks + head, "
+        "or end-effector: only the goal net and the end-effector head whose track the controller follows "
+        "(demonstrations that log the end-effector; 1200 steps unless --steps)",
     )
     parser.add_argument(
         "--train-only", nargs="+", metavar="GLOB", help="train only parameters matching these globs"

@@ -168,6 +168,16 @@ END_EFFECTOR_PARAMETERS = ("text.*", "goal_net.*", "ee_head.*")
 """What ``objective="end_effector"`` trains by default: the trainable text head, the goal net and the
 end-effector head (the only parameters its loss reaches)."""
 
+END_EFFECTOR_WARMUP_MODEL = ("fusion.ee_end_at_goal=true", "fusion.goal_noise=0.0")
+"""Model settings of an end-effector warm-up (``tracegen warmup --adapt end-effector``, the bench's FR3
+warm-ups): the head's track ends on the goal place it is given, and it is taught on the demonstrations'
+exact places (the teacher's noise was for the decoder, which this objective does not train; with it the
+head stopped short and underfit its few windows: docs/training.md, "Twelfth round")."""
+
+END_EFFECTOR_WARMUP_STEPS = 1200
+"""Steps of an end-effector warm-up (~1/6 of the whole loss's CPU per step: 1200 of them cost less than
+300 whole-loss steps and gave 60-65 % against 50 % on the bench's 5-demo data)."""
+
 
 @dataclass(frozen=True)
 class TrainConfig:

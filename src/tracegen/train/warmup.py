@@ -14,7 +14,12 @@ import dataclasses
 from pathlib import Path
 
 from tracegen.errors import ConfigError
-from tracegen.train.config import TrainConfig, load_train_config
+from tracegen.train.config import (
+    END_EFFECTOR_WARMUP_MODEL,
+    END_EFFECTOR_WARMUP_STEPS,
+    TrainConfig,
+    load_train_config,
+)
 from tracegen.train.trainer import TrainResult, train
 
 ADAPT_PRESETS: dict[str, dict[str, object]] = {
@@ -23,6 +28,15 @@ ADAPT_PRESETS: dict[str, dict[str, object]] = {
     "fusion-last": {
         "train_only": ("fusion.*", "*norm_final*", "*norm_out*", "*proj_out*"),
         "train_last_blocks": 2,
+    },
+    # only what the controller follows: the goal net and the end-effector head, on their own losses
+    # (demonstrations that log the end-effector; the decoder stays as initialised)
+    "end-effector": {
+        "train_only": (),
+        "train_last_blocks": 0,
+        "objective": "end_effector",
+        "steps": END_EFFECTOR_WARMUP_STEPS,
+        "model_overrides": END_EFFECTOR_WARMUP_MODEL,
     },
 }
 
