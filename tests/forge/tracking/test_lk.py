@@ -236,7 +236,8 @@ def ring_around_a_flat_point(ring_shift, flat_shift=(0.0, 0.0)):
     returns flat_prediction's inputs but the config: the flat point's dense-flow prediction moved by
     flat_shift."""
     ring = [[48.0 + dx, 48.0 + dy] for dx in (-10, 0, 10) for dy in (-10, 0, 10) if dx or dy]
-    far = [[x, y] for x in (5.0, 90.0) for y in (5.0, 25.0, 70.0, 90.0)] + [[25, 5], [70, 5], [25, 90], [70, 90]]
+    far = [[x, y] for x in (5.0, 90.0) for y in (5.0, 25.0, 70.0, 90.0)]
+    far += [[25.0, 5.0], [70.0, 5.0], [25.0, 90.0], [70.0, 90.0]]
     queries = np.array([[48.0, 48.0], *ring, *far])
     flat = np.zeros(len(queries), bool)
     flat[0] = True

@@ -19,7 +19,8 @@ Occlusion-aware (``tracking.occlusion.enabled``, default), every frame t:
    is measured by LK from the query frame;
 5. *flat points* (query patch without texture: LK cannot measure them, dense flow there is mostly
    interpolation) move by the agreeing displacement of their textured neighbours, or stay at their
-   query pixel while the scene there is still; either way only while their patch keeps its grey level.
+   query pixel while the scene there is still (which wins while the neighbours' agreed displacement is
+   below ``flat_follow_min_px``: their LK slide); either way only while their patch keeps its grey level.
 
 A point that fails is invisible at that frame (it keeps its last good position in the result) and is
 looked for again in every later frame.
