@@ -6,12 +6,12 @@ then the trace errors (moving ADE / FDE, lead FDE) of samples drawn with three s
 decoder: the net's (what prediction does), the training trace's own (an oracle: how good the traces get with
 a perfect goal net) and the trace's places of another sample of the batch (swapped: if this changes nothing,
 the decoder ignores the places) — and, with an end-effector head (``fusion.ee_track``), the errors of its
-track against the logged one (and per task its reach: how far along the logged 2D step its last step goes,
-and along the step between the net's places it was given) (and of the via place, ``fusion.ee_via``; with heights, ``fusion.ee_height``,
-how far its lowest point lies above the logged one's, per task). Then the rigid reference — every
-true lead point moved by the true step from the start place to the goal place (how far a perfect gate and
-goal get with a rigid move) — and, with a lead prior (``fusion.goal_prior``), the mean gate on the lead
-points, on the other moving points and on the static ones.
+track against the logged one (per task also its reach: how far along the logged 2D step its last step goes,
+and along the step between the net's places it was given; and of the via place, ``fusion.ee_via``; with
+heights, ``fusion.ee_height``, how far its lowest point lies above the logged one's, per task). Then the
+rigid reference — every true lead point moved by the true step from the start place to the goal place (how
+far a perfect gate and goal get with a rigid move) — and, with a lead prior (``fusion.goal_prior``), the
+mean gate on the lead points, on the other moving points and on the static ones.
 
     .venv/bin/python benchmarks/goal_diagnostics.py --checkpoint RUN/final --data DATA/train DATA/heldout
 """
@@ -274,7 +274,9 @@ def main() -> None:
                     via_px = via_all[index][has_via_all[index]]
                     cells.append(f"via place {via_px.median():.1f} / {via_px.mean():.1f} px")
                 reach, own = track_reach(located.ee_track[index], _select(batch, rows), net_places[index])
-                cells.append(f"reach {reach.median():.2f} of the logged step, {own.median():.2f} of the net's")
+                cells.append(
+                    f"reach {reach.median():.2f} of the logged step, {own.median():.2f} of the net's"
+                )
                 print(f"    {task} ({len(rows)}): end-effector track, " + "; ".join(cells))
         if args.places_only:
             continue
