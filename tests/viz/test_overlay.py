@@ -32,6 +32,25 @@ def test_overlay_marks_the_path_of_the_moving_point_and_leaves_far_pixels_alone(
     assert far_away.max() == 0
 
 
+def test_the_end_effector_track_is_drawn_where_it_goes_in_white():
+    """meta.extra["ee_uvz"] (what the controller follows) is drawn as a white line along its own path,
+    away from the grid's tracks; without it those pixels stay black."""
+    trace = one_moving_point_trace()
+    steps = trace.num_steps
+    v = np.full(steps, 50.0 / 64)  # a row no grid track crosses
+    u = np.linspace(15.0, 75.0, steps) / 96
+    trace.meta.extra["ee_uvz"] = np.stack([u, v, np.ones(steps)], axis=1).tolist()
+    image = np.zeros((64, 96, 3), np.uint8)
+    out = render_overlay(image, trace)
+    scale = out.shape[1] / 96
+    row = int(50 * scale)
+    band = out[row - 1 : row + 2, int(30 * scale) : int(60 * scale)]
+    assert (band.min(axis=-1) > 200).any()  # white: every channel high
+    del trace.meta.extra["ee_uvz"]
+    plain = render_overlay(image, trace)
+    assert plain[row - 1 : row + 2, int(30 * scale) : int(60 * scale)].max() == 0
+
+
 def test_overlay_rejects_an_image_of_another_size():
     with pytest.raises(InputError, match="made for a"):
         render_overlay(np.zeros((10, 10, 3), np.uint8), one_moving_point_trace())

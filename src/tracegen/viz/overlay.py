@@ -19,6 +19,8 @@ class OverlayStyle:
 
     moving_threshold: a point counts as moving if its path leaves a circle of this many pixels.
     colormap: matplotlib colormap over time (step 0 -> last valid step).
+    ee_width / ee_colour: the end-effector's own track (``meta.extra["ee_uvz"]``, what the controller
+        follows), drawn over the grid as a thick line from a ring (start) to a cross (end).
     """
 
     moving_threshold_px: float = 3.0
@@ -27,6 +29,8 @@ class OverlayStyle:
     static_width: float = 0.6
     static_alpha: float = 0.35
     point_size: float = 9.0
+    ee_width: float = 3.5
+    ee_colour: str = "white"
     dpi: int = 100
 
 
@@ -70,6 +74,23 @@ def draw_trace(ax, trace: Trace, style: OverlayStyle, scale: float = 1.0, cmap: 
         edgecolors="black",
         linewidths=0.3,
     )
+    draw_end_effector(ax, trace, style, scale)
+
+
+def draw_end_effector(ax, trace: Trace, style: OverlayStyle, scale: float = 1.0) -> None:
+    """Draw the trace's end-effector track (``meta.extra["ee_uvz"]``: (L+1, 3) u/W, v/H, z), if it has
+    one, over its valid steps: a thick line with a black edge, a ring at the start, a cross at the end."""
+    ee = trace.meta.extra.get("ee_uvz")
+    if ee is None:
+        return
+    w, h = trace.meta.image_size
+    steps = max(trace.num_valid, 1)
+    uv = np.asarray(ee, dtype=np.float64)[:steps, :2] * np.array([w, h]) * scale  # pixels, drawn scale
+    for width, colour in ((style.ee_width + 2.0, "black"), (style.ee_width, style.ee_colour)):
+        ax.plot(uv[:, 0], uv[:, 1], color=colour, linewidth=width, solid_capstyle="round")
+    ring = {"s": style.point_size * 6, "linewidths": 1.5}
+    ax.scatter(uv[0, 0], uv[0, 1], facecolors="none", edgecolors=style.ee_colour, **ring)
+    ax.scatter(uv[-1, 0], uv[-1, 1], marker="x", c=style.ee_colour, s=style.point_size * 6, linewidths=2.0)
 
 
 def render_overlay(
